@@ -1,0 +1,15 @@
+//! Types that every foresight service shares: episodes and their stage events, the environment
+//! trait the actor drives, and the MCAP file layout episodes live in on disk.
+
+pub mod config;
+pub mod env;
+pub mod episode;
+pub mod mcap_episode;
+pub mod metrics;
+pub mod protocol;
+
+pub use env::{EnvSpec, Environment, Observation, StepResult};
+pub use episode::{
+    ChunkDecision, Episode, EpisodeSource, EpisodeStep, Outcome, StageEvent, StageEventKind,
+    StageLabels, EPISODE_SCHEMA_VERSION,
+};

@@ -1,0 +1,1 @@
+//! Episode MCAP files (owned by the simulator work; see docs/episode-format.md).

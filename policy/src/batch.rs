@@ -1,0 +1,170 @@
+//! Training batches: chunks (i, t) cut from labeled episodes, normalized, with their stage
+//! targets y_{i,t} (Eq. 10).
+
+use crate::config::PolicyConfig;
+use crate::normalize::Normalizer;
+use foresight_common::Episode;
+use rand::Rng;
+
+/// One batch on the host, flat and row-major.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Batch {
+    pub size: usize,
+    /// [B, obs_dim], normalized.
+    pub obs: Vec<f32>,
+    /// [B] task indices.
+    pub task: Vec<i64>,
+    /// [B, H, d_a], normalized.
+    pub actions: Vec<f32>,
+    /// [B] chunk stage targets y in {0, 1}.
+    pub y: Vec<f32>,
+    /// [B] 1 when the chunk's episode succeeded (for filtered BC).
+    pub success: Vec<f32>,
+}
+
+struct PreparedEpisode {
+    task: i64,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    y: Vec<f32>,
+    success: bool,
+}
+
+/// All chunk start points of a set of labeled episodes.
+pub struct ChunkDataset {
+    horizon: usize,
+    obs_dim: usize,
+    action_dim: usize,
+    tasks: Vec<String>,
+    normalizer: Normalizer,
+    episodes: Vec<PreparedEpisode>,
+    /// (episode, t) for every t with t + H <= T, as Algorithm 1 (t <= T - H + 1).
+    index: Vec<(u32, u32)>,
+}
+
+impl ChunkDataset {
+    pub fn new(config: &PolicyConfig, normalizer: Normalizer) -> Self {
+        Self {
+            horizon: config.horizon,
+            obs_dim: config.obs_dim,
+            action_dim: config.action_dim,
+            tasks: config.tasks.clone(),
+            normalizer,
+            episodes: Vec::new(),
+            index: Vec::new(),
+        }
+    }
+
+    /// Adds a labeled episode; returns the number of chunks it contributed (0 when it is
+    /// shorter than H). Errors name the episode and what is wrong with it.
+    pub fn push(&mut self, episode: &Episode) -> anyhow::Result<usize> {
+        let id = &episode.id;
+        let labels = episode
+            .labels
+            .as_ref()
+            .ok_or_else(|| anyhow::anyhow!("episode {id} has no stage labels; run it through the labeler first"))?;
+        let t_len = episode.steps.len();
+        anyhow::ensure!(
+            labels.y.len() == t_len,
+            "episode {id}: {} labels for {t_len} steps",
+            labels.y.len()
+        );
+        let task = self
+            .tasks
+            .iter()
+            .position(|t| *t == episode.task)
+            .ok_or_else(|| anyhow::anyhow!("episode {id}: task `{}` is not in the policy's tasks {:?}", episode.task, self.tasks))?;
+        let mut obs = Vec::with_capacity(t_len * self.obs_dim);
+        let mut actions = Vec::with_capacity(t_len * self.action_dim);
+        for (t, step) in episode.steps.iter().enumerate() {
+            anyhow::ensure!(
+                step.obs.len() == self.obs_dim && step.action.len() == self.action_dim,
+                "episode {id} step {t}: obs/action have {}/{} values, the policy expects {}/{}",
+                step.obs.len(),
+                step.action.len(),
+                self.obs_dim,
+                self.action_dim
+            );
+            anyhow::ensure!(
+                step.obs.iter().chain(&step.action).all(|v| v.is_finite()),
+                "episode {id} step {t}: non-finite observation or action"
+            );
+            obs.extend_from_slice(&step.obs);
+            actions.extend_from_slice(&step.action);
+        }
+        for o in obs.chunks_mut(self.obs_dim) {
+            self.normalizer.normalize_obs(o);
+        }
+        self.normalizer.normalize_actions(&mut actions);
+        let e = self.episodes.len() as u32;
+        let chunks = (t_len + 1).saturating_sub(self.horizon);
+        self.index.extend((0..chunks as u32).map(|t| (e, t)));
+        self.episodes.push(PreparedEpisode {
+            task: task as i64,
+            obs,
+            actions,
+            y: labels.y.clone(),
+            success: episode.is_success(),
+        });
+        Ok(chunks)
+    }
+
+    /// Number of chunks.
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+
+    pub fn num_episodes(&self) -> usize {
+        self.episodes.len()
+    }
+
+    /// A batch of the chunks at `indices`.
+    pub fn batch(&self, indices: &[usize]) -> Batch {
+        let (h, da, dobs) = (self.horizon, self.action_dim, self.obs_dim);
+        let mut b = Batch {
+            size: indices.len(),
+            obs: Vec::with_capacity(indices.len() * dobs),
+            task: Vec::with_capacity(indices.len()),
+            actions: Vec::with_capacity(indices.len() * h * da),
+            y: Vec::with_capacity(indices.len()),
+            success: Vec::with_capacity(indices.len()),
+        };
+        for &i in indices {
+            let (e, t) = self.index[i];
+            let ep = &self.episodes[e as usize];
+            let t = t as usize;
+            b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
+            b.task.push(ep.task);
+            b.actions.extend_from_slice(&ep.actions[t * da..(t + h) * da]);
+            b.y.push(ep.y[t]);
+            b.success.push(if ep.success { 1.0 } else { 0.0 });
+        }
+        b
+    }
+
+    /// A batch of `size` chunks drawn uniformly with replacement.
+    pub fn sample(&self, rng: &mut impl Rng, size: usize) -> Batch {
+        let idx: Vec<usize> = (0..size).map(|_| rng.random_range(0..self.len())).collect();
+        self.batch(&idx)
+    }
+}
+
+impl Batch {
+    /// Concatenates batches (for mixing offline and online data).
+    pub fn concat(parts: Vec<Batch>) -> Batch {
+        let mut out = Batch { size: 0, obs: vec![], task: vec![], actions: vec![], y: vec![], success: vec![] };
+        for p in parts {
+            out.size += p.size;
+            out.obs.extend(p.obs);
+            out.task.extend(p.task);
+            out.actions.extend(p.actions);
+            out.y.extend(p.y);
+            out.success.extend(p.success);
+        }
+        out
+    }
+}

@@ -1,0 +1,219 @@
+//! The policy's configuration: one `#[derive(Config)]`, saved as `config.json` beside every
+//! checkpoint so a checkpoint always says what it is.
+
+use burn::config::Config;
+use serde::{Deserialize, Serialize};
+
+/// Which network carries the velocity field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backbone {
+    /// A transformer "action expert" over the H chunk tokens, conditioned by adaLN (appendix B.2).
+    Transformer,
+    /// A small MLP over the flattened chunk; for tests and tiny tasks.
+    Mlp,
+}
+
+/// How the flow time sigma is drawn during training.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum TimeSampling {
+    /// sigma ~ U[0, 1], the paper's default.
+    Uniform,
+    /// sigma ~ Beta(alpha, beta); pi0 uses Beta(1.5, 1).
+    Beta { alpha: f64, beta: f64 },
+}
+
+/// Which objective a training step optimizes (DESIGN.md, "the method in one screen").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossMode {
+    /// Plain CFM on the whole endpoint [a; s], unweighted: the generative model of Thm A.1.
+    Cfm,
+    /// Plain CFM on actions over all data.
+    Bc,
+    /// Plain CFM on actions over successful episodes only.
+    FilteredBc,
+    /// The AWR weight on both the action and the potential terms (the ablation).
+    Coupled,
+    /// The AWR weight on the action term only; the potential stays uniformly supervised (Eq. 16).
+    Decoupled,
+}
+
+impl LossMode {
+    pub const ALL: [LossMode; 5] = [
+        LossMode::Cfm,
+        LossMode::Bc,
+        LossMode::FilteredBc,
+        LossMode::Coupled,
+        LossMode::Decoupled,
+    ];
+
+    /// Whether the mode needs the one-step baseline (and so the extra boundary pass).
+    pub fn uses_baseline(self) -> bool {
+        matches!(self, LossMode::Coupled | LossMode::Decoupled)
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LossMode::Cfm => "cfm",
+            LossMode::Bc => "bc",
+            LossMode::FilteredBc => "filtered_bc",
+            LossMode::Coupled => "coupled",
+            LossMode::Decoupled => "decoupled",
+        }
+    }
+}
+
+impl std::str::FromStr for LossMode {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> anyhow::Result<Self> {
+        LossMode::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "unknown loss mode `{s}`; expected one of cfm, bc, filtered_bc, coupled, decoupled"
+                )
+            })
+    }
+}
+
+/// Which network computes the one-step baseline V_hat.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum BaselineSource {
+    /// The current network, under stop-gradient (Algorithm 1).
+    Current,
+    /// An exponential moving average theta_old of the network (appendix B.1 text).
+    Ema { decay: f64 },
+}
+
+/// How observations and actions are normalized; the potential is never normalized.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NormalizationMode {
+    /// (x - mean) / std.
+    MeanStd,
+    /// Map [q01, q99] affinely onto [-1, 1] (openpi's quantile normalization).
+    Quantile,
+}
+
+#[derive(Config, Debug, PartialEq)]
+pub struct PolicyConfig {
+    /// Length of one primitive action, from the environment.
+    pub action_dim: usize,
+    /// Length of the observation vector, from the environment.
+    pub obs_dim: usize,
+    /// Task names the instruction embedding knows, in index order.
+    pub tasks: Vec<String>,
+    /// Chunk horizon H.
+    #[config(default = 16)]
+    pub horizon: usize,
+    #[config(default = "Backbone::Transformer")]
+    pub backbone: Backbone,
+    /// Trunk width d_model.
+    #[config(default = 128)]
+    pub d_model: usize,
+    /// Number of transformer blocks (or hidden layers of the MLP).
+    #[config(default = 3)]
+    pub depth: usize,
+    /// Attention heads per block.
+    #[config(default = 4)]
+    pub heads: usize,
+    /// Feed-forward width as a multiple of d_model.
+    #[config(default = 2)]
+    pub mlp_ratio: usize,
+    #[config(default = "TimeSampling::Uniform")]
+    pub time_sampling: TimeSampling,
+    /// Euler steps of the sampler.
+    #[config(default = 10)]
+    pub nfe: usize,
+    /// AWR temperature tau (Eq. 15).
+    #[config(default = 0.3)]
+    pub tau: f64,
+    /// AWR clip constant M (Eq. 15).
+    #[config(default = 20.0)]
+    pub clip_m: f64,
+    #[config(default = "LossMode::Decoupled")]
+    pub loss_mode: LossMode,
+    #[config(default = "BaselineSource::Current")]
+    pub baseline: BaselineSource,
+    /// Euler steps of the baseline pass: 1 is the paper's one-step foresight; more is the
+    /// compute ablation.
+    #[config(default = 1)]
+    pub baseline_nfe: usize,
+    #[config(default = "NormalizationMode::Quantile")]
+    pub normalization: NormalizationMode,
+    #[config(default = 3e-4)]
+    pub learning_rate: f64,
+    #[config(default = 1e-10)]
+    pub weight_decay: f64,
+    #[config(default = 0.9)]
+    pub beta_1: f64,
+    #[config(default = 0.95)]
+    pub beta_2: f64,
+    /// Global gradient-norm clip; 0 disables it.
+    #[config(default = 1.0)]
+    pub grad_clip: f64,
+    #[config(default = 0)]
+    pub seed: u64,
+}
+
+impl PolicyConfig {
+    /// Width of one endpoint token: d_a action coordinates plus one potential coordinate.
+    pub fn token_dim(&self) -> usize {
+        self.action_dim + 1
+    }
+
+    /// Checks the invariants the network relies on, with errors that name the key to fix.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let check = |ok: bool, msg: String| if ok { Ok(()) } else { Err(anyhow::anyhow!(msg)) };
+        check(self.action_dim > 0, "policy config: `action_dim` must be > 0".into())?;
+        check(self.obs_dim > 0, "policy config: `obs_dim` must be > 0".into())?;
+        check(!self.tasks.is_empty(), "policy config: `tasks` must list at least one task".into())?;
+        check(self.horizon > 0, "policy config: `horizon` must be > 0".into())?;
+        check(self.d_model > 0 && self.depth > 0, "policy config: `d_model` and `depth` must be > 0".into())?;
+        check(
+            self.backbone == Backbone::Mlp || self.d_model % self.heads == 0,
+            format!("policy config: `d_model` ({}) must be divisible by `heads` ({})", self.d_model, self.heads),
+        )?;
+        check(self.nfe > 0, "policy config: `nfe` must be >= 1".into())?;
+        check(self.baseline_nfe > 0, "policy config: `baseline_nfe` must be >= 1".into())?;
+        check(self.tau > 0.0, format!("policy config: `tau` must be > 0, got {}", self.tau))?;
+        check(self.clip_m >= 1.0, format!("policy config: `clip_m` must be >= 1, got {}", self.clip_m))?;
+        if let TimeSampling::Beta { alpha, beta } = self.time_sampling {
+            check(alpha > 0.0 && beta > 0.0, "policy config: Beta time sampling needs alpha, beta > 0".into())?;
+        }
+        if let BaselineSource::Ema { decay } = self.baseline {
+            check((0.0..1.0).contains(&decay), format!("policy config: EMA `decay` must be in [0, 1), got {decay}"))?;
+        }
+        Ok(())
+    }
+
+    /// A one-line description of everything that fixes parameter shapes; two configs with the
+    /// same signature load each other's weights.
+    pub fn shape_signature(&self) -> String {
+        format!(
+            "backbone={:?} obs_dim={} action_dim={} horizon={} d_model={} depth={} heads={} mlp_ratio={} tasks={}",
+            self.backbone,
+            self.obs_dim,
+            self.action_dim,
+            self.horizon,
+            self.d_model,
+            self.depth,
+            self.heads,
+            self.mlp_ratio,
+            self.tasks.len()
+        )
+    }
+
+    pub fn task_index(&self, task: &str) -> anyhow::Result<usize> {
+        self.tasks.iter().position(|t| t == task).ok_or_else(|| {
+            anyhow::anyhow!(
+                "task `{task}` is not in the policy's task list {:?}; add it to `tasks` and retrain",
+                self.tasks
+            )
+        })
+    }
+}

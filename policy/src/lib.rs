@@ -1,0 +1,37 @@
+//! The ForesightFlow policy (paper sections 2-3, appendices A-B), file by file:
+//!
+//! | paper | file |
+//! |---|---|
+//! | endpoint x = [a; s], config (H, tau, M, NFE, ...) | `config.rs` |
+//! | velocity field v_theta with action and potential heads (B.2) | `model/` |
+//! | path x_sigma, CFM target u, Euler integration (Eq. 3) | `flow.rs` |
+//! | boundary estimate, baseline V_hat, advantage (Eq. 11, 13, 14) | `baseline.rs` |
+//! | AWR weight, decoupled / coupled / BC losses (Eq. 15, 16) | `loss.rs` |
+//! | one training step (Algorithm 1) | `trainer.rs` |
+//! | best-of-K self-guided inference (Eq. 9, 17; Algorithm 2) | `sampler.rs` |
+//! | chunks (i, t) and stage targets y (Eq. 10) | `batch.rs` |
+//! | normalization, checkpoints | `normalize.rs`, `checkpoint.rs` |
+
+pub mod baseline;
+pub mod batch;
+pub mod checkpoint;
+pub mod config;
+pub mod flow;
+pub mod loss;
+pub mod model;
+pub mod normalize;
+pub mod sampler;
+pub mod trainer;
+
+pub use batch::{Batch, ChunkDataset};
+pub use checkpoint::{WeightsBlob, load_policy, load_trainer, save_checkpoint};
+pub use config::{BaselineSource, Backbone, LossMode, NormalizationMode, PolicyConfig, TimeSampling};
+pub use normalize::Normalizer;
+pub use sampler::{Decision, Policy};
+pub use trainer::{StepStats, Trainer};
+
+/// Parameter counts of a network: the whole, and the potential head on its own.
+pub fn parameter_counts(model: &model::VelocityField) -> (usize, usize) {
+    use burn::module::Module;
+    (model.num_params(), model.potential_head.num_params())
+}

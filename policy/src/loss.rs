@@ -1,0 +1,94 @@
+//! The training objectives: the AWR weight (Eq. 15) and the decoupled loss (Eq. 16), with the
+//! coupled ablation and the BC references.
+
+use crate::config::LossMode;
+use burn::prelude::*;
+
+/// w = min(M, exp(A / tau)) (Eq. 15), elementwise over the batch.
+pub fn awr_weight(advantage: Tensor<1>, tau: f64, clip_m: f64) -> Tensor<1> {
+    advantage.div_scalar(tau).exp().clamp_max(clip_m)
+}
+
+/// Fraction of weights at the clip M.
+pub fn clip_fraction(weights: &[f32], clip_m: f64) -> f32 {
+    if weights.is_empty() {
+        return 0.0;
+    }
+    weights.iter().filter(|&&w| w as f64 >= clip_m * (1.0 - 1e-6)).count() as f32 / weights.len() as f32
+}
+
+/// Per-sample squared errors of the action and potential velocities: (||v^(a) - u^(a)||^2,
+/// ||v^(s) - u^(s)||^2), each [B], both divided by the endpoint size H (d_a + 1): a constant
+/// that keeps the paper's relative weighting of the two terms. `v`, `u`: [B, H, d_a + 1].
+pub fn velocity_errors(v: Tensor<3>, u: Tensor<3>) -> (Tensor<1>, Tensor<1>) {
+    let [b, h, t] = v.dims();
+    let sq = (v - u).powi_scalar(2).div_scalar((h * t) as f32);
+    let action = sq.clone().narrow(2, 0, t - 1).reshape([b, h * (t - 1)]).sum_dim(1).reshape([b]);
+    let potential = sq.narrow(2, t - 1, 1).reshape([b, h]).sum_dim(1).reshape([b]);
+    (action, potential)
+}
+
+/// The loss terms of one batch, before reduction to a scalar.
+pub struct LossTerms {
+    /// The scalar that is differentiated.
+    pub total: Tensor<1>,
+    /// Batch mean of the (possibly weighted) action term.
+    pub action: Tensor<1>,
+    /// Batch mean of the (possibly weighted) potential term.
+    pub potential: Tensor<1>,
+}
+
+/// w ||v^(a) - u^(a)||^2 + ||v^(s) - u^(s)||^2 (Eq. 16). The AWR weight touches only the
+/// actions, so failures keep correcting the potential.
+pub fn decoupled_loss(err_action: Tensor<1>, err_potential: Tensor<1>, w: Tensor<1>) -> LossTerms {
+    reduce(err_action * w, err_potential)
+}
+
+/// w (||v^(a) - u^(a)||^2 + ||v^(s) - u^(s)||^2): the ablation whose weight also masks the
+/// potential correction on overrated failures (appendix A.4).
+pub fn coupled_loss(err_action: Tensor<1>, err_potential: Tensor<1>, w: Tensor<1>) -> LossTerms {
+    reduce(err_action * w.clone(), err_potential * w)
+}
+
+/// Plain CFM on [a; s] (Eq. 4), every sample weighted 1.
+pub fn cfm_loss(err_action: Tensor<1>, err_potential: Tensor<1>) -> LossTerms {
+    reduce(err_action, err_potential)
+}
+
+/// Plain CFM on the actions of the samples with `mask` = 1 (all of them for BC, the successful
+/// episodes for filtered BC), normalized by their count. The potential is not trained.
+pub fn bc_loss(err_action: Tensor<1>, mask: Tensor<1>) -> LossTerms {
+    let count = mask.clone().sum().clamp_min(1.0);
+    let action = (err_action * mask).sum() / count;
+    let potential = Tensor::zeros([1], &action.device());
+    reduce_scalar(action, potential)
+}
+
+fn reduce(action: Tensor<1>, potential: Tensor<1>) -> LossTerms {
+    reduce_scalar(action.mean(), potential.mean())
+}
+
+fn reduce_scalar(action: Tensor<1>, potential: Tensor<1>) -> LossTerms {
+    LossTerms { total: action.clone() + potential.clone(), action, potential }
+}
+
+/// Dispatches on the configured mode. `w` is required for the weighted modes, `success_mask`
+/// for filtered BC.
+pub fn loss_for_mode(
+    mode: LossMode,
+    err_action: Tensor<1>,
+    err_potential: Tensor<1>,
+    w: Option<Tensor<1>>,
+    success_mask: Tensor<1>,
+) -> LossTerms {
+    match mode {
+        LossMode::Decoupled => decoupled_loss(err_action, err_potential, w.expect("decoupled needs w")),
+        LossMode::Coupled => coupled_loss(err_action, err_potential, w.expect("coupled needs w")),
+        LossMode::Cfm => cfm_loss(err_action, err_potential),
+        LossMode::Bc => {
+            let ones = success_mask.ones_like();
+            bc_loss(err_action, ones)
+        }
+        LossMode::FilteredBc => bc_loss(err_action, success_mask),
+    }
+}

@@ -1,0 +1,96 @@
+//! The velocity field v_theta(x_sigma, sigma, c): a shared trunk with two separate linear heads,
+//! an action head (d_model -> d_a) and a potential head (d_model -> 1), as appendix B.2.
+
+mod context;
+mod mlp;
+mod transformer;
+
+pub use context::ContextEncoder;
+pub use mlp::MlpTrunk;
+pub use transformer::ActionExpert;
+
+use crate::config::{Backbone, PolicyConfig};
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+
+/// The network's input context c, already normalized.
+#[derive(Debug, Clone)]
+pub struct Context {
+    /// [B, obs_dim]
+    pub obs: Tensor<2>,
+    /// [B] task (instruction) indices
+    pub task: Tensor<1, Int>,
+}
+
+impl Context {
+    pub fn batch_size(&self) -> usize {
+        self.obs.dims()[0]
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct VelocityField {
+    pub context: ContextEncoder,
+    pub expert: Option<ActionExpert>,
+    pub mlp: Option<MlpTrunk>,
+    /// d_model -> d_a, applied to every chunk token.
+    pub action_head: Linear,
+    /// d_model -> 1, applied to every chunk token (the paper's ~1K-parameter head).
+    pub potential_head: Linear,
+}
+
+impl VelocityField {
+    pub fn new(config: &PolicyConfig, device: &Device) -> Self {
+        let d = config.d_model;
+        let (expert, mlp) = match config.backbone {
+            Backbone::Transformer => (Some(ActionExpert::new(config, device)), None),
+            Backbone::Mlp => (None, Some(MlpTrunk::new(config, device))),
+        };
+        Self {
+            context: ContextEncoder::new(config, device),
+            expert,
+            mlp,
+            action_head: LinearConfig::new(d, config.action_dim).init(device),
+            potential_head: LinearConfig::new(d, 1).init(device),
+        }
+    }
+
+    /// Embeds the context once; a sampler reuses it for every Euler step.
+    pub fn encode(&self, context: &Context) -> Tensor<2> {
+        self.context.forward(context.obs.clone(), context.task.clone())
+    }
+
+    /// v_theta(x_sigma, sigma, c) for an already-encoded context.
+    /// `x`: [B, H, d_a + 1], `sigma`: [B], `cond`: [B, d_model]. Returns [B, H, d_a + 1] with the
+    /// action velocity in the first d_a coordinates and the potential velocity last.
+    pub fn forward_encoded(&self, x: Tensor<3>, sigma: Tensor<1>, cond: Tensor<2>) -> Tensor<3> {
+        let features = match (&self.expert, &self.mlp) {
+            (Some(expert), _) => expert.forward(x, sigma, cond),
+            (None, Some(mlp)) => mlp.forward(x, sigma, cond),
+            (None, None) => unreachable!("VelocityField always holds one backbone"),
+        };
+        let action = self.action_head.forward(features.clone());
+        let potential = self.potential_head.forward(features);
+        Tensor::cat(vec![action, potential], 2)
+    }
+
+    /// v_theta(x_sigma, sigma, c).
+    pub fn forward(&self, x: Tensor<3>, sigma: Tensor<1>, context: &Context) -> Tensor<3> {
+        let cond = self.encode(context);
+        self.forward_encoded(x, sigma, cond)
+    }
+}
+
+/// Sinusoidal embedding of the flow time sigma in [0, 1] -> [B, dim].
+pub fn sigma_embedding(sigma: Tensor<1>, dim: usize) -> Tensor<2> {
+    let device = sigma.device();
+    let half = dim / 2;
+    // Frequencies from 1 to 1000 (geometric), as transformer time embeddings with sigma scaled
+    // to [0, 1000].
+    let freqs: Vec<f32> = (0..half)
+        .map(|i| 1000f32.powf(-(i as f32) / half.max(1) as f32) * 1000.0)
+        .collect();
+    let freqs = Tensor::<1>::from_data(TensorData::new(freqs, [half]), &device).unsqueeze_dim::<2>(0);
+    let angles = sigma.unsqueeze_dim::<2>(1).matmul(freqs);
+    Tensor::cat(vec![angles.clone().sin(), angles.cos()], 1)
+}

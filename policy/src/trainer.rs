@@ -1,0 +1,247 @@
+//! One training step of ForesightFlow (Algorithm 1), top to bottom: endpoint, noise, path,
+//! one-step baseline, advantage, AWR weight, velocity, loss, update.
+
+use crate::baseline::{advantage, baseline_value, boundary_estimate};
+use crate::batch::Batch;
+use crate::config::{BaselineSource, PolicyConfig, TimeSampling};
+use crate::flow::{cfm_target, interpolate};
+use crate::loss::{awr_weight, clip_fraction, loss_for_mode, velocity_errors};
+use crate::model::{Context, VelocityField};
+use crate::normalize::Normalizer;
+use crate::sampler::Policy;
+use burn::module::{ModuleMapper, ModuleVisitor, Param};
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Beta, StandardNormal};
+
+/// What one step measured.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StepStats {
+    pub step: u64,
+    pub loss: f32,
+    pub action_loss: f32,
+    pub potential_loss: f32,
+    /// Mean AWR weight over the batch (1 for unweighted modes).
+    pub mean_weight: f32,
+    /// Fraction of weights clipped at M.
+    pub clip_fraction: f32,
+    /// Mean baseline V_hat on failure-labelled (y = 0) and success-labelled (y = 1) chunks; NaN
+    /// when the mode computes no baseline or the batch has none of them.
+    pub potential_on_failures: f32,
+    pub potential_on_successes: f32,
+}
+
+/// The model, its optimizer, the optional EMA copy and the RNG: everything a resume needs.
+pub struct Trainer {
+    pub config: PolicyConfig,
+    pub normalizer: Normalizer,
+    pub model: VelocityField,
+    pub optimizer: ModuleOptimizer,
+    /// theta_old for the baseline, on the plain (non-autodiff) device.
+    pub ema: Option<VelocityField>,
+    pub rng: ChaCha8Rng,
+    pub step: u64,
+    pub device: Device,
+}
+
+/// The CPU device the policy runs on.
+pub fn cpu_device() -> Device {
+    Device::flex()
+}
+
+pub fn optimizer_for(config: &PolicyConfig) -> ModuleOptimizer {
+    let mut adam = AdamWConfig::new()
+        .with_beta_1(config.beta_1 as f32)
+        .with_beta_2(config.beta_2 as f32)
+        .with_epsilon(1e-8)
+        .with_weight_decay(config.weight_decay as f32);
+    if config.grad_clip > 0.0 {
+        adam = adam.with_grad_clipping(Some(GradientClippingConfig::Norm(config.grad_clip as f32)));
+    }
+    adam.init()
+}
+
+impl Trainer {
+    pub fn new(config: PolicyConfig, normalizer: Normalizer) -> anyhow::Result<Self> {
+        config.validate()?;
+        let device = cpu_device();
+        device.seed(config.seed);
+        let model = VelocityField::new(&config, &device.clone().autodiff());
+        let ema = match config.baseline {
+            BaselineSource::Ema { .. } => Some(model.valid()),
+            BaselineSource::Current => None,
+        };
+        Ok(Self {
+            optimizer: optimizer_for(&config),
+            rng: ChaCha8Rng::seed_from_u64(config.seed),
+            normalizer,
+            model,
+            ema,
+            step: 0,
+            device,
+            config,
+        })
+    }
+
+    fn autodiff_device(&self) -> Device {
+        self.device.clone().autodiff()
+    }
+
+    /// The current weights as an inference policy (no autodiff).
+    pub fn policy(&self) -> Policy {
+        Policy::new(self.config.clone(), self.normalizer.clone(), self.model.valid(), self.device.clone())
+    }
+
+    fn draw_sigma(&mut self, n: usize) -> Vec<f32> {
+        match self.config.time_sampling {
+            TimeSampling::Uniform => (0..n).map(|_| self.rng.random::<f32>()).collect(),
+            TimeSampling::Beta { alpha, beta } => {
+                let d = Beta::new(alpha, beta).expect("validated Beta parameters");
+                (0..n).map(|_| self.rng.sample::<f64, _>(d) as f32).collect()
+            }
+        }
+    }
+
+    /// One gradient step on `batch` (Algorithm 1).
+    pub fn train_step(&mut self, batch: &Batch) -> anyhow::Result<StepStats> {
+        let cfg = &self.config;
+        let (b, h, da, t) = (batch.size, cfg.horizon, cfg.action_dim, cfg.token_dim());
+        anyhow::ensure!(b > 0, "empty batch");
+        anyhow::ensure!(
+            batch.actions.len() == b * h * da && batch.obs.len() == b * cfg.obs_dim,
+            "batch shape does not match the policy (B={b}, H={h}, d_a={da}, obs_dim={})",
+            cfg.obs_dim
+        );
+        let mode = cfg.loss_mode;
+        let (tau, clip_m, baseline_nfe) = (cfg.tau, cfg.clip_m, cfg.baseline_nfe);
+
+        // Endpoint x1 = [a ; s] with the broadcast stage target s1 = y 1_H (Eq. 8, 10).
+        let mut x1 = Vec::with_capacity(b * h * t);
+        for i in 0..b {
+            for k in 0..h {
+                let a = &batch.actions[(i * h + k) * da..(i * h + k + 1) * da];
+                x1.extend_from_slice(a);
+                x1.push(batch.y[i]);
+            }
+        }
+        let x0: Vec<f32> = (0..b * h * t).map(|_| self.rng.sample::<f32, _>(StandardNormal)).collect();
+        let sigma = self.draw_sigma(b);
+
+        // One-step baseline V_hat from x0 (Eq. 13, 14), advantage (Eq. 11), weight (Eq. 15):
+        // computed without autodiff, so no gradient can flow through it.
+        let (weights, v_hat) = if mode.uses_baseline() {
+            let plain = self.device.clone();
+            let net = match &self.ema {
+                Some(ema) => ema.clone(),
+                None => self.model.valid(),
+            };
+            let ctx = context_tensors(batch, &plain);
+            let x0p = Tensor::<3>::from_data(TensorData::new(x0.clone(), [b, h, t]), &plain);
+            let cond = net.encode(&ctx);
+            let v_hat = baseline_value(boundary_estimate(&net, x0p, cond, baseline_nfe));
+            let y = Tensor::<1>::from_data(TensorData::new(batch.y.clone(), [b]), &plain);
+            let w = awr_weight(advantage(y, v_hat.clone()), tau, clip_m);
+            (Some(w.into_data().into_vec::<f32>()?), Some(v_hat.into_data().into_vec::<f32>()?))
+        } else {
+            (None, None)
+        };
+
+        // The random-time CFM regression (Eq. 4, 16) on the autodiff device.
+        let dev = self.autodiff_device();
+        let ctx = context_tensors(batch, &dev);
+        let x0 = Tensor::<3>::from_data(TensorData::new(x0, [b, h, t]), &dev);
+        let x1 = Tensor::<3>::from_data(TensorData::new(x1, [b, h, t]), &dev);
+        let sigma = Tensor::<1>::from_data(TensorData::new(sigma, [b]), &dev);
+        let x_sigma = interpolate(x0.clone(), x1.clone(), sigma.clone());
+        let u = cfm_target(x0, x1);
+        let v = self.model.forward(x_sigma, sigma, &ctx);
+        let (err_a, err_s) = velocity_errors(v, u);
+        let w = weights.as_ref().map(|w| Tensor::<1>::from_data(TensorData::new(w.clone(), [b]), &dev));
+        let success = Tensor::<1>::from_data(TensorData::new(batch.success.clone(), [b]), &dev);
+        let terms = loss_for_mode(mode, err_a, err_s, w, success);
+
+        let loss = terms.total.clone().into_scalar_f32()?;
+        anyhow::ensure!(loss.is_finite(), "training loss became non-finite at step {}", self.step);
+        let grads = GradientsParams::from_grads(terms.total.backward(), &self.model);
+        self.model = self.optimizer.step(self.config.learning_rate, self.model.clone(), grads);
+        if let (BaselineSource::Ema { decay }, Some(ema)) = (self.config.baseline, self.ema.take()) {
+            self.ema = Some(ema_update(ema, &self.model.valid(), decay as f32));
+        }
+        self.step += 1;
+
+        let mean_of = |vals: &[f32], pick: &dyn Fn(usize) -> bool| {
+            let sel: Vec<f32> = vals.iter().enumerate().filter(|(i, _)| pick(*i)).map(|(_, v)| *v).collect();
+            if sel.is_empty() { f32::NAN } else { sel.iter().sum::<f32>() / sel.len() as f32 }
+        };
+        let (mean_weight, clip) = match &weights {
+            Some(w) => (mean_of(w, &|_| true), clip_fraction(w, clip_m)),
+            None => (1.0, 0.0),
+        };
+        let (pf, ps) = match &v_hat {
+            Some(v) => (mean_of(v, &|i| batch.y[i] < 0.5), mean_of(v, &|i| batch.y[i] >= 0.5)),
+            None => (f32::NAN, f32::NAN),
+        };
+        Ok(StepStats {
+            step: self.step,
+            loss,
+            action_loss: terms.action.into_scalar_f32()?,
+            potential_loss: terms.potential.into_scalar_f32()?,
+            mean_weight,
+            clip_fraction: clip,
+            potential_on_failures: pf,
+            potential_on_successes: ps,
+        })
+    }
+}
+
+trait ScalarF32 {
+    fn into_scalar_f32(self) -> anyhow::Result<f32>;
+}
+
+impl ScalarF32 for Tensor<1> {
+    fn into_scalar_f32(self) -> anyhow::Result<f32> {
+        Ok(self.into_data().into_vec::<f32>()?.first().copied().unwrap_or(f32::NAN))
+    }
+}
+
+pub fn context_tensors(batch: &Batch, device: &Device) -> Context {
+    let b = batch.size;
+    Context {
+        obs: Tensor::from_data(TensorData::new(batch.obs.clone(), [b, batch.obs.len() / b]), device),
+        task: Tensor::from_data(TensorData::new(batch.task.clone(), [b]), device),
+    }
+}
+
+/// Collects every float parameter as host values, in visiting order.
+struct Collect(Vec<Vec<f32>>);
+
+impl ModuleVisitor for Collect {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.val().into_data().into_vec::<f32>().expect("f32 parameters"));
+    }
+}
+
+/// theta_old <- decay theta_old + (1 - decay) theta, parameter by parameter.
+struct EmaBlend {
+    source: std::vec::IntoIter<Vec<f32>>,
+    decay: f32,
+}
+
+impl ModuleMapper for EmaBlend {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let src = self.source.next().expect("EMA copy has the model's structure");
+        param.map(|old| {
+            let new = Tensor::<D>::from_data(TensorData::new(src, old.shape()), &old.device());
+            old * self.decay + new * (1.0 - self.decay)
+        })
+    }
+}
+
+pub fn ema_update(ema: VelocityField, current: &VelocityField, decay: f32) -> VelocityField {
+    let mut collect = Collect(Vec::new());
+    current.visit(&mut collect);
+    ema.map(&mut EmaBlend { source: collect.0.into_iter(), decay })
+}

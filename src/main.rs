@@ -1,0 +1,26 @@
+//! `foresight`: one binary, a subcommand per role, so one image serves every container.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "foresight", version, about = "ForesightFlow policy improvement from mixed-quality robot experience")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Generate or inspect episode datasets (MCAP).
+    #[command(subcommand)]
+    Dataset(cmd::dataset::DatasetCommand),
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Dataset(c) => cmd::dataset::run(c),
+    }
+}
