@@ -2,6 +2,7 @@
 //! trait the actor drives, and the MCAP file layout episodes live in on disk.
 
 pub mod config;
+pub mod durable;
 pub mod env;
 pub mod episode;
 pub mod mcap_episode;

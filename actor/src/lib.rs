@@ -1,0 +1,10 @@
+//! Actor-side plumbing that does not need the model: the durable episode spool ([`spool`])
+//! and validated weight swaps ([`weights`]).
+
+pub mod spool;
+pub mod weights;
+
+pub use spool::{Backoff, Spool, SpoolError, SpoolMetrics, SpoolSender};
+pub use weights::{
+    Current, Offer, WeightsDecoder, WeightsListener, WeightsMetrics, WeightsReceiver,
+};

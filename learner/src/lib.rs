@@ -1,0 +1,11 @@
+//! Learner-side plumbing that does not need the model: the durable replay store of labeled
+//! episodes ([`replay`]), online ingest with acks ([`ingest`]) and the weights publisher
+//! ([`weights`]).
+
+pub mod ingest;
+pub mod replay;
+pub mod weights;
+
+pub use ingest::{Ingest, IngestMetrics};
+pub use replay::{Appended, OpenReport, ReplayError, ReplayMetrics, ReplayPosition, ReplayStore};
+pub use weights::WeightsPublisher;
