@@ -1,0 +1,35 @@
+//! Prints expert and autonomous outcome rates per task (a development aid).
+use foresight_sim::{TASKS, autonomous_episode, expert_episode};
+
+fn main() {
+    let n: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(40);
+    let only: Option<String> = std::env::args().nth(2);
+    for task in TASKS {
+        if only.as_deref().is_some_and(|o| o != task) {
+            continue;
+        }
+        let mut ok = 0;
+        let mut len = 0;
+        let mut fails = Vec::new();
+        for s in 0..n {
+            let e = expert_episode(task, s);
+            len += e.len();
+            if e.is_success() {
+                ok += 1;
+            } else {
+                fails.push((s, e.stage_points()));
+            }
+        }
+        println!("{task}: expert {ok}/{n} mean_len {} fails {:?}", len / n as usize, &fails[..fails.len().min(6)]);
+        let mut counts = std::collections::BTreeMap::new();
+        for s in 0..n {
+            let e = autonomous_episode(task, 100_000 + s);
+            let mode = match &e.source {
+                foresight_common::EpisodeSource::Autonomous { failure_mode } => failure_mode.clone().unwrap_or_else(|| "none".into()),
+                _ => unreachable!(),
+            };
+            *counts.entry((mode, e.outcome().as_str())).or_insert(0) += 1;
+        }
+        println!("  autonomous {:?}", counts);
+    }
+}

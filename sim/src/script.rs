@@ -1,0 +1,430 @@
+//! Scripted controllers: a plan is a list of skills (pick, place, move, grip, wrist, wait) with
+//! targets computed from the live world state, executed by a proportional controller that emits
+//! the same 10-float actions a policy would. The autonomous generator perturbs plans with
+//! realistic failure modes (see [`crate::autonomous_episode`]).
+
+use crate::world::{CONTROL_DT, VMAX, WRIST_RATE, World};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::*;
+use std::rc::Rc;
+
+/// A target point computed from the world each control step.
+pub type Tgt = Rc<dyn Fn(&World) -> Vector>;
+
+pub fn tgt(f: impl Fn(&World) -> Vector + 'static) -> Tgt {
+    Rc::new(f)
+}
+
+#[derive(Clone)]
+pub enum Kind {
+    /// Approach from above, descend to the grasp point, close, check, lift.
+    Pick {
+        obj: usize,
+        grasp: Tgt,
+        approach: f32,
+        /// Added to the grasp point (a grasp-offset mistake).
+        bias: Vector,
+        /// Apply `bias` only on the first attempt (a recoverable miss).
+        bias_once: bool,
+        retry: bool,
+    },
+    /// Carry the held object so that its centre reaches `target`, release, retreat.
+    Place {
+        target: Tgt,
+        clearance: f32,
+        hover: f32,
+        /// Open the gripper after this fraction of the transport (an early release).
+        early: Option<f32>,
+    },
+    /// Move the TCP to a point.
+    Go { target: Tgt, tol: f32 },
+    /// Move so that the held object's centre reaches a point (straight line).
+    MoveHeld { target: Tgt },
+    Grip { close: bool },
+    /// Rotate the wrist, optionally keeping the held object's centre at a point.
+    Wrist { angle: f32, hold: Option<Tgt> },
+    Wait(u32),
+    /// Hover in place, doing nothing useful, until the episode times out.
+    Stall,
+}
+
+#[derive(Clone)]
+pub struct Skill {
+    pub arm: usize,
+    pub kind: Kind,
+    /// Use the real offset between the held object and the TCP (an expert does); otherwise the
+    /// offset the plan assumed at the grasp.
+    pub compensate: bool,
+}
+
+impl Skill {
+    fn new(arm: usize, kind: Kind) -> Self {
+        Skill {
+            arm,
+            kind,
+            compensate: true,
+        }
+    }
+    pub fn pick(arm: usize, obj: usize, grasp: Tgt, approach: f32) -> Self {
+        Self::new(
+            arm,
+            Kind::Pick {
+                obj,
+                grasp,
+                approach,
+                bias: Vector::ZERO,
+                bias_once: false,
+                retry: true,
+            },
+        )
+    }
+    pub fn place(arm: usize, target: Tgt, clearance: f32, hover: f32) -> Self {
+        Self::new(
+            arm,
+            Kind::Place {
+                target,
+                clearance,
+                hover,
+                early: None,
+            },
+        )
+    }
+    pub fn go(arm: usize, target: Tgt) -> Self {
+        Self::go_tol(arm, target, 0.006)
+    }
+    pub fn go_tol(arm: usize, target: Tgt, tol: f32) -> Self {
+        Self::new(arm, Kind::Go { target, tol })
+    }
+    pub fn move_held(arm: usize, target: Tgt) -> Self {
+        Self::new(arm, Kind::MoveHeld { target })
+    }
+    pub fn grip(arm: usize, close: bool) -> Self {
+        Self::new(arm, Kind::Grip { close })
+    }
+    pub fn wrist(arm: usize, angle: f32, hold: Option<Tgt>) -> Self {
+        Self::new(arm, Kind::Wrist { angle, hold })
+    }
+    pub fn wait(n: u32) -> Self {
+        Self::new(0, Kind::Wait(n))
+    }
+    pub fn stall() -> Self {
+        Self::new(0, Kind::Stall)
+    }
+}
+
+/// The skills meant to achieve one stage.
+#[derive(Clone)]
+pub struct Block {
+    pub stage: usize,
+    pub skills: Vec<Skill>,
+}
+
+/// Executes a skill list.
+pub struct Runner {
+    skills: Vec<Skill>,
+    idx: usize,
+    phase: u32,
+    n: u32,
+    attempts: u32,
+    wp: Vector,
+    start: Vector,
+    grip_cmd: [f32; 2],
+    intended: [Vector; 2],
+    pub gain: f32,
+    /// Uniform action noise amplitude on the motion channels.
+    pub noise: f32,
+    rng: ChaCha8Rng,
+}
+
+const PHASE_TIMEOUT: u32 = 70;
+
+impl Runner {
+    pub fn new(blocks: Vec<Block>, gain: f32, noise: f32, rng: ChaCha8Rng) -> Self {
+        Runner {
+            skills: blocks.into_iter().flat_map(|b| b.skills).collect(),
+            idx: 0,
+            phase: 0,
+            n: 0,
+            attempts: 0,
+            wp: Vector::ZERO,
+            start: Vector::ZERO,
+            grip_cmd: [-1.0; 2],
+            intended: [Vector::ZERO; 2],
+            gain,
+            noise,
+            rng,
+        }
+    }
+
+    pub fn finished(&self) -> bool {
+        self.idx >= self.skills.len()
+    }
+
+    fn next(&mut self) {
+        self.idx += 1;
+        self.phase = 0;
+        self.n = 0;
+        self.attempts = 0;
+    }
+    fn next_phase(&mut self) {
+        self.phase += 1;
+        self.n = 0;
+    }
+
+    fn drive(&self, w: &World, arm: usize, target: Vector, a: &mut [f32; 10]) -> f32 {
+        let err = target - w.grippers[arm].pos;
+        let eb = w.vec_to_base(err);
+        let mut v = eb * (self.gain / (VMAX * CONTROL_DT));
+        let m = v.x.abs().max(v.y.abs()).max(v.z.abs());
+        if m > 1.0 {
+            v /= m;
+        }
+        a[arm * 5] = v.x;
+        a[arm * 5 + 1] = v.y;
+        a[arm * 5 + 2] = v.z;
+        err.length()
+    }
+
+    /// Offset from the TCP to the held object's centre.
+    fn offset(&self, w: &World, skill: &Skill) -> Vector {
+        let g = &w.grippers[skill.arm];
+        match g.held {
+            Some(o) if skill.compensate && w.lid.as_ref().is_none_or(|l| l.obj != o) => {
+                w.pos(o) - g.pos
+            }
+            _ => self.intended[skill.arm],
+        }
+    }
+
+    /// The next action, or None when the plan is finished.
+    pub fn act(&mut self, w: &World) -> Option<[f32; 10]> {
+        let mut a = [0.0f32; 10];
+        let mut guard = 0;
+        loop {
+            guard += 1;
+            if self.finished() || guard > 16 {
+                break;
+            }
+            if self.step_skill(w, &mut a) {
+                break;
+            }
+        }
+        if self.finished() && guard == 1 {
+            return None;
+        }
+        for arm in 0..2 {
+            a[arm * 5 + 4] = self.grip_cmd[arm];
+            if self.noise > 0.0 {
+                for k in 0..4 {
+                    let e: f32 = self.rng.random_range(-1.0..1.0);
+                    a[arm * 5 + k] = (a[arm * 5 + k] + e * self.noise).clamp(-1.0, 1.0);
+                }
+            }
+        }
+        Some(a)
+    }
+
+    /// Fill `a` for the current skill; returns true when an action was produced this step,
+    /// false when the skill finished without acting (then the next one runs).
+    fn step_skill(&mut self, w: &World, a: &mut [f32; 10]) -> bool {
+        let skill = self.skills[self.idx].clone();
+        let arm = skill.arm;
+        let g = &w.grippers[arm];
+        self.n += 1;
+        let timed_out = self.n > PHASE_TIMEOUT;
+        match &skill.kind {
+            Kind::Wait(k) => {
+                if self.n > *k {
+                    self.next();
+                    return false;
+                }
+                true
+            }
+            Kind::Stall => {
+                let e: f32 = self.rng.random_range(-0.05..0.05);
+                a[0] = e;
+                a[6] = -e;
+                true
+            }
+            Kind::Grip { close } => {
+                self.grip_cmd[arm] = if *close { 1.0 } else { -1.0 };
+                let reached = if *close { g.grip >= 1.0 } else { g.grip <= 0.0 };
+                if reached {
+                    self.next();
+                    return false;
+                }
+                true
+            }
+            Kind::Go { target, tol } => {
+                let e = self.drive(w, arm, target(w), a);
+                if e < *tol || timed_out {
+                    self.next();
+                    return false;
+                }
+                true
+            }
+            Kind::MoveHeld { target } => {
+                let off = self.offset(w, &skill);
+                let e = self.drive(w, arm, target(w) - off, a);
+                if e < 0.005 || timed_out {
+                    self.next();
+                    return false;
+                }
+                true
+            }
+            Kind::Wrist { angle, hold } => {
+                let d = angle - g.wrist;
+                a[arm * 5 + 3] = (d / (WRIST_RATE * CONTROL_DT) * 0.6).clamp(-0.6, 0.6);
+                let e = match hold {
+                    Some(h) => {
+                        let off = self.offset(w, &skill);
+                        self.drive(w, arm, h(w) - off, a)
+                    }
+                    None => 0.0,
+                };
+                if (d.abs() < 0.02 && e < 0.01) || timed_out {
+                    self.next();
+                    return false;
+                }
+                true
+            }
+            Kind::Pick {
+                obj,
+                grasp,
+                approach,
+                bias,
+                bias_once,
+                retry,
+            } => {
+                let b = if *bias_once && self.attempts > 0 {
+                    Vector::ZERO
+                } else {
+                    *bias
+                };
+                let gp = grasp(w) + b;
+                match self.phase {
+                    0 => {
+                        // rise to travel height
+                        self.grip_cmd[arm] = -1.0;
+                        if self.n == 1 {
+                            let z = g.pos.z.max(gp.z + approach);
+                            self.wp = Vector::new(g.pos.x, g.pos.y, z);
+                        }
+                        let e = self.drive(w, arm, self.wp, a);
+                        if e < 0.01 || timed_out {
+                            self.next_phase();
+                        }
+                        true
+                    }
+                    1 => {
+                        let e = self.drive(w, arm, gp + Vector::new(0.0, 0.0, *approach), a);
+                        if (e < 0.008 && g.grip <= 0.0) || timed_out {
+                            self.next_phase();
+                        }
+                        true
+                    }
+                    2 => {
+                        let e = self.drive(w, arm, gp, a);
+                        if e < 0.004 || timed_out {
+                            self.next_phase();
+                        }
+                        true
+                    }
+                    3 => {
+                        self.grip_cmd[arm] = 1.0;
+                        if g.grip >= 1.0 {
+                            self.attempts += 1;
+                            if g.held == Some(*obj) {
+                                self.intended[arm] = w.pos(*obj) - (gp - b);
+                                self.wp = g.pos + Vector::new(0.0, 0.0, 0.1);
+                                self.next_phase();
+                            } else if *retry && self.attempts < 3 {
+                                self.grip_cmd[arm] = -1.0;
+                                self.phase = 0;
+                                self.n = 0;
+                            } else {
+                                self.intended[arm] = w.pos(*obj) - (gp - b);
+                                self.wp = g.pos + Vector::new(0.0, 0.0, 0.1);
+                                self.next_phase();
+                            }
+                        }
+                        true
+                    }
+                    _ => {
+                        let e = self.drive(w, arm, self.wp, a);
+                        if e < 0.01 || timed_out {
+                            self.next();
+                            return false;
+                        }
+                        true
+                    }
+                }
+            }
+            Kind::Place {
+                target,
+                clearance,
+                hover,
+                early,
+            } => {
+                let off = self.offset(w, &skill);
+                let tcp_t = target(w) - off;
+                match self.phase {
+                    0 => {
+                        if self.n == 1 {
+                            let z = g.pos.z.max(tcp_t.z + hover);
+                            self.wp = Vector::new(g.pos.x, g.pos.y, z);
+                            self.start = g.pos;
+                        }
+                        let e = self.drive(w, arm, self.wp, a);
+                        if e < 0.01 || timed_out {
+                            self.next_phase();
+                        }
+                        true
+                    }
+                    1 => {
+                        let above = tcp_t + Vector::new(0.0, 0.0, *hover);
+                        let e = self.drive(w, arm, above, a);
+                        if let Some(f) = early {
+                            let total = (above - self.start).length().max(1e-3);
+                            let done = (g.pos - self.start).length();
+                            if done / total >= *f {
+                                self.grip_cmd[arm] = -1.0;
+                                self.phase = 3;
+                                self.n = 0;
+                                return true;
+                            }
+                        }
+                        if e < 0.008 || timed_out {
+                            self.next_phase();
+                        }
+                        true
+                    }
+                    2 => {
+                        let e = self.drive(w, arm, tcp_t + Vector::new(0.0, 0.0, *clearance), a);
+                        if e < 0.004 || timed_out {
+                            self.next_phase();
+                        }
+                        true
+                    }
+                    3 => {
+                        self.grip_cmd[arm] = -1.0;
+                        if g.grip <= 0.0 {
+                            self.wp = g.pos + Vector::new(0.0, 0.0, 0.06);
+                            self.next_phase();
+                        }
+                        true
+                    }
+                    _ => {
+                        let e = self.drive(w, arm, self.wp, a);
+                        if e < 0.01 || timed_out {
+                            self.next();
+                            return false;
+                        }
+                        true
+                    }
+                }
+            }
+        }
+    }
+}

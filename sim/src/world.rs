@@ -1,0 +1,442 @@
+//! The physical world: a rapier3d tabletop, two kinematic grippers, and the grasp rule.
+//!
+//! Frames: world is z-up with the table top at z = 0 and its centre at the origin. The robot base
+//! sits behind the table (around x = -0.45) facing +x, with a randomized position and yaw. Actions
+//! and observations are expressed in the base frame: +x forward, +y to the robot's left, +z up.
+//!
+//! A gripper is a kinematic body (a small palm box above its tool centre point, TCP). When a
+//! gripper finishes closing and the nearest graspable object's surface is within [`REACH`] of the
+//! TCP, the object is attached rigidly (it becomes kinematic and follows the gripper with the
+//! relative pose it had at the grasp). Opening the gripper releases it as a dynamic body with the
+//! gripper's velocity. Everything else (sliding, toppling, falling off stacks, knocking objects
+//! over with the palm or a held object) is rapier's rigid-body dynamics.
+
+use rapier3d::prelude::*;
+
+/// Control frequency (Hz).
+pub const CONTROL_HZ: f32 = 20.0;
+/// Control period (s).
+pub const CONTROL_DT: f32 = 1.0 / CONTROL_HZ;
+/// Physics sub-steps per control step.
+pub const SUBSTEPS: usize = 3;
+/// Linear speed (m/s) of a gripper at action value 1.0 on one axis.
+pub const VMAX: f32 = 0.4;
+/// Wrist rotation rate (rad/s) at action value 1.0.
+pub const WRIST_RATE: f32 = 2.0;
+/// Wrist angle limit (rad).
+pub const WRIST_LIMIT: f32 = 2.3;
+/// Grip state change per control step (0 = open, 1 = closed): closing takes 3 steps.
+pub const GRIP_RATE: f32 = 0.34;
+/// A closing gripper grasps an object whose surface is within this distance (m) of its TCP.
+pub const REACH: f32 = 0.015;
+/// Palm half extents and its offset above the TCP.
+const PALM_HALF: [f32; 3] = [0.015, 0.025, 0.008];
+const PALM_OFFSET_Z: f32 = 0.035;
+/// Workspace box of the TCP in the base frame.
+pub const WS_MIN: [f32; 3] = [0.0, -0.6, 0.005];
+pub const WS_MAX: [f32; 3] = [0.9, 0.6, 0.5];
+
+pub const LEFT: usize = 0;
+pub const RIGHT: usize = 1;
+
+/// One graspable or passive object.
+#[derive(Clone)]
+pub struct Obj {
+    pub name: &'static str,
+    pub body: RigidBodyHandle,
+    pub collider: ColliderHandle,
+    pub graspable: bool,
+}
+
+#[derive(Clone)]
+pub struct Gripper {
+    /// TCP position (world).
+    pub pos: Vector,
+    pub wrist: f32,
+    /// 0 open .. 1 closed.
+    pub grip: f32,
+    /// Index of the held object.
+    pub held: Option<usize>,
+    /// Held object pose in the gripper frame.
+    pub rel: Pose,
+    pub body: RigidBodyHandle,
+    /// Velocity of the last control step (world).
+    pub vel: Vector,
+}
+
+/// Hinged lid (pick_trash): a kinematic body driven by a 1-DoF angle. Held by a gripper, the angle
+/// follows the TCP around the hinge; released past the detent it falls open onto its stop,
+/// otherwise it falls shut.
+#[derive(Clone)]
+pub struct Lid {
+    pub obj: usize,
+    /// Hinge pose: origin on the hinge line; local -x points from the hinge to the handle, local
+    /// y is the hinge axis.
+    pub hinge: Pose,
+    /// Hinge-to-handle distance.
+    pub length: f32,
+    pub theta: f32,
+    pub held_by: Option<usize>,
+}
+
+impl Lid {
+    pub const OPEN_MAX: f32 = 1.95;
+    pub const DETENT: f32 = 1.5;
+    const FALL_RATE: f32 = 4.0; // rad/s
+
+    pub fn pose_at(&self, theta: f32) -> Pose {
+        // rotation about local y by -theta lifts local -x upward
+        self.hinge * Pose::from_rotation(Rotation::from_rotation_y(theta))
+    }
+    pub fn handle_at(&self, theta: f32) -> Vector {
+        self.pose_at(theta).transform_point(Vector::new(-self.length, 0.0, 0.0))
+    }
+    pub fn handle(&self) -> Vector {
+        self.handle_at(self.theta)
+    }
+}
+
+/// Something a gripper did during the last control step (tasks count attempts and drops).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum GripEvent {
+    /// Finished closing; `grasped` is the object now held, if any, `near` the closest object.
+    Closed {
+        arm: usize,
+        grasped: Option<usize>,
+    },
+    /// Released `obj` with the TCP at height `z` above the table.
+    Released { arm: usize, obj: usize, z: f32 },
+}
+
+pub struct World {
+    pub pw: PhysicsWorld,
+    pub objs: Vec<Obj>,
+    pub grippers: [Gripper; 2],
+    pub base_pos: Vector,
+    pub base_yaw: f32,
+    pub base_rot: Rotation,
+    pub lid: Option<Lid>,
+    pub events: Vec<GripEvent>,
+}
+
+impl World {
+    /// An empty table with both grippers at their home poses (base frame).
+    pub fn new(base_xy: [f32; 2], base_yaw: f32, home: [[f32; 3]; 2]) -> Self {
+        let mut pw = PhysicsWorld::new();
+        pw.gravity = Vector::new(0.0, 0.0, -9.81);
+        pw.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
+        pw.integration_parameters.num_solver_iterations = 2;
+        let table = pw.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.02)));
+        pw.insert_collider(ColliderBuilder::cuboid(0.6, 0.6, 0.02).friction(0.8), Some(table));
+        let floor = pw.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.8)));
+        pw.insert_collider(ColliderBuilder::cuboid(3.0, 3.0, 0.05).friction(0.8), Some(floor));
+        let base_pos = Vector::new(base_xy[0], base_xy[1], 0.0);
+        let base_rot = Rotation::from_rotation_z(base_yaw);
+        let mk = |pw: &mut PhysicsWorld, h: [f32; 3]| {
+            let pos = base_pos + base_rot * Vector::new(h[0], h[1], h[2]);
+            let body = pw.insert_body(
+                RigidBodyBuilder::kinematic_position_based().pose(Pose::from_parts(pos, base_rot)),
+            );
+            pw.insert_collider(
+                ColliderBuilder::cuboid(PALM_HALF[0], PALM_HALF[1], PALM_HALF[2])
+                    .translation(Vector::new(0.0, 0.0, PALM_OFFSET_Z))
+                    .friction(0.6),
+                Some(body),
+            );
+            Gripper {
+                pos,
+                wrist: 0.0,
+                grip: 0.0,
+                held: None,
+                rel: Pose::IDENTITY,
+                body,
+                vel: Vector::ZERO,
+            }
+        };
+        let left = mk(&mut pw, home[0]);
+        let right = mk(&mut pw, home[1]);
+        World {
+            pw,
+            objs: Vec::new(),
+            grippers: [left, right],
+            base_pos,
+            base_yaw,
+            base_rot,
+            lid: None,
+            events: Vec::new(),
+        }
+    }
+
+    /// Add a dynamic (or fixed) object with one collider; returns its index.
+    pub fn add(
+        &mut self,
+        name: &'static str,
+        body: RigidBodyBuilder,
+        collider: ColliderBuilder,
+        graspable: bool,
+    ) -> usize {
+        let body = self.pw.insert_body(body);
+        let collider = self.pw.insert_collider(collider, Some(body));
+        self.objs.push(Obj {
+            name,
+            body,
+            collider,
+            graspable,
+        });
+        self.objs.len() - 1
+    }
+
+    pub fn pose(&self, obj: usize) -> Pose {
+        *self.pw.bodies[self.objs[obj].body].position()
+    }
+    pub fn pos(&self, obj: usize) -> Vector {
+        self.pw.bodies[self.objs[obj].body].translation()
+    }
+    pub fn linvel(&self, obj: usize) -> Vector {
+        self.pw.bodies[self.objs[obj].body].linvel()
+    }
+    /// World z component of the object's local z axis (1 = upright).
+    pub fn up(&self, obj: usize) -> f32 {
+        (self.pose(obj).rotation * Vector::Z).z
+    }
+    pub fn aabb(&self, obj: usize) -> Aabb {
+        self.pw.colliders[self.objs[obj].collider].compute_aabb()
+    }
+    /// Distance from a point to the object's surface (0 inside).
+    pub fn dist_to(&self, obj: usize, p: Vector) -> f32 {
+        let c = &self.pw.colliders[self.objs[obj].collider];
+        c.shape().distance_to_point(c.position(), p, true)
+    }
+    pub fn held_by(&self, obj: usize) -> Option<usize> {
+        (0..2).find(|&a| self.grippers[a].held == Some(obj))
+    }
+    pub fn is_free(&self, obj: usize) -> bool {
+        self.held_by(obj).is_none()
+    }
+    /// Free and nearly at rest.
+    pub fn resting(&self, obj: usize) -> bool {
+        self.is_free(obj) && self.linvel(obj).length() < 0.05
+    }
+    /// Express a world point in the base frame.
+    pub fn to_base(&self, p: Vector) -> Vector {
+        self.base_rot.inverse() * (p - self.base_pos)
+    }
+    /// Express a world vector (velocity) in the base frame.
+    pub fn vec_to_base(&self, v: Vector) -> Vector {
+        self.base_rot.inverse() * v
+    }
+    pub fn gripper_rot(&self, arm: usize) -> Rotation {
+        self.base_rot * Rotation::from_rotation_x(self.grippers[arm].wrist)
+    }
+
+    /// Apply one control step: `action` has 10 entries, see the crate docs.
+    pub fn step(&mut self, action: &[f32]) {
+        self.events.clear();
+        let dt = CONTROL_DT;
+        let mut from = [Pose::IDENTITY; 2];
+        let mut to = [Pose::IDENTITY; 2];
+        for arm in 0..2 {
+            let a: Vec<f32> = action[arm * 5..arm * 5 + 5]
+                .iter()
+                .map(|v| if v.is_finite() { v.clamp(-1.0, 1.0) } else { 0.0 })
+                .collect();
+            from[arm] = Pose::from_parts(self.grippers[arm].pos, self.gripper_rot(arm));
+            let v_world = self.base_rot * (Vector::new(a[0], a[1], a[2]) * VMAX);
+            let g = &mut self.grippers[arm];
+            g.wrist = (g.wrist + a[3] * WRIST_RATE * dt).clamp(-WRIST_LIMIT, WRIST_LIMIT);
+            // workspace clamp in the base frame
+            let target = g.pos + v_world * dt;
+            let mut b = self.base_rot.inverse() * (target - self.base_pos);
+            b.x = b.x.clamp(WS_MIN[0], WS_MAX[0]);
+            b.y = b.y.clamp(WS_MIN[1], WS_MAX[1]);
+            b.z = b.z.clamp(WS_MIN[2], WS_MAX[2]);
+            let mut new_pos = self.base_pos + self.base_rot * b;
+            let rot = self.gripper_rot(arm);
+            // a held object may not be pushed into the table
+            if let Some(obj) = self.grippers[arm].held
+                && self.lid.as_ref().is_none_or(|l| l.obj != obj)
+            {
+                let pose = Pose::from_parts(new_pos, rot) * self.grippers[arm].rel;
+                let c = &self.pw.colliders[self.objs[obj].collider];
+                let aabb = c.shape().compute_aabb(&pose);
+                if aabb.mins.z < 0.0 {
+                    new_pos.z -= aabb.mins.z;
+                }
+            }
+            let g = &mut self.grippers[arm];
+            g.vel = (new_pos - g.pos) / dt;
+            g.pos = new_pos;
+            to[arm] = Pose::from_parts(new_pos, rot);
+            // grip
+            let prev = g.grip;
+            let close = a[4] > 0.0;
+            g.grip = if close {
+                (g.grip + GRIP_RATE).min(1.0)
+            } else {
+                (g.grip - GRIP_RATE).max(0.0)
+            };
+            if prev < 1.0 && g.grip >= 1.0 && g.held.is_none() {
+                let grasped = self.try_grasp(arm);
+                self.events.push(GripEvent::Closed { arm, grasped });
+            }
+            if self.grippers[arm].held.is_some() && self.grippers[arm].grip < 0.5 {
+                self.release(arm);
+            }
+        }
+        for k in 1..=SUBSTEPS {
+            let t = k as f32 / SUBSTEPS as f32;
+            for arm in 0..2 {
+                let p = from[arm].lerp(&to[arm], t);
+                let g = &self.grippers[arm];
+                let body = g.body;
+                let held = g.held;
+                let rel = g.rel;
+                self.pw.bodies[body].set_next_kinematic_position(p);
+                if let Some(obj) = held {
+                    if self.lid.as_ref().is_some_and(|l| l.obj == obj) {
+                        continue;
+                    }
+                    let b = self.objs[obj].body;
+                    self.pw.bodies[b].set_next_kinematic_position(p * rel);
+                }
+            }
+            self.update_lid(t, &from, &to);
+            self.pw.step();
+        }
+    }
+
+    fn update_lid(&mut self, t: f32, from: &[Pose; 2], to: &[Pose; 2]) {
+        let Some(lid) = self.lid.as_mut() else {
+            return;
+        };
+        let sub_dt = CONTROL_DT / SUBSTEPS as f32;
+        match lid.held_by {
+            Some(arm) => {
+                let tcp = from[arm].lerp(&to[arm], t).translation;
+                let local = lid.hinge.inverse_transform_point(tcp);
+                let th = local.z.atan2(-local.x).clamp(0.0, Lid::OPEN_MAX);
+                lid.theta = th;
+            }
+            None => {
+                if lid.theta >= Lid::DETENT {
+                    lid.theta = (lid.theta + Lid::FALL_RATE * sub_dt).min(Lid::OPEN_MAX);
+                } else {
+                    lid.theta = (lid.theta - Lid::FALL_RATE * sub_dt).max(0.0);
+                }
+            }
+        }
+        let pose = lid.pose_at(lid.theta);
+        let body = self.objs[lid.obj].body;
+        self.pw.bodies[body].set_next_kinematic_position(pose);
+        // the handle slips out of the gripper when the TCP leaves it
+        if let Some(arm) = lid.held_by {
+            let tcp = to[arm].translation;
+            if (tcp - lid.handle()).length() > 0.04 {
+                lid.held_by = None;
+                let obj = lid.obj;
+                let g = &mut self.grippers[arm];
+                g.held = None;
+                self.events.push(GripEvent::Released {
+                    arm,
+                    obj,
+                    z: tcp.z,
+                });
+            }
+        }
+    }
+
+    fn try_grasp(&mut self, arm: usize) -> Option<usize> {
+        let tcp = self.grippers[arm].pos;
+        if let Some(lid) = self.lid.as_mut()
+            && lid.held_by.is_none()
+            && (lid.handle() - tcp).length() < 0.02
+        {
+            lid.held_by = Some(arm);
+            self.grippers[arm].held = Some(lid.obj);
+            return Some(lid.obj);
+        }
+        let mut best: Option<(usize, f32)> = None;
+        for (i, o) in self.objs.iter().enumerate() {
+            if !o.graspable {
+                continue;
+            }
+            let d = self.dist_to(i, tcp);
+            if d <= REACH && best.is_none_or(|(_, bd)| d < bd) {
+                best = Some((i, d));
+            }
+        }
+        let (obj, _) = best?;
+        // handover: the other gripper lets go of its hold (its fingers stay closed)
+        let other = 1 - arm;
+        if self.grippers[other].held == Some(obj) {
+            self.grippers[other].held = None;
+        }
+        let gpose = Pose::from_parts(tcp, self.gripper_rot(arm));
+        let b = self.objs[obj].body;
+        let body = &mut self.pw.bodies[b];
+        let rel = gpose.inverse() * *body.position();
+        body.set_body_type(RigidBodyType::KinematicPositionBased, true);
+        body.set_linvel(Vector::ZERO, false);
+        body.set_angvel(Vector::ZERO, false);
+        let g = &mut self.grippers[arm];
+        g.held = Some(obj);
+        g.rel = rel;
+        Some(obj)
+    }
+
+    fn release(&mut self, arm: usize) {
+        let Some(obj) = self.grippers[arm].held.take() else {
+            return;
+        };
+        let z = self.grippers[arm].pos.z;
+        self.events.push(GripEvent::Released { arm, obj, z });
+        if let Some(lid) = self.lid.as_mut()
+            && lid.obj == obj
+        {
+            lid.held_by = None;
+            return;
+        }
+        let vel = self.grippers[arm].vel;
+        let b = self.objs[obj].body;
+        let body = &mut self.pw.bodies[b];
+        body.set_body_type(RigidBodyType::Dynamic, true);
+        body.set_linvel(vel, true);
+        body.set_angvel(Vector::ZERO, true);
+    }
+}
+
+/// Helpers to build shapes.
+pub fn cuboid(h: [f32; 3]) -> SharedShape {
+    SharedShape::cuboid(h[0], h[1], h[2])
+}
+
+/// An open box (tray / bin / bowl): bottom plate plus four walls; `inner` half extents of the
+/// cavity (x, y), wall height `wall_h`, thickness `t`. The body origin is at the bottom's underside.
+pub fn open_box(inner: [f32; 2], wall_h: f32, t: f32) -> ColliderBuilder {
+    let [ix, iy] = inner;
+    let ht = t * 0.5;
+    let hh = wall_h * 0.5;
+    let parts = vec![
+        (
+            Pose::from_translation(Vector::new(0.0, 0.0, ht)),
+            cuboid([ix + t, iy + t, ht]),
+        ),
+        (
+            Pose::from_translation(Vector::new(ix + ht, 0.0, hh)),
+            cuboid([ht, iy + t, hh]),
+        ),
+        (
+            Pose::from_translation(Vector::new(-ix - ht, 0.0, hh)),
+            cuboid([ht, iy + t, hh]),
+        ),
+        (
+            Pose::from_translation(Vector::new(0.0, iy + ht, hh)),
+            cuboid([ix, ht, hh]),
+        ),
+        (
+            Pose::from_translation(Vector::new(0.0, -iy - ht, hh)),
+            cuboid([ix, ht, hh]),
+        ),
+    ];
+    ColliderBuilder::compound(parts)
+}
