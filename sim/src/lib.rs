@@ -492,10 +492,7 @@ fn inject(
                     }),
                     0.02,
                 ),
-                Skill::go(
-                    arm,
-                    script::tgt(move |w: &World| w.grippers[arm].pos + Vector::new(0.0, 0.0, 0.12)),
-                ),
+                Skill::go_rel(arm, Vector::new(0.0, 0.0, 0.12)),
             ];
             let pos = blocks[after].skills.len();
             blocks[after].skills.splice(pos..pos, stray);
@@ -506,8 +503,9 @@ fn inject(
         }
         "stall" => {
             let b = rng.random_range(0..blocks.len());
+            // stall before the block's main work is done
             let n = blocks[b].skills.len();
-            let i = rng.random_range(0..n);
+            let i = rng.random_range(0..=n / 2);
             blocks[b].skills.truncate(i);
             blocks.truncate(b + 1);
             blocks[b].skills.push(Skill::stall());

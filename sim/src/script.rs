@@ -39,6 +39,8 @@ pub enum Kind {
     },
     /// Move the TCP to a point.
     Go { target: Tgt, tol: f32 },
+    /// Move the TCP by a fixed displacement from where the skill starts.
+    GoRel { delta: Vector },
     /// Move so that the held object's centre reaches a point (straight line).
     MoveHeld { target: Tgt },
     Grip { close: bool },
@@ -95,6 +97,9 @@ impl Skill {
     }
     pub fn go_tol(arm: usize, target: Tgt, tol: f32) -> Self {
         Self::new(arm, Kind::Go { target, tol })
+    }
+    pub fn go_rel(arm: usize, delta: Vector) -> Self {
+        Self::new(arm, Kind::GoRel { delta })
     }
     pub fn move_held(arm: usize, target: Tgt) -> Self {
         Self::new(arm, Kind::MoveHeld { target })
@@ -259,6 +264,17 @@ impl Runner {
             Kind::Go { target, tol } => {
                 let e = self.drive(w, arm, target(w), a);
                 if e < *tol || timed_out {
+                    self.next();
+                    return false;
+                }
+                true
+            }
+            Kind::GoRel { delta } => {
+                if self.n == 1 {
+                    self.wp = g.pos + *delta;
+                }
+                let e = self.drive(w, arm, self.wp, a);
+                if e < 0.008 || timed_out {
                     self.next();
                     return false;
                 }

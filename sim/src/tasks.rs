@@ -724,7 +724,7 @@ impl Task for SetPaperRoll {
             self.left_held as u8 as f32,
         ]
     }
-    fn plan(&self, _w: &World, st: &Style) -> Vec<Block> {
+    fn plan(&self, w: &World, st: &Style) -> Vec<Block> {
         let roll = self.roll;
         let holder = self.holder;
         let c = ROLL_IN + ROLL_T * 0.5;
@@ -741,11 +741,11 @@ impl Task for SetPaperRoll {
         });
         let grasp_l = tgt(move |w: &World| {
             w.pose(roll)
-                .transform_point(Vector::new(0.0, c, -0.015))
+                .transform_point(Vector::new(0.0, c, ROLL_HH - 0.012))
         });
         let grasp_l_pre = tgt(move |w: &World| {
             w.pose(roll)
-                .transform_point(Vector::new(0.0, c + 0.08, -0.015))
+                .transform_point(Vector::new(0.0, c + 0.08, ROLL_HH - 0.012))
         });
         let place_t = tgt(move |w: &World| {
             w.pos(holder) + Vector::new(0.0, 0.0, HOLDER_BASE + ROLL_HH + 0.004)
@@ -763,10 +763,7 @@ impl Task for SetPaperRoll {
                     Skill::go(LEFT, grasp_l),
                     Skill::grip(LEFT, true),
                     Skill::grip(RIGHT, false),
-                    Skill::go(
-                        RIGHT,
-                        tgt(|w: &World| w.grippers[RIGHT].pos + w.base_rot * Vector::new(0.0, -0.1, 0.0)),
-                    ),
+                    Skill::go_rel(RIGHT, w.base_rot * Vector::new(0.0, -0.1, 0.03)),
                 ],
             },
             Block {
@@ -997,7 +994,7 @@ impl Task for TransferFood {
                 st.approach,
             ),
             Skill::move_held(RIGHT, pour_at.clone()),
-            Skill::wrist(RIGHT, 2.1 + 0.1 * st.off(5), Some(pour_at.clone())),
+            Skill::wrist(RIGHT, -2.1 + 0.1 * st.off(5), Some(pour_at.clone())),
             Skill::wait(10),
             Skill::wrist(RIGHT, 0.0, Some(pour_at)),
             Skill::place(RIGHT, tgt(move |_w: &World| home + Vector::new(0.0, 0.0, 0.001)), 0.004, 0.08),
