@@ -494,7 +494,7 @@ impl Task for PickTrash {
             self.close_attempts as f32,
         ]
     }
-    fn plan(&self, w: &World, st: &Style) -> Vec<Block> {
+    fn plan(&self, _w: &World, st: &Style) -> Vec<Block> {
         let arc = |from: f32, to: f32, n: usize| -> Vec<Skill> {
             (1..=n)
                 .map(|i| {

@@ -1,10 +1,173 @@
 //! `foresight dataset generate|inspect`.
 
+use anyhow::Context;
 use clap::Subcommand;
+use foresight_common::mcap_episode::{list_episode_files, read_episode};
+use foresight_common::{Episode, EpisodeSource, StageEventKind};
+use foresight_sim::{Composition, DatasetConfig, TASKS, generate_dataset};
+use indicatif::{ProgressBar, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 #[derive(Subcommand)]
-pub enum DatasetCommand {}
+pub enum DatasetCommand {
+    /// Generate expert and autonomous episodes per task as MCAP files, then print the composition.
+    Generate {
+        /// Output directory (one sub-directory per task).
+        #[arg(long, default_value = "data/dataset")]
+        out: PathBuf,
+        /// Expert episodes per task.
+        #[arg(long, default_value_t = 200)]
+        expert: usize,
+        /// Autonomous episodes per task.
+        #[arg(long, default_value_t = 100)]
+        autonomous: usize,
+        /// Tasks to generate (default: all five).
+        #[arg(long, num_args = 1.., value_delimiter = ',')]
+        tasks: Vec<String>,
+        /// Worker threads (0 = one per CPU core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+        /// Regenerate files that already exist.
+        #[arg(long)]
+        force: bool,
+    },
+    /// Summarize one episode file or every episode file under a directory.
+    Inspect {
+        path: PathBuf,
+        /// Print every stage event of a single episode.
+        #[arg(long)]
+        events: bool,
+    },
+}
 
 pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
-    match command {}
+    match command {
+        DatasetCommand::Generate {
+            out,
+            expert,
+            autonomous,
+            tasks,
+            threads,
+            force,
+        } => {
+            let tasks = if tasks.is_empty() {
+                TASKS.iter().map(|s| s.to_string()).collect()
+            } else {
+                tasks
+            };
+            let cfg = DatasetConfig {
+                expert,
+                autonomous,
+                tasks,
+                threads,
+                resume: !force,
+            };
+            let total = (cfg.expert + cfg.autonomous) * cfg.tasks.len();
+            let bar = ProgressBar::new(total as u64);
+            bar.set_style(
+                ProgressStyle::with_template(
+                    "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} episodes ({per_sec}, eta {eta})",
+                )
+                .expect("valid template"),
+            );
+            let t0 = Instant::now();
+            let comp = generate_dataset(&out, &cfg, |done, _| bar.set_position(done as u64))?;
+            bar.finish();
+            println!(
+                "wrote {} of {} episodes to {} in {:.1} s",
+                comp.written,
+                total,
+                out.display(),
+                t0.elapsed().as_secs_f64()
+            );
+            print!("{}", comp.table());
+            Ok(())
+        }
+        DatasetCommand::Inspect { path, events } => inspect(&path, events),
+    }
+}
+
+fn source_str(s: &EpisodeSource) -> String {
+    match s {
+        EpisodeSource::Expert => "expert".into(),
+        EpisodeSource::Autonomous { failure_mode } => format!(
+            "autonomous ({})",
+            failure_mode.as_deref().unwrap_or("no injected failure")
+        ),
+        EpisodeSource::Policy {
+            actor_id,
+            policy_version,
+            k,
+        } => format!("policy {actor_id} v{policy_version} K={k}"),
+    }
+}
+
+fn inspect(path: &Path, events: bool) -> anyhow::Result<()> {
+    if path.is_file() {
+        let ep: Episode = read_episode(path)?;
+        println!("file         {}", path.display());
+        println!("id           {}", ep.id);
+        println!("task         {} (seed {})", ep.task, ep.seed);
+        println!("instruction  {}", ep.instruction);
+        println!("source       {}", source_str(&ep.source));
+        println!(
+            "steps        {} at {} Hz ({:.1} s)",
+            ep.len(),
+            ep.control_hz,
+            ep.len() as f32 / ep.control_hz
+        );
+        if let Some(s) = ep.steps.first() {
+            println!(
+                "dims         obs {}, action {}, privileged {}",
+                s.obs.len(),
+                s.action.len(),
+                s.privileged.len()
+            );
+        }
+        println!("stage points {:?}", ep.stage_points());
+        println!("stage score  {:.3}", ep.stage_score());
+        println!("outcome      {}", ep.outcome().as_str());
+        println!("decisions    {}", ep.decisions.len());
+        println!(
+            "labels       {}",
+            ep.labels.as_ref().map_or("none".to_string(), |l| l.source.clone())
+        );
+        let n = |k| ep.stage_events.iter().filter(|e| e.kind == k).count();
+        println!(
+            "events       {} (entered {}, partial {}, completed {}, failed {})",
+            ep.stage_events.len(),
+            n(StageEventKind::Entered),
+            n(StageEventKind::Partial),
+            n(StageEventKind::Completed),
+            n(StageEventKind::Failed)
+        );
+        if events {
+            for e in &ep.stage_events {
+                println!("  step {:>4} stage {} {:?}", e.step, e.stage, e.kind);
+            }
+        }
+        return Ok(());
+    }
+    let files =
+        list_episode_files(path).with_context(|| format!("cannot list {}", path.display()))?;
+    let mut comp = Composition::default();
+    let mut bad = Vec::new();
+    for f in &files {
+        match read_episode(f) {
+            Ok(ep) => comp.add(&ep),
+            Err(e) => bad.push(e.to_string()),
+        }
+    }
+    println!(
+        "{}: {} episode files, {} unreadable",
+        path.display(),
+        files.len(),
+        bad.len()
+    );
+    print!("{}", comp.table());
+    for b in &bad {
+        println!("unreadable: {b}");
+    }
+    Ok(())
 }
