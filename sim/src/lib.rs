@@ -373,9 +373,9 @@ pub const FAILURE_MODES: [&str; 5] = [
 /// `recovered_grasp_miss`, or one of [`FAILURE_MODES`].
 fn draw_mode(rng: &mut ChaCha8Rng) -> Option<&'static str> {
     let r: f32 = rng.random();
-    if r < 0.3 {
+    if r < 0.25 {
         None
-    } else if r < 0.42 {
+    } else if r < 0.35 {
         Some("recovered_grasp_miss")
     } else {
         let k = rng.random_range(0..FAILURE_MODES.len());
@@ -461,10 +461,7 @@ fn inject(
             }
         }
         "knocked_object" => {
-            let Some(obj) = t.knock_target(w) else {
-                return;
-            };
-            let after = rng.random_range(0..blocks.len().saturating_sub(1).max(1));
+            let (obj, before) = t.knock_target();
             let arm = rng.random_range(0..2);
             let side = w.base_rot * Vector::new(0.0, if arm == 0 { 1.0 } else { -1.0 }, 0.0);
             let fwd = w.base_rot * Vector::X * rng.random_range(-0.02..0.02);
@@ -494,8 +491,7 @@ fn inject(
                 ),
                 Skill::go_rel(arm, Vector::new(0.0, 0.0, 0.12)),
             ];
-            let pos = blocks[after].skills.len();
-            blocks[after].skills.splice(pos..pos, stray);
+            blocks[before].skills.splice(0..0, stray);
         }
         "wrong_order" => {
             let (a, b) = t.wrong_order();

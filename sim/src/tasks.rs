@@ -51,8 +51,9 @@ pub trait Task: Send {
     fn scalars(&self, w: &World) -> Vec<f32>;
     /// The expert's plan, one block per stage, given a style drawn per seed.
     fn plan(&self, w: &World, style: &Style) -> Vec<Block>;
-    /// Objects whose knocking-over is a realistic failure, and where the stray arm sweeps.
-    fn knock_target(&self, w: &World) -> Option<usize>;
+    /// The object a stray arm knocks in the `knocked_object` mode, and the plan block before
+    /// which the stray sweep happens.
+    fn knock_target(&self) -> (usize, usize);
     /// Pair of plan blocks whose swap is this task's "wrong order" mistake.
     fn wrong_order(&self) -> (usize, usize);
 }
@@ -332,8 +333,8 @@ impl Task for CubeStack {
         }
         blocks
     }
-    fn knock_target(&self, _w: &World) -> Option<usize> {
-        Some(self.cubes[0])
+    fn knock_target(&self) -> (usize, usize) {
+        (self.cubes[0], 1)
     }
     fn wrong_order(&self) -> (usize, usize) {
         (0, 1)
@@ -558,8 +559,8 @@ impl Task for PickTrash {
             },
         ]
     }
-    fn knock_target(&self, _w: &World) -> Option<usize> {
-        Some(self.balls[1])
+    fn knock_target(&self) -> (usize, usize) {
+        (self.balls[0], 1)
     }
     fn wrong_order(&self) -> (usize, usize) {
         (0, 1)
@@ -776,8 +777,8 @@ impl Task for SetPaperRoll {
             },
         ]
     }
-    fn knock_target(&self, _w: &World) -> Option<usize> {
-        Some(self.roll)
+    fn knock_target(&self) -> (usize, usize) {
+        (self.roll, 0)
     }
     fn wrong_order(&self) -> (usize, usize) {
         (1, 2)
@@ -1018,8 +1019,8 @@ impl Task for TransferFood {
             Block { stage: 2, skills: b2 },
         ]
     }
-    fn knock_target(&self, _w: &World) -> Option<usize> {
-        Some(self.small)
+    fn knock_target(&self) -> (usize, usize) {
+        (self.small, 1)
     }
     fn wrong_order(&self) -> (usize, usize) {
         (0, 1)
@@ -1254,8 +1255,8 @@ impl Task for WipeWhiteboard {
             Block { stage: 3, skills: b3 },
         ]
     }
-    fn knock_target(&self, _w: &World) -> Option<usize> {
-        Some(self.eraser)
+    fn knock_target(&self) -> (usize, usize) {
+        (self.eraser, 1)
     }
     fn wrong_order(&self) -> (usize, usize) {
         (2, 3)

@@ -199,8 +199,11 @@ impl World {
     pub fn up(&self, obj: usize) -> f32 {
         (self.pose(obj).rotation * Vector::Z).z
     }
+    /// World bounding box, from the body's current pose (valid right after a teleport too).
     pub fn aabb(&self, obj: usize) -> Aabb {
-        self.pw.colliders[self.objs[obj].collider].compute_aabb()
+        let c = &self.pw.colliders[self.objs[obj].collider];
+        let rel = c.position_wrt_parent().copied().unwrap_or(Pose::IDENTITY);
+        c.shape().compute_aabb(&(self.pose(obj) * rel))
     }
     /// Distance from a point to the object's surface (0 inside).
     pub fn dist_to(&self, obj: usize, p: Vector) -> f32 {
@@ -216,6 +219,27 @@ impl World {
     /// Free and nearly at rest.
     pub fn resting(&self, obj: usize) -> bool {
         self.is_free(obj) && self.linvel(obj).length() < 0.05
+    }
+    /// Index of the object called `name`.
+    pub fn find(&self, name: &str) -> Option<usize> {
+        self.objs.iter().position(|o| o.name == name)
+    }
+    /// Teleport an object (at rest) to a pose: for constructing test scenes.
+    pub fn set_pose(&mut self, obj: usize, pose: Pose) {
+        let b = &mut self.pw.bodies[self.objs[obj].body];
+        b.set_position(pose, true);
+        b.set_linvel(Vector::ZERO, true);
+        b.set_angvel(Vector::ZERO, true);
+    }
+    /// Set the lid angle (not held): for constructing test scenes.
+    pub fn set_lid(&mut self, theta: f32) {
+        if let Some(lid) = self.lid.as_mut() {
+            lid.theta = theta;
+            lid.held_by = None;
+            let pose = lid.pose_at(theta);
+            let obj = lid.obj;
+            self.pw.bodies[self.objs[obj].body].set_position(pose, true);
+        }
     }
     /// Express a world point in the base frame.
     pub fn to_base(&self, p: Vector) -> Vector {

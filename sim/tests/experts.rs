@@ -1,0 +1,52 @@
+//! Scripted experts: at least 95 % success on 40 seeds per task, with variation between seeds.
+
+use foresight_sim::{ACTION_DIM, OBS_DIM, PRIVILEGED_DIM, TASKS, expert_episode, spec};
+
+#[test]
+fn each_expert_succeeds_on_95_percent_of_40_seeds() {
+    let mut report = Vec::new();
+    for task in TASKS {
+        let sp = spec(task).unwrap();
+        let mut ok = 0;
+        let mut lens = Vec::new();
+        for seed in 0..40 {
+            let ep = expert_episode(task, seed);
+            assert_eq!(ep.id, format!("{task}-expert-{seed}"));
+            assert!(ep.len() <= sp.max_steps, "{task} {seed}: {} steps", ep.len());
+            for s in &ep.steps {
+                assert_eq!(s.obs.len(), OBS_DIM);
+                assert_eq!(s.action.len(), ACTION_DIM);
+                assert_eq!(s.privileged.len(), PRIVILEGED_DIM);
+                assert!(s.action.iter().all(|a| (-1.0..=1.0).contains(a)));
+            }
+            if ep.is_success() {
+                ok += 1;
+            }
+            lens.push(ep.len());
+        }
+        report.push(format!("{task}: {ok}/40"));
+        assert!(ok >= 38, "{task}: expert succeeded on {ok}/40 seeds (< 95 %)");
+        // natural variation: not every seed takes the same number of steps
+        lens.sort();
+        lens.dedup();
+        assert!(lens.len() >= 5, "{task}: only {} distinct episode lengths", lens.len());
+    }
+    println!("{}", report.join(", "));
+}
+
+#[test]
+fn seeds_randomize_scene_and_base() {
+    for task in TASKS {
+        let a = expert_episode(task, 1);
+        let b = expert_episode(task, 2);
+        // base pose (privileged) and the first observation differ between seeds
+        let pa = &a.steps[0].privileged;
+        let pb = &b.steps[0].privileged;
+        let base = foresight_sim::MAX_OBJS * 10 + 12;
+        assert_ne!(pa[base..base + 3], pb[base..base + 3], "{task}: base pose not randomized");
+        assert_ne!(a.steps[0].obs, b.steps[0].obs, "{task}");
+        // the task one-hot is set
+        let k = foresight_sim::task_index(task).unwrap();
+        assert_eq!(a.steps[0].obs[12 + k], 1.0);
+    }
+}
