@@ -204,15 +204,12 @@ impl ZenohConfig {
         set(&mut c, "connect/exit_on_failure", "false".into())?;
         set(
             &mut c,
-            "connect/retry/period_init_ms",
-            self.retry_period_ms.to_string(),
-        )?;
-        set(
-            &mut c,
-            "connect/retry/period_max_ms",
-            self.retry_period_max_ms
-                .max(self.retry_period_ms)
-                .to_string(),
+            "connect/retry",
+            format!(
+                "{{\"period_init_ms\": {}, \"period_max_ms\": {}, \"period_increase_factor\": 2.0}}",
+                self.retry_period_ms,
+                self.retry_period_max_ms.max(self.retry_period_ms)
+            ),
         )?;
         Ok(c)
     }
