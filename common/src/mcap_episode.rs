@@ -118,7 +118,7 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
             .chunk_size(Some(1 << 20));
         let mut w = opts.create(&mut buf)?;
         let none = BTreeMap::new();
-        let mut chan = |w: &mut mcap::Writer<_>, name: &str, schema: &str, topic: &str| {
+        let chan = |w: &mut mcap::Writer<_>, name: &str, schema: &str, topic: &str| {
             let sid = w.add_schema(name, "jsonschema", schema.as_bytes())?;
             w.add_channel(sid, topic, "json", &none)
         };
@@ -258,7 +258,15 @@ pub fn decode_episode(path: &Path, b: &[u8]) -> Result<Episode, EpisodeFileError
     };
     while pos < end {
         if footer {
-            return Err(corrupt(pos, "data after the footer record".into()));
+            if complete {
+                return Err(corrupt(pos, "data after the footer record".into()));
+            }
+            // the end magic was cut short
+            return Err(EpisodeFileError::Incomplete {
+                path: p(),
+                len: b.len() as u64,
+                offset: pos as u64,
+            });
         }
         if end - pos < 9 {
             if complete {
@@ -288,10 +296,23 @@ pub fn decode_episode(path: &Path, b: &[u8]) -> Result<Episode, EpisodeFileError
             .map_err(|e| corrupt(pos, format!("record opcode {op:#04x}: {e}")))?;
         match rec {
             Record::Chunk { header, data } => {
-                let reader = mcap::read::ChunkReader::new(header, &data)
-                    .map_err(|e| corrupt(pos, format!("chunk: {e}")))?;
-                for r in reader {
-                    let r = r.map_err(|e| corrupt(pos, format!("inside chunk: {e}")))?;
+                // a damaged size field must not make the decompressor allocate without bound
+                let limit = (data.len() as u64).saturating_mul(1024).clamp(1 << 16, 1 << 30);
+                if header.uncompressed_size > limit {
+                    return Err(corrupt(
+                        pos,
+                        format!(
+                            "chunk claims {} uncompressed bytes from {} compressed",
+                            header.uncompressed_size,
+                            data.len()
+                        ),
+                    ));
+                }
+                let inner = chunk_records(&b[pos..body_start + len as usize])
+                    .map_err(|e| corrupt(pos, format!("inside chunk: {e}")))?;
+                for (op, body) in inner {
+                    let r = mcap::read::parse_record(op, &body)
+                        .map_err(|e| corrupt(pos, format!("inside chunk, opcode {op:#04x}: {e}")))?;
                     handle(r, pos, &mut msgs);
                 }
             }
@@ -360,6 +381,32 @@ pub fn decode_episode(path: &Path, b: &[u8]) -> Result<Episode, EpisodeFileError
         decisions,
         labels,
     })
+}
+
+/// Records inside one chunk record (`rec` = opcode, length, body), decompressed with the chunk
+/// CRC checked and every record length bounded.
+fn chunk_records(rec: &[u8]) -> Result<Vec<(u8, Vec<u8>)>, mcap::McapError> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let opts = LinearReaderOptions::default()
+        .with_skip_start_magic(true)
+        .with_skip_end_magic(true)
+        .with_validate_chunk_crcs(true)
+        .with_record_length_limit(64 << 20);
+    let mut r = LinearReader::new_with_options(opts);
+    let mut buf = rec;
+    let mut out = Vec::new();
+    while let Some(ev) = r.next_event() {
+        match ev? {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = need.min(buf.len());
+                r.insert(n).copy_from_slice(&buf[..n]);
+                r.notify_read(n);
+                buf = &buf[n..];
+            }
+            LinearReadEvent::Record { data, opcode } => out.push((opcode, data.to_vec())),
+        }
+    }
+    Ok(out)
 }
 
 /// All `*.mcap` files under `dir` (recursively), sorted; files still being written
