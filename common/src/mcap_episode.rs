@@ -77,7 +77,11 @@ pub enum EpisodeFileError {
     #[error(
         "{path}: incomplete MCAP file without footer (half-written, e.g. by a crash): {len} bytes, data ends mid-record at byte offset {offset}"
     )]
-    Incomplete { path: PathBuf, len: u64, offset: u64 },
+    Incomplete {
+        path: PathBuf,
+        len: u64,
+        offset: u64,
+    },
     #[error("{path}: corrupt MCAP file at byte offset {offset}: {msg}")]
     Corrupt {
         path: PathBuf,
@@ -124,8 +128,18 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
         };
         let c_meta = chan(&mut w, "foresight.EpisodeMeta", SCHEMA_META, TOPIC_META)?;
         let c_step = chan(&mut w, "foresight.Step", SCHEMA_STEP, TOPIC_STEP)?;
-        let c_ev = chan(&mut w, "foresight.StageEvent", SCHEMA_EVENT, TOPIC_STAGE_EVENT)?;
-        let c_dec = chan(&mut w, "foresight.ChunkDecision", SCHEMA_DECISION, TOPIC_DECISION)?;
+        let c_ev = chan(
+            &mut w,
+            "foresight.StageEvent",
+            SCHEMA_EVENT,
+            TOPIC_STAGE_EVENT,
+        )?;
+        let c_dec = chan(
+            &mut w,
+            "foresight.ChunkDecision",
+            SCHEMA_DECISION,
+            TOPIC_DECISION,
+        )?;
         let c_lab = chan(&mut w, "foresight.StageLabels", SCHEMA_LABELS, TOPIC_LABELS)?;
         let mut seq = 0u32;
         let mut put = |w: &mut mcap::Writer<_>, ch: u16, t: u64, data: &[u8]| {
@@ -172,20 +186,40 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
             put(&mut w, c_step, t, &serde_json::to_vec(&m)?)?;
             while ie < ep.stage_events.len() && ep.stage_events[ie].step <= i {
                 let e = &ep.stage_events[ie];
-                put(&mut w, c_ev, step_time_ns(e.step, ep.control_hz), &serde_json::to_vec(e)?)?;
+                put(
+                    &mut w,
+                    c_ev,
+                    step_time_ns(e.step, ep.control_hz),
+                    &serde_json::to_vec(e)?,
+                )?;
                 ie += 1;
             }
             while id < ep.decisions.len() && ep.decisions[id].step <= i {
                 let d = &ep.decisions[id];
-                put(&mut w, c_dec, step_time_ns(d.step, ep.control_hz), &serde_json::to_vec(d)?)?;
+                put(
+                    &mut w,
+                    c_dec,
+                    step_time_ns(d.step, ep.control_hz),
+                    &serde_json::to_vec(d)?,
+                )?;
                 id += 1;
             }
         }
         for e in &ep.stage_events[ie..] {
-            put(&mut w, c_ev, step_time_ns(e.step, ep.control_hz), &serde_json::to_vec(e)?)?;
+            put(
+                &mut w,
+                c_ev,
+                step_time_ns(e.step, ep.control_hz),
+                &serde_json::to_vec(e)?,
+            )?;
         }
         for d in &ep.decisions[id..] {
-            put(&mut w, c_dec, step_time_ns(d.step, ep.control_hz), &serde_json::to_vec(d)?)?;
+            put(
+                &mut w,
+                c_dec,
+                step_time_ns(d.step, ep.control_hz),
+                &serde_json::to_vec(d)?,
+            )?;
         }
         w.finish()?;
     }
@@ -283,7 +317,10 @@ pub fn decode_episode(path: &Path, b: &[u8]) -> Result<Episode, EpisodeFileError
         let body_start = pos + 9;
         if len > (end - body_start) as u64 {
             if complete {
-                return Err(corrupt(pos, format!("record length {len} runs past the end of the file")));
+                return Err(corrupt(
+                    pos,
+                    format!("record length {len} runs past the end of the file"),
+                ));
             }
             return Err(EpisodeFileError::Incomplete {
                 path: p(),
@@ -297,7 +334,9 @@ pub fn decode_episode(path: &Path, b: &[u8]) -> Result<Episode, EpisodeFileError
         match rec {
             Record::Chunk { header, data } => {
                 // a damaged size field must not make the decompressor allocate without bound
-                let limit = (data.len() as u64).saturating_mul(1024).clamp(1 << 16, 1 << 30);
+                let limit = (data.len() as u64)
+                    .saturating_mul(1024)
+                    .clamp(1 << 16, 1 << 30);
                 if header.uncompressed_size > limit {
                     return Err(corrupt(
                         pos,
@@ -311,8 +350,9 @@ pub fn decode_episode(path: &Path, b: &[u8]) -> Result<Episode, EpisodeFileError
                 let inner = chunk_records(&b[pos..body_start + len as usize])
                     .map_err(|e| corrupt(pos, format!("inside chunk: {e}")))?;
                 for (op, body) in inner {
-                    let r = mcap::read::parse_record(op, &body)
-                        .map_err(|e| corrupt(pos, format!("inside chunk, opcode {op:#04x}: {e}")))?;
+                    let r = mcap::read::parse_record(op, &body).map_err(|e| {
+                        corrupt(pos, format!("inside chunk, opcode {op:#04x}: {e}"))
+                    })?;
                     handle(r, pos, &mut msgs);
                 }
             }
@@ -345,7 +385,10 @@ pub fn decode_episode(path: &Path, b: &[u8]) -> Result<Episode, EpisodeFileError
             TOPIC_STEP => {
                 let m: StepMsg = serde_json::from_slice(&data).map_err(bad)?;
                 if m.step as usize != steps.len() {
-                    return Err(corrupt(at, format!("step {} out of order (expected {})", m.step, steps.len())));
+                    return Err(corrupt(
+                        at,
+                        format!("step {} out of order (expected {})", m.step, steps.len()),
+                    ));
                 }
                 steps.push(EpisodeStep {
                     obs: m.obs.into_owned(),
@@ -360,8 +403,18 @@ pub fn decode_episode(path: &Path, b: &[u8]) -> Result<Episode, EpisodeFileError
         }
     }
     let meta = meta.ok_or_else(|| invalid(format!("no {TOPIC_META} message")))?;
-    let counts = (steps.len() as u64, events.len() as u64, decisions.len() as u64, labels.is_some());
-    let expected = (meta.num_steps, meta.num_stage_events, meta.num_decisions, meta.has_labels);
+    let counts = (
+        steps.len() as u64,
+        events.len() as u64,
+        decisions.len() as u64,
+        labels.is_some(),
+    );
+    let expected = (
+        meta.num_steps,
+        meta.num_stage_events,
+        meta.num_decisions,
+        meta.has_labels,
+    );
     if counts != expected {
         return Err(invalid(format!(
             "meta announces (steps, events, decisions, labels) = {expected:?}, file holds {counts:?}"

@@ -9,7 +9,10 @@ use std::time::Instant;
 
 fn main() {
     println!("## control steps per second, one core (replaying expert actions, 10 seeds per task)");
-    println!("{:<16} {:>8} {:>10} {:>12}", "task", "steps", "seconds", "steps/s");
+    println!(
+        "{:<16} {:>8} {:>10} {:>12}",
+        "task", "steps", "seconds", "steps/s"
+    );
     let mut all_steps = 0usize;
     let mut all_secs = 0.0f64;
     for task in TASKS {
@@ -47,7 +50,9 @@ fn main() {
         all_steps as f64 / all_secs
     );
 
-    println!("\n## episode generation, one core (scripted controller + simulation), 10 seeds per task");
+    println!(
+        "\n## episode generation, one core (scripted controller + simulation), 10 seeds per task"
+    );
     for task in TASKS {
         let t0 = Instant::now();
         let mut steps = 0;
@@ -55,7 +60,13 @@ fn main() {
             steps += expert_episode(task, 6_000 + s).len();
         }
         let secs = t0.elapsed().as_secs_f64();
-        println!("{:<16} {:>8} steps {:>8.3} s {:>10.0} steps/s", task, steps, secs, steps as f64 / secs);
+        println!(
+            "{:<16} {:>8} steps {:>8.3} s {:>10.0} steps/s",
+            task,
+            steps,
+            secs,
+            steps as f64 / secs
+        );
     }
 
     if std::env::var_os("FORESIGHT_BENCH_SKIP_DATASET").is_some() {

@@ -2,7 +2,10 @@
 use foresight_sim::{TASKS, autonomous_episode, expert_episode};
 
 fn main() {
-    let n: u64 = std::env::args().nth(1).and_then(|s| s.parse().ok()).unwrap_or(40);
+    let n: u64 = std::env::args()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(40);
     let only: Option<String> = std::env::args().nth(2);
     for task in TASKS {
         if only.as_deref().is_some_and(|o| o != task) {
@@ -20,12 +23,18 @@ fn main() {
                 fails.push((s, e.stage_points()));
             }
         }
-        println!("{task}: expert {ok}/{n} mean_len {} fails {:?}", len / n as usize, &fails[..fails.len().min(6)]);
+        println!(
+            "{task}: expert {ok}/{n} mean_len {} fails {:?}",
+            len / n as usize,
+            &fails[..fails.len().min(6)]
+        );
         let mut counts = std::collections::BTreeMap::new();
         for s in 0..n {
             let e = autonomous_episode(task, 100_000 + s);
             let mode = match &e.source {
-                foresight_common::EpisodeSource::Autonomous { failure_mode } => failure_mode.clone().unwrap_or_else(|| "none".into()),
+                foresight_common::EpisodeSource::Autonomous { failure_mode } => {
+                    failure_mode.clone().unwrap_or_else(|| "none".into())
+                }
                 _ => unreachable!(),
             };
             *counts.entry((mode, e.outcome().as_str())).or_insert(0) += 1;

@@ -217,7 +217,10 @@ pub fn generate_dataset(
     progress: impl Fn(usize, usize) + Sync,
 ) -> anyhow::Result<Composition> {
     for t in &cfg.tasks {
-        anyhow::ensure!(crate::task_index(t).is_some(), "unknown task `{t}` (tasks: {TASKS:?})");
+        anyhow::ensure!(
+            crate::task_index(t).is_some(),
+            "unknown task `{t}` (tasks: {TASKS:?})"
+        );
     }
     let mut jobs = Vec::new();
     for (ti, _) in cfg.tasks.iter().enumerate() {

@@ -28,8 +28,8 @@ pub use dataset::{Composition, DatasetConfig, TaskComposition, generate_dataset}
 
 use anyhow::{Context, bail};
 use foresight_common::{
-    EPISODE_SCHEMA_VERSION, EnvSpec, Environment, Episode, EpisodeSource, EpisodeStep,
-    Observation, StageEvent, StageEventKind, StepResult,
+    EPISODE_SCHEMA_VERSION, EnvSpec, Environment, Episode, EpisodeSource, EpisodeStep, Observation,
+    StageEvent, StageEventKind, StepResult,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -189,7 +189,14 @@ impl Sim {
         let mut state = Vec::with_capacity(OBS_DIM);
         for g in &w.grippers {
             let p = w.to_base(g.pos);
-            state.extend([p.x, p.y, p.z, g.wrist, g.grip, g.held.is_some() as u8 as f32]);
+            state.extend([
+                p.x,
+                p.y,
+                p.z,
+                g.wrist,
+                g.grip,
+                g.held.is_some() as u8 as f32,
+            ]);
         }
         for i in 0..TASKS.len() {
             state.push((i == self.task_idx) as u8 as f32);

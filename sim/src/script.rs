@@ -38,14 +38,26 @@ pub enum Kind {
         early: Option<f32>,
     },
     /// Move the TCP to a point.
-    Go { target: Tgt, tol: f32 },
+    Go {
+        target: Tgt,
+        tol: f32,
+    },
     /// Move the TCP by a fixed displacement from where the skill starts.
-    GoRel { delta: Vector },
+    GoRel {
+        delta: Vector,
+    },
     /// Move so that the held object's centre reaches a point (straight line).
-    MoveHeld { target: Tgt },
-    Grip { close: bool },
+    MoveHeld {
+        target: Tgt,
+    },
+    Grip {
+        close: bool,
+    },
     /// Rotate the wrist, optionally keeping the held object's centre at a point.
-    Wrist { angle: f32, hold: Option<Tgt> },
+    Wrist {
+        angle: f32,
+        hold: Option<Tgt>,
+    },
     Wait(u32),
     /// Hover in place, doing nothing useful, until the episode times out.
     Stall,

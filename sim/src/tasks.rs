@@ -118,7 +118,10 @@ fn yaw_pose(x: f32, y: f32, z: f32, yaw: f32) -> Pose {
 }
 
 fn dyn_body(p: Pose) -> RigidBodyBuilder {
-    RigidBodyBuilder::dynamic().pose(p).linear_damping(0.1).angular_damping(0.3)
+    RigidBodyBuilder::dynamic()
+        .pose(p)
+        .linear_damping(0.1)
+        .angular_damping(0.3)
 }
 
 /// Yaw of an object's local x axis in the world.
@@ -240,8 +243,7 @@ impl CubeStack {
     /// Cube `c` resting on the plate (c = 0) or on cube `c - 1`.
     pub fn placed(&self, w: &World, c: usize) -> bool {
         let cube = self.cubes[c];
-        if !w.is_free(cube) || w.linvel(cube).length() > 0.1 || flatness(&w.pose(cube)) < 0.95
-        {
+        if !w.is_free(cube) || w.linvel(cube).length() > 0.1 || flatness(&w.pose(cube)) < 0.95 {
             return false;
         }
         if c == 0 {
@@ -325,7 +327,12 @@ impl Task for CubeStack {
             blocks.push(Block {
                 stage: c,
                 skills: vec![
-                    Skill::pick(arm, cube, tgt(move |w: &World| w.pos(cube) + Vector::new(g.0, g.1, 0.0)), st.approach),
+                    Skill::pick(
+                        arm,
+                        cube,
+                        tgt(move |w: &World| w.pos(cube) + Vector::new(g.0, g.1, 0.0)),
+                        st.approach,
+                    ),
                     Skill::place(arm, target, 0.004, 0.08),
                     Skill::go(arm, tgt(move |w: &World| home_tgt(w, arm))),
                 ],
@@ -388,11 +395,22 @@ impl PickTrash {
             theta: 0.0,
             held_by: None,
         });
-        let pts = scatter(rng, 2, (-0.14, 0.2), (-0.32, -0.1), 0.08, &[([bx, by], 0.16)]);
+        let pts = scatter(
+            rng,
+            2,
+            (-0.14, 0.2),
+            (-0.32, -0.1),
+            0.08,
+            &[([bx, by], 0.16)],
+        );
         let mut balls = [0; 2];
         for (i, b) in balls.iter_mut().enumerate() {
             *b = w.add(
-                if i == 0 { "paper_ball_1" } else { "paper_ball_2" },
+                if i == 0 {
+                    "paper_ball_1"
+                } else {
+                    "paper_ball_2"
+                },
                 dyn_body(yaw_pose(pts[i][0], pts[i][1], BALL_R, 0.0)),
                 ColliderBuilder::ball(BALL_R).mass(0.01).friction(0.9),
                 true,
@@ -410,7 +428,11 @@ impl PickTrash {
 
     pub fn ball_in_bin(&self, w: &World, ball: usize) -> bool {
         let l = local(w, self.bin, w.pos(ball));
-        l.x.abs() < BIN_IN[0] && l.y.abs() < BIN_IN[1] && l.z > 0.0 && l.z < BIN_WALL && w.is_free(ball)
+        l.x.abs() < BIN_IN[0]
+            && l.y.abs() < BIN_IN[1]
+            && l.z > 0.0
+            && l.z < BIN_WALL
+            && w.is_free(ball)
     }
     pub fn lid(w: &World) -> &Lid {
         w.lid.as_ref().expect("pick_trash has a lid")
@@ -451,7 +473,11 @@ impl Task for PickTrash {
                 Status::Partial
             };
         }
-        let n_in = self.balls.iter().filter(|&&b| self.ball_in_bin(w, b)).count();
+        let n_in = self
+            .balls
+            .iter()
+            .filter(|&&b| self.ball_in_bin(w, b))
+            .count();
         let balls = match n_in {
             2 => Status::Done,
             1 => Status::Partial,
@@ -483,8 +509,14 @@ impl Task for PickTrash {
         vec![
             (w.pos(self.bin), lid.theta),
             (lid.handle(), lid.held_by.is_some() as u8 as f32),
-            (w.pos(self.balls[0]), self.ball_in_bin(w, self.balls[0]) as u8 as f32),
-            (w.pos(self.balls[1]), self.ball_in_bin(w, self.balls[1]) as u8 as f32),
+            (
+                w.pos(self.balls[0]),
+                self.ball_in_bin(w, self.balls[0]) as u8 as f32,
+            ),
+            (
+                w.pos(self.balls[1]),
+                self.ball_in_bin(w, self.balls[1]) as u8 as f32,
+            ),
         ]
     }
     fn scalars(&self, w: &World) -> Vec<f32> {
@@ -500,7 +532,11 @@ impl Task for PickTrash {
             (1..=n)
                 .map(|i| {
                     let th = from + (to - from) * i as f32 / n as f32;
-                    Skill::go_tol(LEFT, tgt(move |w: &World| Self::lid(w).handle_at(th)), 0.008)
+                    Skill::go_tol(
+                        LEFT,
+                        tgt(move |w: &World| Self::lid(w).handle_at(th)),
+                        0.008,
+                    )
                 })
                 .collect()
         };
@@ -522,7 +558,12 @@ impl Task for PickTrash {
         let mut balls = Vec::new();
         for (i, &b) in self.balls.iter().enumerate() {
             let (ox, oy) = (st.off(i + 1) * 0.02, st.off(i + 4) * 0.02);
-            balls.push(Skill::pick(RIGHT, b, tgt(move |w: &World| w.pos(b)), st.approach));
+            balls.push(Skill::pick(
+                RIGHT,
+                b,
+                tgt(move |w: &World| w.pos(b)),
+                st.approach,
+            ));
             balls.push(Skill::place(
                 RIGHT,
                 tgt(move |w: &World| {
@@ -610,10 +651,22 @@ impl SetPaperRoll {
         let c = ROLL_IN + ROLL_T * 0.5;
         let full = ROLL_IN + ROLL_T;
         let walls = vec![
-            (Pose::from_translation(Vector::new(c, 0.0, 0.0)), cuboid([ROLL_T * 0.5, full, ROLL_HH])),
-            (Pose::from_translation(Vector::new(-c, 0.0, 0.0)), cuboid([ROLL_T * 0.5, full, ROLL_HH])),
-            (Pose::from_translation(Vector::new(0.0, c, 0.0)), cuboid([ROLL_IN, ROLL_T * 0.5, ROLL_HH])),
-            (Pose::from_translation(Vector::new(0.0, -c, 0.0)), cuboid([ROLL_IN, ROLL_T * 0.5, ROLL_HH])),
+            (
+                Pose::from_translation(Vector::new(c, 0.0, 0.0)),
+                cuboid([ROLL_T * 0.5, full, ROLL_HH]),
+            ),
+            (
+                Pose::from_translation(Vector::new(-c, 0.0, 0.0)),
+                cuboid([ROLL_T * 0.5, full, ROLL_HH]),
+            ),
+            (
+                Pose::from_translation(Vector::new(0.0, c, 0.0)),
+                cuboid([ROLL_IN, ROLL_T * 0.5, ROLL_HH]),
+            ),
+            (
+                Pose::from_translation(Vector::new(0.0, -c, 0.0)),
+                cuboid([ROLL_IN, ROLL_T * 0.5, ROLL_HH]),
+            ),
         ];
         let roll = w.add(
             "paper_roll",
@@ -673,7 +726,9 @@ impl Task for SetPaperRoll {
             }
         }
         for ev in &w.events {
-            if let GripEvent::Released { arm: RIGHT, obj, .. } = *ev
+            if let GripEvent::Released {
+                arm: RIGHT, obj, ..
+            } = *ev
                 && obj == roll
                 && holder.is_none()
                 && !self.handed
@@ -737,9 +792,8 @@ impl Task for SetPaperRoll {
         let hx = 0.05 + st.off(1) * 0.03;
         let hy = st.off(2) * 0.03;
         let hz = 0.2 + st.off(3) * 0.02;
-        let handover = tgt(move |w: &World| {
-            w.base_pos + w.base_rot * Vector::new(0.45 + hx, hy, hz)
-        });
+        let handover =
+            tgt(move |w: &World| w.base_pos + w.base_rot * Vector::new(0.45 + hx, hy, hz));
         let grasp_l = tgt(move |w: &World| {
             w.pose(roll)
                 .transform_point(Vector::new(0.0, c, ROLL_HH - 0.012))
@@ -855,14 +909,25 @@ impl TransferFood {
             0.07,
             &[([lx, ly], 0.14)],
         );
-        let sizes = [[0.02, 0.015, 0.012], [0.025, 0.017, 0.01], [0.018, 0.018, 0.016]];
+        let sizes = [
+            [0.02, 0.015, 0.012],
+            [0.025, 0.017, 0.01],
+            [0.018, 0.018, 0.016],
+        ];
         let mut bread = [0; 3];
         for (i, b) in bread.iter_mut().enumerate() {
             let h = sizes[i];
             *b = w.add(
                 ["bread_1", "bread_2", "bread_3"][i],
-                dyn_body(yaw_pose(bread_pts[i][0], bread_pts[i][1], h[2], u(rng, -1.0, 1.0))),
-                ColliderBuilder::cuboid(h[0], h[1], h[2]).mass(0.02).friction(0.8),
+                dyn_body(yaw_pose(
+                    bread_pts[i][0],
+                    bread_pts[i][1],
+                    h[2],
+                    u(rng, -1.0, 1.0),
+                )),
+                ColliderBuilder::cuboid(h[0], h[1], h[2])
+                    .mass(0.02)
+                    .friction(0.8),
                 true,
             );
         }
@@ -901,13 +966,20 @@ impl Task for TransferFood {
         "put the two peanuts into the small bowl with the right gripper, pour the small bowl into the large bowl, then put the bread into the large bowl with the left gripper"
     }
     fn stage_names(&self) -> &'static [&'static str] {
-        &["peanuts_in_small_bowl", "pour_into_large_bowl", "bread_in_large_bowl"]
+        &[
+            "peanuts_in_small_bowl",
+            "pour_into_large_bowl",
+            "bread_in_large_bowl",
+        ]
     }
     fn max_steps(&self) -> usize {
         700
     }
     fn eval(&mut self, w: &World) -> Eval {
-        let n0 = self.peanuts[..2].iter().filter(|&&p| self.in_small(w, p)).count();
+        let n0 = self.peanuts[..2]
+            .iter()
+            .filter(|&&p| self.in_small(w, p))
+            .count();
         let s0 = match n0 {
             2 => Status::Done,
             1 => Status::Partial,
@@ -918,8 +990,16 @@ impl Task for TransferFood {
         if w.held_by(self.small).is_some() {
             self.small_grasped = true;
         }
-        let in_small = self.peanuts.iter().filter(|&&p| self.in_small(w, p)).count();
-        let in_large = self.peanuts.iter().filter(|&&p| self.in_large(w, p)).count();
+        let in_small = self
+            .peanuts
+            .iter()
+            .filter(|&&p| self.in_small(w, p))
+            .count();
+        let in_large = self
+            .peanuts
+            .iter()
+            .filter(|&&p| self.in_large(w, p))
+            .count();
         let s1 = if self.best0 >= Status::Partial && in_small == 0 && in_large >= 3 {
             Status::Done
         } else if self.small_grasped {
@@ -955,7 +1035,10 @@ impl Task for TransferFood {
             (w.pos(self.large), 0.0),
         ];
         for &p in &self.peanuts {
-            s.push((w.pos(p), self.in_small(w, p) as u8 as f32 - self.in_large(w, p) as u8 as f32));
+            s.push((
+                w.pos(p),
+                self.in_small(w, p) as u8 as f32 - self.in_large(w, p) as u8 as f32,
+            ));
         }
         for &b in &self.bread {
             s.push((w.pos(b), self.in_large(w, b) as u8 as f32));
@@ -966,7 +1049,10 @@ impl Task for TransferFood {
         vec![
             self.best0.points(),
             self.small_grasped as u8 as f32,
-            self.peanuts.iter().filter(|&&p| self.in_large(w, p)).count() as f32,
+            self.peanuts
+                .iter()
+                .filter(|&&p| self.in_large(w, p))
+                .count() as f32,
             self.bread.iter().filter(|&&b| self.in_large(w, b)).count() as f32,
         ]
     }
@@ -976,7 +1062,12 @@ impl Task for TransferFood {
         let mut b0 = Vec::new();
         for (i, &p) in self.peanuts[..2].iter().enumerate() {
             let (ox, oy) = (st.off(i) * 0.015, st.off(i + 2) * 0.015);
-            b0.push(Skill::pick(RIGHT, p, tgt(move |w: &World| w.pos(p)), st.approach));
+            b0.push(Skill::pick(
+                RIGHT,
+                p,
+                tgt(move |w: &World| w.pos(p)),
+                st.approach,
+            ));
             b0.push(Skill::place(
                 RIGHT,
                 tgt(move |w: &World| w.pose(small).transform_point(Vector::new(ox, oy, 0.045))),
@@ -991,20 +1082,33 @@ impl Task for TransferFood {
             Skill::pick(
                 RIGHT,
                 small,
-                tgt(move |w: &World| w.pose(small).transform_point(Vector::new(0.0, -wc, SB_WALL - 0.008))),
+                tgt(move |w: &World| {
+                    w.pose(small)
+                        .transform_point(Vector::new(0.0, -wc, SB_WALL - 0.008))
+                }),
                 st.approach,
             ),
             Skill::move_held(RIGHT, pour_at.clone()),
             Skill::wrist(RIGHT, -2.1 + 0.1 * st.off(5), Some(pour_at.clone())),
             Skill::wait(10),
             Skill::wrist(RIGHT, 0.0, Some(pour_at)),
-            Skill::place(RIGHT, tgt(move |_w: &World| home + Vector::new(0.0, 0.0, 0.001)), 0.004, 0.08),
+            Skill::place(
+                RIGHT,
+                tgt(move |_w: &World| home + Vector::new(0.0, 0.0, 0.001)),
+                0.004,
+                0.08,
+            ),
             Skill::go(RIGHT, tgt(|w: &World| home_tgt(w, RIGHT))),
         ];
         let mut b2 = Vec::new();
         for (i, &b) in self.bread.iter().enumerate() {
             let (ox, oy) = (st.off(i + 6) * 0.03, st.off(i + 9) * 0.03);
-            b2.push(Skill::pick(LEFT, b, tgt(move |w: &World| w.pos(b)), st.approach));
+            b2.push(Skill::pick(
+                LEFT,
+                b,
+                tgt(move |w: &World| w.pos(b)),
+                st.approach,
+            ));
             b2.push(Skill::place(
                 LEFT,
                 tgt(move |w: &World| w.pose(large).transform_point(Vector::new(ox, oy, 0.07))),
@@ -1014,9 +1118,18 @@ impl Task for TransferFood {
         }
         b2.push(Skill::go(LEFT, tgt(|w: &World| home_tgt(w, LEFT))));
         vec![
-            Block { stage: 0, skills: b0 },
-            Block { stage: 1, skills: b1 },
-            Block { stage: 2, skills: b2 },
+            Block {
+                stage: 0,
+                skills: b0,
+            },
+            Block {
+                stage: 1,
+                skills: b1,
+            },
+            Block {
+                stage: 2,
+                skills: b2,
+            },
         ]
     }
     fn knock_target(&self) -> (usize, usize) {
@@ -1196,7 +1309,10 @@ impl Task for WipeWhiteboard {
         vec![
             (w.pos(self.cover), flatness(&w.pose(self.cover))),
             (self.cover_home.translation, 0.0),
-            (w.pos(self.eraser), yaw_of(&w.pose(self.eraser)) - w.base_yaw),
+            (
+                w.pos(self.eraser),
+                yaw_of(&w.pose(self.eraser)) - w.base_yaw,
+            ),
             (self.marks_center, 1.0 - self.wiped_fraction()),
         ]
     }
@@ -1235,24 +1351,56 @@ impl Task for WipeWhiteboard {
             tgt(move |_w: &World| m + Vector::new(-0.02, -0.075, z + 0.04)),
         )];
         for (k, &dx) in [-0.02f32, 0.0, 0.02].iter().enumerate() {
-            let (y0, y1) = if k % 2 == 0 { (-0.075, 0.075) } else { (0.075, -0.075) };
-            b2.push(Skill::move_held(RIGHT, tgt(move |_w: &World| m + Vector::new(dx, y0, z))));
-            b2.push(Skill::move_held(RIGHT, tgt(move |_w: &World| m + Vector::new(dx, y1, z))));
+            let (y0, y1) = if k % 2 == 0 {
+                (-0.075, 0.075)
+            } else {
+                (0.075, -0.075)
+            };
+            b2.push(Skill::move_held(
+                RIGHT,
+                tgt(move |_w: &World| m + Vector::new(dx, y0, z)),
+            ));
+            b2.push(Skill::move_held(
+                RIGHT,
+                tgt(move |_w: &World| m + Vector::new(dx, y1, z)),
+            ));
         }
         let eh = w.pos(eraser);
-        b2.push(Skill::place(RIGHT, tgt(move |_w: &World| Vector::new(eh.x, eh.y, ERASER_H[2] + 0.001)), 0.004, 0.08));
+        b2.push(Skill::place(
+            RIGHT,
+            tgt(move |_w: &World| Vector::new(eh.x, eh.y, ERASER_H[2] + 0.001)),
+            0.004,
+            0.08,
+        ));
         b2.push(Skill::go(RIGHT, tgt(|w: &World| home_tgt(w, RIGHT))));
         let home = self.cover_home.translation;
         let b3 = vec![
-            Skill::place(LEFT, tgt(move |_w: &World| home + Vector::new(0.0, 0.0, 0.001)), 0.003, 0.06),
+            Skill::place(
+                LEFT,
+                tgt(move |_w: &World| home + Vector::new(0.0, 0.0, 0.001)),
+                0.003,
+                0.06,
+            ),
             Skill::go(LEFT, tgt(|w: &World| home_tgt(w, LEFT))),
             Skill::wait(5),
         ];
         vec![
-            Block { stage: 0, skills: b0 },
-            Block { stage: 1, skills: b1 },
-            Block { stage: 2, skills: b2 },
-            Block { stage: 3, skills: b3 },
+            Block {
+                stage: 0,
+                skills: b0,
+            },
+            Block {
+                stage: 1,
+                skills: b1,
+            },
+            Block {
+                stage: 2,
+                skills: b2,
+            },
+            Block {
+                stage: 3,
+                skills: b3,
+            },
         ]
     }
     fn knock_target(&self) -> (usize, usize) {

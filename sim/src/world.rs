@@ -89,7 +89,8 @@ impl Lid {
         self.hinge * Pose::from_rotation(Rotation::from_rotation_y(theta))
     }
     pub fn handle_at(&self, theta: f32) -> Vector {
-        self.pose_at(theta).transform_point(Vector::new(-self.length, 0.0, 0.0))
+        self.pose_at(theta)
+            .transform_point(Vector::new(-self.length, 0.0, 0.0))
     }
     pub fn handle(&self) -> Vector {
         self.handle_at(self.theta)
@@ -100,10 +101,7 @@ impl Lid {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum GripEvent {
     /// Finished closing; `grasped` is the object now held, if any, `near` the closest object.
-    Closed {
-        arm: usize,
-        grasped: Option<usize>,
-    },
+    Closed { arm: usize, grasped: Option<usize> },
     /// Released `obj` with the TCP at height `z` above the table.
     Released { arm: usize, obj: usize, z: f32 },
 }
@@ -126,10 +124,18 @@ impl World {
         pw.gravity = Vector::new(0.0, 0.0, -9.81);
         pw.integration_parameters.dt = CONTROL_DT / SUBSTEPS as f32;
         pw.integration_parameters.num_solver_iterations = 2;
-        let table = pw.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.02)));
-        pw.insert_collider(ColliderBuilder::cuboid(0.6, 0.6, 0.02).friction(0.8), Some(table));
-        let floor = pw.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.8)));
-        pw.insert_collider(ColliderBuilder::cuboid(3.0, 3.0, 0.05).friction(0.8), Some(floor));
+        let table =
+            pw.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.02)));
+        pw.insert_collider(
+            ColliderBuilder::cuboid(0.6, 0.6, 0.02).friction(0.8),
+            Some(table),
+        );
+        let floor =
+            pw.insert_body(RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.8)));
+        pw.insert_collider(
+            ColliderBuilder::cuboid(3.0, 3.0, 0.05).friction(0.8),
+            Some(floor),
+        );
         let base_pos = Vector::new(base_xy[0], base_xy[1], 0.0);
         let base_rot = Rotation::from_rotation_z(base_yaw);
         let mk = |pw: &mut PhysicsWorld, h: [f32; 3]| {
@@ -262,7 +268,13 @@ impl World {
         for arm in 0..2 {
             let a: Vec<f32> = action[arm * 5..arm * 5 + 5]
                 .iter()
-                .map(|v| if v.is_finite() { v.clamp(-1.0, 1.0) } else { 0.0 })
+                .map(|v| {
+                    if v.is_finite() {
+                        v.clamp(-1.0, 1.0)
+                    } else {
+                        0.0
+                    }
+                })
                 .collect();
             from[arm] = Pose::from_parts(self.grippers[arm].pos, self.gripper_rot(arm));
             let v_world = self.base_rot * (Vector::new(a[0], a[1], a[2]) * VMAX);
@@ -360,11 +372,7 @@ impl World {
                 let obj = lid.obj;
                 let g = &mut self.grippers[arm];
                 g.held = None;
-                self.events.push(GripEvent::Released {
-                    arm,
-                    obj,
-                    z: tcp.z,
-                });
+                self.events.push(GripEvent::Released { arm, obj, z: tcp.z });
             }
         }
     }

@@ -38,11 +38,19 @@ fn autonomous_mixture_per_task() {
                 }
             }
         }
-        println!("{task}: success {success}/{n}, partial {}, failure {}, failing modes {modes_failed:?}",
-            partial_or_failure[0], partial_or_failure[1]);
+        println!(
+            "{task}: success {success}/{n}, partial {}, failure {}, failing modes {modes_failed:?}",
+            partial_or_failure[0], partial_or_failure[1]
+        );
         assert!(success * 5 >= n, "{task}: {success}/{n} successes (< 20 %)");
-        assert!(not_success * 5 >= n, "{task}: {not_success}/{n} non-successes (< 20 %)");
-        assert!(modes_failed.len() >= 2, "{task}: failing modes {modes_failed:?}");
+        assert!(
+            not_success * 5 >= n,
+            "{task}: {not_success}/{n} non-successes (< 20 %)"
+        );
+        assert!(
+            modes_failed.len() >= 2,
+            "{task}: failing modes {modes_failed:?}"
+        );
     }
 }
 
@@ -54,7 +62,9 @@ fn failure_modes_are_not_just_noise() {
     for task in TASKS {
         for i in 0..30 {
             let ep = autonomous_episode(task, AUTONOMOUS_SEED_BASE + 500 + i);
-            let EpisodeSource::Autonomous { failure_mode } = &ep.source else { unreachable!() };
+            let EpisodeSource::Autonomous { failure_mode } = &ep.source else {
+                unreachable!()
+            };
             let t = match failure_mode.as_deref() {
                 None | Some("recovered_grasp_miss") => &mut clean,
                 Some(_) => &mut injected,
@@ -66,5 +76,8 @@ fn failure_modes_are_not_just_noise() {
     let rate = |t: (u32, u32)| t.0 as f32 / t.1.max(1) as f32;
     println!("clean {clean:?} injected {injected:?}");
     assert!(rate(clean) > 0.8, "clean rollouts: {clean:?}");
-    assert!(rate(injected) < rate(clean) - 0.3, "injected {injected:?} vs clean {clean:?}");
+    assert!(
+        rate(injected) < rate(clean) - 0.3,
+        "injected {injected:?} vs clean {clean:?}"
+    );
 }

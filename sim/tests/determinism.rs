@@ -8,7 +8,13 @@ fn same_seed_gives_byte_identical_episodes() {
     let dir = tempfile::tempdir().unwrap();
     for task in TASKS {
         for (kind, seed) in [("expert", 7u64), ("auto", 1_000_003)] {
-            let gen_ = |s| if kind == "expert" { expert_episode(task, s) } else { autonomous_episode(task, s) };
+            let gen_ = |s| {
+                if kind == "expert" {
+                    expert_episode(task, s)
+                } else {
+                    autonomous_episode(task, s)
+                }
+            };
             let a = gen_(seed);
             let b = gen_(seed);
             assert_eq!(a, b, "{task} {kind}");

@@ -12,7 +12,11 @@ fn each_expert_succeeds_on_95_percent_of_40_seeds() {
         for seed in 0..40 {
             let ep = expert_episode(task, seed);
             assert_eq!(ep.id, format!("{task}-expert-{seed}"));
-            assert!(ep.len() <= sp.max_steps, "{task} {seed}: {} steps", ep.len());
+            assert!(
+                ep.len() <= sp.max_steps,
+                "{task} {seed}: {} steps",
+                ep.len()
+            );
             for s in &ep.steps {
                 assert_eq!(s.obs.len(), OBS_DIM);
                 assert_eq!(s.action.len(), ACTION_DIM);
@@ -25,11 +29,18 @@ fn each_expert_succeeds_on_95_percent_of_40_seeds() {
             lens.push(ep.len());
         }
         report.push(format!("{task}: {ok}/40"));
-        assert!(ok >= 38, "{task}: expert succeeded on {ok}/40 seeds (< 95 %)");
+        assert!(
+            ok >= 38,
+            "{task}: expert succeeded on {ok}/40 seeds (< 95 %)"
+        );
         // natural variation: not every seed takes the same number of steps
         lens.sort();
         lens.dedup();
-        assert!(lens.len() >= 5, "{task}: only {} distinct episode lengths", lens.len());
+        assert!(
+            lens.len() >= 5,
+            "{task}: only {} distinct episode lengths",
+            lens.len()
+        );
     }
     println!("{}", report.join(", "));
 }
@@ -43,7 +54,11 @@ fn seeds_randomize_scene_and_base() {
         let pa = &a.steps[0].privileged;
         let pb = &b.steps[0].privileged;
         let base = foresight_sim::MAX_OBJS * 10 + 12;
-        assert_ne!(pa[base..base + 3], pb[base..base + 3], "{task}: base pose not randomized");
+        assert_ne!(
+            pa[base..base + 3],
+            pb[base..base + 3],
+            "{task}: base pose not randomized"
+        );
         assert_ne!(a.steps[0].obs, b.steps[0].obs, "{task}");
         // the task one-hot is set
         let k = foresight_sim::task_index(task).unwrap();

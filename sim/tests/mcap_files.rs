@@ -21,8 +21,16 @@ fn full_episode() -> Episode {
         k: 5,
     };
     ep.decisions = vec![
-        ChunkDecision { step: 0, chosen: 3, scores: vec![0.1, 0.25, -0.5, 0.9, 1e-7] },
-        ChunkDecision { step: 16, chosen: 0, scores: vec![f32::MAX, f32::MIN_POSITIVE] },
+        ChunkDecision {
+            step: 0,
+            chosen: 3,
+            scores: vec![0.1, 0.25, -0.5, 0.9, 1e-7],
+        },
+        ChunkDecision {
+            step: 16,
+            chosen: 0,
+            scores: vec![f32::MAX, f32::MIN_POSITIVE],
+        },
     ];
     let n = ep.len();
     ep.labels = Some(StageLabels {
@@ -30,7 +38,11 @@ fn full_episode() -> Episode {
         y: (0..n).map(|i| (i % 2) as f32).collect(),
         source: "sim_events".into(),
     });
-    ep.stage_events.push(StageEvent { step: n as u32 + 3, stage: 2, kind: StageEventKind::Failed });
+    ep.stage_events.push(StageEvent {
+        step: n as u32 + 3,
+        stage: 2,
+        kind: StageEventKind::Failed,
+    });
     ep
 }
 
@@ -56,7 +68,11 @@ fn round_trip_keeps_every_field() {
     // no partial file is left behind, and the directory readers see every file
     let files = list_episode_files(dir.path()).unwrap();
     assert_eq!(files.len(), 3);
-    assert!(files.iter().all(|f| !f.to_string_lossy().ends_with(PARTIAL_SUFFIX)));
+    assert!(
+        files
+            .iter()
+            .all(|f| !f.to_string_lossy().ends_with(PARTIAL_SUFFIX))
+    );
     assert_eq!(read_episode_dir(dir.path()).unwrap().len(), 3);
 }
 
@@ -81,7 +97,10 @@ fn truncated_files_are_reported_as_incomplete_with_offset() {
             EpisodeFileError::Incomplete { offset, len, .. } => {
                 assert_eq!(*len, cut as u64);
                 assert!(*offset <= cut as u64);
-                assert!(e.to_string().contains(&format!("byte offset {offset}")), "{e}");
+                assert!(
+                    e.to_string().contains(&format!("byte offset {offset}")),
+                    "{e}"
+                );
                 assert!(e.to_string().contains("half-written"), "{e}");
             }
             EpisodeFileError::NotMcap { .. } => assert!(cut < 8),
@@ -151,7 +170,11 @@ fn half_written_partial_files_are_skipped_and_detected() {
     write_episode(&good, &ep).unwrap();
     let bytes = std::fs::read(&good).unwrap();
     // a crash mid-write leaves only the .partial name
-    std::fs::write(dir.path().join(format!("crashed.mcap{PARTIAL_SUFFIX}")), &bytes[..bytes.len() / 2]).unwrap();
+    std::fs::write(
+        dir.path().join(format!("crashed.mcap{PARTIAL_SUFFIX}")),
+        &bytes[..bytes.len() / 2],
+    )
+    .unwrap();
     // a file cut short under its final name (e.g. copied half-way) is detected
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() - 30]).unwrap();
@@ -170,7 +193,8 @@ fn half_written_partial_files_are_skipped_and_detected() {
 /// exists; set FORESIGHT_REQUIRE_MCAP_PYTHON=1 to make that a failure.
 #[test]
 fn official_python_reader_opens_the_files() {
-    let py = std::env::var("FORESIGHT_MCAP_PYTHON").unwrap_or_else(|_| "/tmp/mcapvenv/bin/python".into());
+    let py = std::env::var("FORESIGHT_MCAP_PYTHON")
+        .unwrap_or_else(|_| "/tmp/mcapvenv/bin/python".into());
     if !Path::new(&py).exists() {
         assert!(
             std::env::var_os("FORESIGHT_REQUIRE_MCAP_PYTHON").is_none(),
@@ -180,11 +204,19 @@ fn official_python_reader_opens_the_files() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    for ep in [full_episode(), expert_episode("cube_stack", 0), autonomous_episode("pick_trash", 1_000_000)] {
+    for ep in [
+        full_episode(),
+        expert_episode("cube_stack", 0),
+        autonomous_episode("pick_trash", 1_000_000),
+    ] {
         write_episode(dir.path().join(format!("{}.mcap", ep.id)), &ep).unwrap();
     }
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/check_mcap.py");
-    let out = std::process::Command::new(&py).arg(&script).arg(dir.path()).output().unwrap();
+    let out = std::process::Command::new(&py)
+        .arg(&script)
+        .arg(dir.path())
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     println!("{text}{}", String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "python reader failed");

@@ -14,11 +14,16 @@ fn sim(task: &str, seed: u64) -> Sim {
 }
 
 fn obj(s: &Sim, name: &str) -> usize {
-    s.world().unwrap().find(name).unwrap_or_else(|| panic!("no {name}"))
+    s.world()
+        .unwrap()
+        .find(name)
+        .unwrap_or_else(|| panic!("no {name}"))
 }
 
 fn put(s: &mut Sim, o: usize, p: Vector) {
-    s.world_mut().unwrap().set_pose(o, Pose::from_translation(p));
+    s.world_mut()
+        .unwrap()
+        .set_pose(o, Pose::from_translation(p));
 }
 
 fn status(s: &mut Sim) -> Vec<Status> {
@@ -35,7 +40,11 @@ fn settle(s: &mut Sim, n: usize) {
 fn cube_on_plate_vs_beside() {
     for seed in 0..5 {
         let mut s = sim("cube_stack", seed);
-        let (plate, red, orange) = (obj(&s, "plate"), obj(&s, "red_cube"), obj(&s, "orange_cube"));
+        let (plate, red, orange) = (
+            obj(&s, "plate"),
+            obj(&s, "red_cube"),
+            obj(&s, "orange_cube"),
+        );
         let pp = s.world().unwrap().pos(plate);
         put(&mut s, red, pp + Vector::new(0.2, 0.0, 0.02));
         settle(&mut s, 10);
@@ -51,7 +60,11 @@ fn cube_on_plate_vs_beside() {
         put(&mut s, orange, rp + Vector::new(0.03, 0.0, 0.0405));
         settle(&mut s, 40);
         let st = status(&mut s);
-        assert_ne!(st[1], Status::Done, "orange hanging 3 cm off red must not count");
+        assert_ne!(
+            st[1],
+            Status::Done,
+            "orange hanging 3 cm off red must not count"
+        );
         assert_eq!(st[2], Status::None);
     }
 }
@@ -69,7 +82,13 @@ fn knocking_a_placed_cube_off_emits_failed() {
     assert!(kinds.contains(&(1, StageEventKind::Entered)), "{kinds:?}");
     put(&mut s, red, pp + Vector::new(0.25, 0.0, 0.02));
     let r = s.step(&ZERO).unwrap();
-    assert!(r.events.iter().any(|e| e.stage == 0 && e.kind == StageEventKind::Failed), "{:?}", r.events);
+    assert!(
+        r.events
+            .iter()
+            .any(|e| e.stage == 0 && e.kind == StageEventKind::Failed),
+        "{:?}",
+        r.events
+    );
 }
 
 #[test]
@@ -77,10 +96,18 @@ fn lid_open_vs_closed_and_balls_in_bin() {
     let mut s = sim("pick_trash", 4);
     assert_eq!(status(&mut s), vec![Status::None; 3], "closed lid at start");
     s.world_mut().unwrap().set_lid(1.2);
-    assert_eq!(status(&mut s)[0], Status::None, "lid below the detent is not open");
+    assert_eq!(
+        status(&mut s)[0],
+        Status::None,
+        "lid below the detent is not open"
+    );
     s.world_mut().unwrap().set_lid(1.9);
     assert_eq!(status(&mut s)[0], Status::Done, "lid open");
-    let (bin, b1, b2) = (obj(&s, "bin"), obj(&s, "paper_ball_1"), obj(&s, "paper_ball_2"));
+    let (bin, b1, b2) = (
+        obj(&s, "bin"),
+        obj(&s, "paper_ball_1"),
+        obj(&s, "paper_ball_2"),
+    );
     let bp = s.world().unwrap().pos(bin);
     put(&mut s, b1, bp + Vector::new(0.3, 0.0, 0.03));
     assert_eq!(status(&mut s)[1], Status::None, "ball beside the bin");
@@ -97,7 +124,11 @@ fn lid_open_vs_closed_and_balls_in_bin() {
     let b1 = obj(&s, "paper_ball_1");
     put(&mut s, b1, bp + Vector::new(0.0, 0.0, 0.16));
     settle(&mut s, 40);
-    assert_eq!(status(&mut s)[1], Status::None, "a ball cannot fall through the closed lid");
+    assert_eq!(
+        status(&mut s)[1],
+        Status::None,
+        "a ball cannot fall through the closed lid"
+    );
 }
 
 #[test]
@@ -114,7 +145,11 @@ fn roll_on_holder_vs_beside() {
     // dropped onto the post 2.5 cm off-centre, the tube catches on the post and is not inserted
     put(&mut s, roll, hp + Vector::new(0.025, 0.0, 0.2));
     settle(&mut s, 40);
-    assert_ne!(status(&mut s)[2], Status::Done, "off-centre drop must not insert");
+    assert_ne!(
+        status(&mut s)[2],
+        Status::Done,
+        "off-centre drop must not insert"
+    );
 }
 
 #[test]
@@ -126,23 +161,46 @@ fn peanuts_and_bread_in_bowls() {
     assert_eq!(status(&mut s)[0], Status::None);
     put(&mut s, p1, sp.transform_point(Vector::new(0.0, 0.02, 0.02)));
     settle(&mut s, 10);
-    assert_eq!(status(&mut s)[0], Status::Partial, "one peanut in the small bowl");
-    put(&mut s, p2, sp.transform_point(Vector::new(0.0, -0.02, 0.02)));
+    assert_eq!(
+        status(&mut s)[0],
+        Status::Partial,
+        "one peanut in the small bowl"
+    );
+    put(
+        &mut s,
+        p2,
+        sp.transform_point(Vector::new(0.0, -0.02, 0.02)),
+    );
     settle(&mut s, 10);
-    assert_eq!(status(&mut s)[0], Status::Done, "both peanuts in the small bowl");
+    assert_eq!(
+        status(&mut s)[0],
+        Status::Done,
+        "both peanuts in the small bowl"
+    );
     assert_eq!(status(&mut s)[1], Status::None, "nothing poured yet");
     let lp = s.world().unwrap().pose(large);
     for (i, name) in ["bread_1", "bread_2", "bread_3"].iter().enumerate() {
         let b = obj(&s, name);
-        put(&mut s, b, lp.transform_point(Vector::new(-0.05 + 0.05 * i as f32, 0.0, 0.03)));
+        put(
+            &mut s,
+            b,
+            lp.transform_point(Vector::new(-0.05 + 0.05 * i as f32, 0.0, 0.03)),
+        );
         settle(&mut s, 10);
         let want = if i < 2 { Status::Partial } else { Status::Done };
         assert_eq!(status(&mut s)[2], want, "{} bread in the large bowl", i + 1);
     }
     // all peanuts into the large bowl completes the pour
-    for (i, name) in ["peanut_1", "peanut_2", "peanut_3", "peanut_4"].iter().enumerate() {
+    for (i, name) in ["peanut_1", "peanut_2", "peanut_3", "peanut_4"]
+        .iter()
+        .enumerate()
+    {
         let p = obj(&s, name);
-        put(&mut s, p, lp.transform_point(Vector::new(-0.06 + 0.04 * i as f32, 0.06, 0.02)));
+        put(
+            &mut s,
+            p,
+            lp.transform_point(Vector::new(-0.06 + 0.04 * i as f32, 0.06, 0.02)),
+        );
     }
     settle(&mut s, 10);
     assert_eq!(status(&mut s)[1], Status::Done, "poured");

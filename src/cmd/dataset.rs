@@ -131,7 +131,9 @@ fn inspect(path: &Path, events: bool) -> anyhow::Result<()> {
         println!("decisions    {}", ep.decisions.len());
         println!(
             "labels       {}",
-            ep.labels.as_ref().map_or("none".to_string(), |l| l.source.clone())
+            ep.labels
+                .as_ref()
+                .map_or("none".to_string(), |l| l.source.clone())
         );
         let n = |k| ep.stage_events.iter().filter(|e| e.kind == k).count();
         println!(
