@@ -1258,9 +1258,14 @@ impl Task for WipeWhiteboard {
         // wiping: the eraser face down on the board sweeps the cells under its footprint
         let ep = w.pose(self.eraser);
         if w.up(self.eraser) > 0.9 && w.aabb(self.eraser).mins.z < 0.004 {
+            let cp = w.pose(cover);
+            let cover_down = cp.translation.z < 0.02;
             for i in 0..self.wiped.len() {
                 let l = ep.inverse_transform_point(self.cell(i));
-                if l.x.abs() < ERASER_H[0] && l.y.abs() < ERASER_H[1] {
+                // marks under the cover plate cannot be reached
+                let lc = cp.inverse_transform_point(self.cell(i));
+                let covered = cover_down && lc.x.abs() < COVER_H[0] && lc.y.abs() < COVER_H[1];
+                if !covered && l.x.abs() < ERASER_H[0] && l.y.abs() < ERASER_H[1] {
                     self.wiped[i] = true;
                 }
             }

@@ -214,6 +214,13 @@ fn marks_wiped_vs_not() {
         let w = s.world().unwrap();
         s.task().unwrap().slots(w)[3].0
     };
+    // with the cover plate down, the eraser cannot wipe the marks under it
+    put(&mut s, eraser, marks + Vector::new(0.0, 0.0, 0.0151));
+    assert_eq!(
+        status(&mut s)[2],
+        Status::None,
+        "marks covered by the plate"
+    );
     put(&mut s, cover, Vector::new(marks.x, marks.y + 0.35, 0.004));
     // eraser hovering above the marks wipes nothing
     put(&mut s, eraser, marks + Vector::new(0.0, 0.0, 0.05));
