@@ -30,7 +30,7 @@ fn main() {
         );
         let mut counts = std::collections::BTreeMap::new();
         for s in 0..n {
-            let e = autonomous_episode(task, 100_000 + s);
+            let e = autonomous_episode(task, foresight_sim::dataset::AUTONOMOUS_SEED_BASE + s);
             let mode = match &e.source {
                 foresight_common::EpisodeSource::Autonomous { failure_mode } => {
                     failure_mode.clone().unwrap_or_else(|| "none".into())
