@@ -292,7 +292,13 @@ fn rollout(
     seed: u64,
     id: String,
     source: EpisodeSource,
-    perturb: impl FnOnce(&mut Vec<script::Block>, &World, &dyn Task, &mut ChaCha8Rng) -> Option<f32>,
+    perturb: impl FnOnce(
+        &mut Vec<script::Block>,
+        &World,
+        &dyn Task,
+        &Style,
+        &mut ChaCha8Rng,
+    ) -> Option<f32>,
 ) -> Episode {
     let idx = task_index(task).unwrap_or_else(|| panic!("unknown task `{task}`"));
     let mut sim = Sim::new();
@@ -303,7 +309,7 @@ fn rollout(
     let style = Style::draw(&mut style_rng);
     let mut blocks = t.plan(w, &style);
     let mut prng = scene_rng(idx, seed, 2);
-    let noise = perturb(&mut blocks, w, t, &mut prng).unwrap_or(0.0);
+    let noise = perturb(&mut blocks, w, t, &style, &mut prng).unwrap_or(0.0);
     let mut runner = Runner::new(blocks, style.gain, noise, scene_rng(idx, seed, 3));
     let spec = spec(task).expect("known task");
     let mut steps = Vec::new();
@@ -362,7 +368,7 @@ pub fn expert_episode(task: &str, seed: u64) -> Episode {
         seed,
         format!("{task}-expert-{seed}"),
         EpisodeSource::Expert,
-        |_, _, _, _| None,
+        |_, _, _, _, _| None,
     )
 }
 
@@ -401,6 +407,7 @@ fn inject(
     blocks: &mut Vec<script::Block>,
     w: &World,
     t: &dyn Task,
+    style: &Style,
     rng: &mut ChaCha8Rng,
 ) {
     use rapier3d::prelude::Vector;
@@ -500,10 +507,13 @@ fn inject(
             ];
             blocks[before].skills.splice(0..0, stray);
         }
-        "wrong_order" => {
-            let (a, b) = t.wrong_order();
-            blocks.swap(a, b);
-        }
+        "wrong_order" => match t.wrong_order_plan(w, style) {
+            Some(p) => *blocks = p,
+            None => {
+                let (a, b) = t.wrong_order();
+                blocks.swap(a, b);
+            }
+        },
         "stall" => {
             let b = rng.random_range(0..blocks.len());
             // stall before the block's main work is done
@@ -532,9 +542,9 @@ pub fn autonomous_episode(task: &str, seed: u64) -> Episode {
         EpisodeSource::Autonomous {
             failure_mode: mode.map(str::to_string),
         },
-        move |blocks, w, t, rng| {
+        move |blocks, w, t, style, rng| {
             if let Some(m) = mode {
-                inject(m, blocks, w, t, rng);
+                inject(m, blocks, w, t, style, rng);
             }
             Some(noise)
         },

@@ -56,6 +56,10 @@ pub trait Task: Send {
     fn knock_target(&self) -> (usize, usize);
     /// Pair of plan blocks whose swap is this task's "wrong order" mistake.
     fn wrong_order(&self) -> (usize, usize);
+    /// A whole plan with the stages done in a wrong order, where a block swap is not enough.
+    fn wrong_order_plan(&self, _w: &World, _st: &Style) -> Option<Vec<Block>> {
+        None
+    }
 }
 
 /// Per-seed variation of the scripted expert.
@@ -240,6 +244,45 @@ impl CubeStack {
         }
     }
 
+    /// Stack the cubes in `order` (indices into red, orange, purple), each on the previous.
+    fn plan_order(&self, w: &World, st: &Style, order: [usize; 3]) -> Vec<Block> {
+        let plate_y = w.to_base(w.pos(self.plate)).y;
+        let mut blocks = Vec::new();
+        for (k, &c) in order.iter().enumerate() {
+            let cube = self.cubes[c];
+            let arm = if w.to_base(w.pos(cube)).y > plate_y {
+                LEFT
+            } else {
+                RIGHT
+            };
+            let plate = self.plate;
+            let below = if k > 0 {
+                Some(self.cubes[order[k - 1]])
+            } else {
+                None
+            };
+            let (ox, oy) = (st.off(c) * 0.012, st.off(c + 3) * 0.012);
+            let target = tgt(move |w: &World| match below {
+                None => w.pos(plate) + Vector::new(ox, oy, PLATE_H[2] + CUBE_H + 0.001),
+                Some(b) => w.pos(b) + Vector::new(0.0, 0.0, 2.0 * CUBE_H + 0.001),
+            });
+            let g = (st.off(c + 6) * 0.003, st.off(c + 9) * 0.003);
+            blocks.push(Block {
+                stage: k,
+                skills: vec![
+                    Skill::pick(
+                        arm,
+                        cube,
+                        tgt(move |w: &World| w.pos(cube) + Vector::new(g.0, g.1, 0.0)),
+                        st.approach,
+                    ),
+                    Skill::place(arm, target, 0.004, 0.08),
+                    Skill::go(arm, tgt(move |w: &World| home_tgt(w, arm))),
+                ],
+            });
+        }
+        blocks
+    }
     /// Cube `c` resting on the plate (c = 0) or on cube `c - 1`.
     pub fn placed(&self, w: &World, c: usize) -> bool {
         let cube = self.cubes[c];
@@ -307,38 +350,11 @@ impl Task for CubeStack {
         self.grasped.iter().map(|&g| g as u8 as f32).collect()
     }
     fn plan(&self, w: &World, st: &Style) -> Vec<Block> {
-        let plate_y = w.to_base(w.pos(self.plate)).y;
-        let mut blocks = Vec::new();
-        for c in 0..3 {
-            let cube = self.cubes[c];
-            let arm = if w.to_base(w.pos(cube)).y > plate_y {
-                LEFT
-            } else {
-                RIGHT
-            };
-            let plate = self.plate;
-            let below = if c > 0 { Some(self.cubes[c - 1]) } else { None };
-            let (ox, oy) = (st.off(c) * 0.012, st.off(c + 3) * 0.012);
-            let target = tgt(move |w: &World| match below {
-                None => w.pos(plate) + Vector::new(ox, oy, PLATE_H[2] + CUBE_H + 0.001),
-                Some(b) => w.pos(b) + Vector::new(0.0, 0.0, 2.0 * CUBE_H + 0.001),
-            });
-            let g = (st.off(c + 6) * 0.003, st.off(c + 9) * 0.003);
-            blocks.push(Block {
-                stage: c,
-                skills: vec![
-                    Skill::pick(
-                        arm,
-                        cube,
-                        tgt(move |w: &World| w.pos(cube) + Vector::new(g.0, g.1, 0.0)),
-                        st.approach,
-                    ),
-                    Skill::place(arm, target, 0.004, 0.08),
-                    Skill::go(arm, tgt(move |w: &World| home_tgt(w, arm))),
-                ],
-            });
-        }
-        blocks
+        self.plan_order(w, st, [0, 1, 2])
+    }
+    fn wrong_order_plan(&self, w: &World, st: &Style) -> Option<Vec<Block>> {
+        // orange on the plate first, then red on orange, purple on red
+        Some(self.plan_order(w, st, [1, 0, 2]))
     }
     fn knock_target(&self) -> (usize, usize) {
         (self.cubes[0], 1)
