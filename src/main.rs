@@ -16,11 +16,17 @@ enum Command {
     /// Generate or inspect episode datasets (MCAP).
     #[command(subcommand)]
     Dataset(cmd::dataset::DatasetCommand),
+    /// Run a Zenoh router for a multi-machine deployment.
+    Router(cmd::router::RouterArgs),
+    /// Run the labeler service: raw episodes in, labeled episodes out.
+    Labeler(cmd::labeler::LabelerArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Dataset(c) => cmd::dataset::run(c),
+        Command::Router(a) => cmd::router::run(a),
+        Command::Labeler(a) => cmd::labeler::run(a),
     }
 }

@@ -314,7 +314,7 @@ mod tests {
             "cfg-a".into()
         }
         fn decode(&self, msg: &WeightsMsg) -> Result<Vec<f32>, String> {
-            if msg.payload.len() % 4 != 0 {
+            if !msg.payload.len().is_multiple_of(4) {
                 return Err("payload length is not a multiple of 4".into());
             }
             let v: Vec<f32> = msg

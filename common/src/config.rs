@@ -323,10 +323,10 @@ impl ServiceConfig for LabelerConfig {
 
     fn validate(&self) -> Result<(), String> {
         validate_key_chunk("instance", &self.instance)?;
-        if !(self.rescan_s > 0.0) {
+        if !self.rescan_s.is_finite() || self.rescan_s <= 0.0 {
             return Err(format!("rescan_s is {}; it must be > 0", self.rescan_s));
         }
-        if !(self.status_period_s > 0.0) {
+        if !self.status_period_s.is_finite() || self.status_period_s <= 0.0 {
             return Err(format!(
                 "status_period_s is {}; it must be > 0",
                 self.status_period_s

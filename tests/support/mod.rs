@@ -1,0 +1,220 @@
+//! Helpers for the process-level tests: temp dirs, free ports, child processes that are killed
+//! when the test ends, reading their announced metrics address.
+
+#![allow(dead_code)]
+
+use std::io::{BufRead, BufReader};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::time::{Duration, Instant};
+
+use foresight_common::episode::{
+    EPISODE_SCHEMA_VERSION, Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind,
+};
+
+/// A directory removed when dropped.
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    pub fn new(tag: &str) -> Self {
+        static N: AtomicU64 = AtomicU64::new(0);
+        let p = std::env::temp_dir().join(format!(
+            "foresight-{tag}-{}-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed),
+            foresight_common::protocol::unix_ms()
+        ));
+        std::fs::create_dir_all(&p).unwrap();
+        TempDir(p)
+    }
+    pub fn path(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A free TCP port on loopback (bound, then released).
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A unique namespace per test, so even a misrouted message can't cross tests.
+pub fn namespace(tag: &str) -> String {
+    format!("t{}{}", std::process::id(), tag)
+}
+
+/// A child process, SIGKILLed when dropped; its stdout lines arrive on `lines`.
+pub struct Proc {
+    pub child: Child,
+    pub lines: Receiver<String>,
+    pub name: String,
+}
+
+impl Proc {
+    pub fn spawn(name: &str, mut cmd: Command) -> Proc {
+        cmd.stdout(Stdio::piped()).stderr(Stdio::inherit());
+        let mut child = cmd
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot start {name}: {e}"));
+        let out = child.stdout.take().unwrap();
+        let (tx, rx) = channel();
+        let tag = name.to_string();
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines() {
+                let Ok(line) = line else { break };
+                eprintln!("[{tag}] {line}");
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        Proc {
+            child,
+            lines: rx,
+            name: name.to_string(),
+        }
+    }
+
+    /// The foresight binary with `args`.
+    pub fn foresight(name: &str, args: &[&str]) -> Proc {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_foresight"));
+        cmd.args(args).env("RUST_LOG", "warn");
+        for (k, _) in std::env::vars() {
+            if k.starts_with("FORESIGHT_") {
+                cmd.env_remove(k);
+            }
+        }
+        Proc::spawn(name, cmd)
+    }
+
+    /// Waits for a stdout line containing `needle`; returns it.
+    pub fn wait_line(&self, needle: &str, timeout: Duration) -> String {
+        let end = Instant::now() + timeout;
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(l) if l.contains(needle) => return l,
+                Ok(_) => {}
+                Err(RecvTimeoutError::Timeout) => {
+                    panic!("{}: no line with `{needle}` within {timeout:?}", self.name)
+                }
+                Err(RecvTimeoutError::Disconnected) => {
+                    panic!("{}: exited before printing `{needle}`", self.name)
+                }
+            }
+        }
+    }
+
+    /// Waits for the announced `metrics on http://ADDR/metrics` line.
+    pub fn metrics_addr(&self) -> SocketAddr {
+        let line = self.wait_line("metrics on http://", Duration::from_secs(60));
+        let addr = line
+            .split("metrics on http://")
+            .nth(1)
+            .and_then(|r| r.split('/').next())
+            .unwrap_or_else(|| panic!("bad metrics line: {line}"));
+        addr.parse().unwrap()
+    }
+
+    /// True while the process runs.
+    pub fn alive(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+
+    /// SIGKILL and reap.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// Polls `f` every 50 ms until it returns `Some` or `timeout` passes.
+pub fn wait_for<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let end = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() >= end {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// A simulated-looking episode: `steps` steps, 2 stages, stage 0 completed at step 2.
+pub fn sim_episode(id: &str, actor: &str, steps: usize, with_events: bool) -> Episode {
+    Episode {
+        schema_version: EPISODE_SCHEMA_VERSION,
+        id: id.into(),
+        task: "cube_stack".into(),
+        instruction: "stack the red cube on the blue cube".into(),
+        seed: 11,
+        source: EpisodeSource::Policy {
+            actor_id: actor.into(),
+            policy_version: 0,
+            k: 5,
+        },
+        control_hz: 10.0,
+        num_stages: 2,
+        steps: (0..steps)
+            .map(|i| EpisodeStep {
+                obs: vec![i as f32 * 0.01; 12],
+                action: vec![0.1; 4],
+                privileged: vec![0.0; 6],
+            })
+            .collect(),
+        stage_events: if with_events {
+            vec![
+                StageEvent {
+                    step: 0,
+                    stage: 0,
+                    kind: StageEventKind::Entered,
+                },
+                StageEvent {
+                    step: 2,
+                    stage: 0,
+                    kind: StageEventKind::Completed,
+                },
+            ]
+        } else {
+            vec![]
+        },
+        decisions: vec![],
+        labels: None,
+    }
+}
+
+/// Runs the test binary itself as a child, executing only the ignored test `name` with `env`.
+pub fn self_child(name: &str, test: &str, env: &[(&str, String)]) -> Proc {
+    let mut cmd = Command::new(std::env::current_exe().unwrap());
+    cmd.args([
+        "--exact",
+        test,
+        "--ignored",
+        "--nocapture",
+        "--test-threads=1",
+    ]);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    Proc::spawn(name, cmd)
+}
