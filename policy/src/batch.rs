@@ -59,10 +59,9 @@ impl ChunkDataset {
     /// shorter than H). Errors name the episode and what is wrong with it.
     pub fn push(&mut self, episode: &Episode) -> anyhow::Result<usize> {
         let id = &episode.id;
-        let labels = episode
-            .labels
-            .as_ref()
-            .ok_or_else(|| anyhow::anyhow!("episode {id} has no stage labels; run it through the labeler first"))?;
+        let labels = episode.labels.as_ref().ok_or_else(|| {
+            anyhow::anyhow!("episode {id} has no stage labels; run it through the labeler first")
+        })?;
         let t_len = episode.steps.len();
         anyhow::ensure!(
             labels.y.len() == t_len,
@@ -73,7 +72,13 @@ impl ChunkDataset {
             .tasks
             .iter()
             .position(|t| *t == episode.task)
-            .ok_or_else(|| anyhow::anyhow!("episode {id}: task `{}` is not in the policy's tasks {:?}", episode.task, self.tasks))?;
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "episode {id}: task `{}` is not in the policy's tasks {:?}",
+                    episode.task,
+                    self.tasks
+                )
+            })?;
         let mut obs = Vec::with_capacity(t_len * self.obs_dim);
         let mut actions = Vec::with_capacity(t_len * self.action_dim);
         for (t, step) in episode.steps.iter().enumerate() {
@@ -139,7 +144,8 @@ impl ChunkDataset {
             let t = t as usize;
             b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
             b.task.push(ep.task);
-            b.actions.extend_from_slice(&ep.actions[t * da..(t + h) * da]);
+            b.actions
+                .extend_from_slice(&ep.actions[t * da..(t + h) * da]);
             b.y.push(ep.y[t]);
             b.success.push(if ep.success { 1.0 } else { 0.0 });
         }
@@ -156,7 +162,14 @@ impl ChunkDataset {
 impl Batch {
     /// Concatenates batches (for mixing offline and online data).
     pub fn concat(parts: Vec<Batch>) -> Batch {
-        let mut out = Batch { size: 0, obs: vec![], task: vec![], actions: vec![], y: vec![], success: vec![] };
+        let mut out = Batch {
+            size: 0,
+            obs: vec![],
+            task: vec![],
+            actions: vec![],
+            y: vec![],
+            success: vec![],
+        };
         for p in parts {
             out.size += p.size;
             out.obs.extend(p.obs);

@@ -10,8 +10,8 @@ use anyhow::{Context as _, bail};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::prelude::*;
 use burn::store::ModuleRecord;
-use rand_chacha::ChaCha8Rng;
 use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::path::Path;
@@ -51,16 +51,31 @@ fn sha256_hex(parts: &[&[u8]]) -> String {
 }
 
 fn model_bytes(model: &VelocityField) -> anyhow::Result<Vec<u8>> {
-    Ok(model.clone().into_record().into_bytes().map_err(|e| anyhow::anyhow!("serializing the model: {e:?}"))?.to_vec())
+    Ok(model
+        .clone()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| anyhow::anyhow!("serializing the model: {e:?}"))?
+        .to_vec())
 }
 
 /// Loads `bytes` into a fresh network of `config`, with errors instead of panics.
-fn load_model(config: &PolicyConfig, bytes: Vec<u8>, device: &Device, what: &str) -> anyhow::Result<VelocityField> {
-    let record = ModuleRecord::from_bytes(bytes.into())
+fn load_model(
+    config: &PolicyConfig,
+    bytes: Vec<u8>,
+    device: &Device,
+    what: &str,
+) -> anyhow::Result<VelocityField> {
+    let record = ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
         .map_err(|e| anyhow::anyhow!("{what}: not a valid weights record ({e:?})"))?;
     VelocityField::new(config, device)
         .try_load_record(record)
-        .map_err(|e| anyhow::anyhow!("{what}: weights do not fit the network {} ({e:?})", config.shape_signature()))
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "{what}: weights do not fit the network {} ({e:?})",
+                config.shape_signature()
+            )
+        })
 }
 
 /// Every float parameter is finite.
@@ -69,7 +84,11 @@ pub fn all_finite(model: &VelocityField) -> bool {
     impl ModuleVisitor for Finite {
         fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
             if self.0 {
-                let v = param.val().into_data().into_vec::<f32>().unwrap_or_default();
+                let v = param
+                    .val()
+                    .into_data()
+                    .try_into_vec::<f32>()
+                    .unwrap_or_default();
                 self.0 = v.iter().all(|x| x.is_finite());
             }
         }
@@ -84,21 +103,25 @@ fn write_atomically(dir: &Path, files: &[(&str, Vec<u8>)]) -> anyhow::Result<()>
     std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
     let tmp = parent.join(format!(
         ".{}.tmp-{}",
-        dir.file_name().and_then(|n| n.to_str()).unwrap_or("checkpoint"),
+        dir.file_name()
+            .and_then(|n| n.to_str())
+            .unwrap_or("checkpoint"),
         std::process::id()
     ));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp)?;
     for (name, bytes) in files {
         let path = tmp.join(name);
-        let mut f = std::fs::File::create(&path).with_context(|| format!("writing {}", path.display()))?;
+        let mut f =
+            std::fs::File::create(&path).with_context(|| format!("writing {}", path.display()))?;
         std::io::Write::write_all(&mut f, bytes)?;
         f.sync_all()?;
     }
     if dir.exists() {
         std::fs::remove_dir_all(dir).with_context(|| format!("replacing {}", dir.display()))?;
     }
-    std::fs::rename(&tmp, dir).with_context(|| format!("moving checkpoint into {}", dir.display()))?;
+    std::fs::rename(&tmp, dir)
+        .with_context(|| format!("moving checkpoint into {}", dir.display()))?;
     if let Ok(d) = std::fs::File::open(parent) {
         let _ = d.sync_all();
     }
@@ -121,15 +144,23 @@ pub fn save_checkpoint(trainer: &Trainer, dir: &Path) -> anyhow::Result<Manifest
         rng_stream: trainer.rng.get_stream(),
         rng_word_pos: trainer.rng.get_word_pos(),
     })?;
-    let mut files: Vec<(&str, Vec<u8>)> =
-        vec![(CONFIG, config), (NORMALIZER, normalizer), (MODEL, model), (OPTIMIZER, optimizer), (STATE, state)];
+    let mut files: Vec<(&str, Vec<u8>)> = vec![
+        (CONFIG, config),
+        (NORMALIZER, normalizer),
+        (MODEL, model),
+        (OPTIMIZER, optimizer),
+        (STATE, state),
+    ];
     if let Some(ema) = &trainer.ema {
         files.push((EMA, model_bytes(ema)?));
     }
     let manifest = Manifest {
         step: trainer.step,
         content_hash: sha256_hex(&[&files[0].1, &files[1].1, &files[2].1]),
-        files: files.iter().map(|(n, b)| (n.to_string(), sha256_hex(&[b]))).collect(),
+        files: files
+            .iter()
+            .map(|(n, b)| (n.to_string(), sha256_hex(&[b])))
+            .collect(),
     };
     files.push((MANIFEST, serde_json::to_vec_pretty(&manifest)?));
     write_atomically(dir, &files)?;
@@ -137,25 +168,35 @@ pub fn save_checkpoint(trainer: &Trainer, dir: &Path) -> anyhow::Result<Manifest
 }
 
 /// Reads and verifies every file a manifest lists.
-fn read_verified(dir: &Path) -> anyhow::Result<(Manifest, std::collections::HashMap<String, Vec<u8>>)> {
+fn read_verified(
+    dir: &Path,
+) -> anyhow::Result<(Manifest, std::collections::HashMap<String, Vec<u8>>)> {
     let mpath = dir.join(MANIFEST);
     let manifest: Manifest = serde_json::from_slice(
-        &std::fs::read(&mpath).with_context(|| format!("{} is not a checkpoint (no {MANIFEST})", dir.display()))?,
+        &std::fs::read(&mpath)
+            .with_context(|| format!("{} is not a checkpoint (no {MANIFEST})", dir.display()))?,
     )
     .with_context(|| format!("corrupt checkpoint manifest {}", mpath.display()))?;
     let mut files = std::collections::HashMap::new();
     for (name, hash) in &manifest.files {
         let path = dir.join(name);
-        let bytes = std::fs::read(&path).with_context(|| format!("checkpoint file {} is missing", path.display()))?;
+        let bytes = std::fs::read(&path)
+            .with_context(|| format!("checkpoint file {} is missing", path.display()))?;
         if sha256_hex(&[&bytes]) != *hash {
-            bail!("corrupt checkpoint: {} does not match its sha256 in {MANIFEST}", path.display());
+            bail!(
+                "corrupt checkpoint: {} does not match its sha256 in {MANIFEST}",
+                path.display()
+            );
         }
         files.insert(name.clone(), bytes);
     }
     Ok((manifest, files))
 }
 
-fn parse_config(files: &std::collections::HashMap<String, Vec<u8>>, dir: &Path) -> anyhow::Result<(PolicyConfig, Normalizer)> {
+fn parse_config(
+    files: &std::collections::HashMap<String, Vec<u8>>,
+    dir: &Path,
+) -> anyhow::Result<(PolicyConfig, Normalizer)> {
     let config: PolicyConfig = serde_json::from_slice(&files[CONFIG])
         .with_context(|| format!("{}: invalid {CONFIG}", dir.display()))?;
     let normalizer: Normalizer = serde_json::from_slice(&files[NORMALIZER])
@@ -163,7 +204,11 @@ fn parse_config(files: &std::collections::HashMap<String, Vec<u8>>, dir: &Path) 
     Ok((config, normalizer))
 }
 
-fn check_shapes(dir: &Path, saved: &PolicyConfig, wanted: Option<&PolicyConfig>) -> anyhow::Result<()> {
+fn check_shapes(
+    dir: &Path,
+    saved: &PolicyConfig,
+    wanted: Option<&PolicyConfig>,
+) -> anyhow::Result<()> {
     if let Some(wanted) = wanted
         && saved.shape_signature() != wanted.shape_signature()
     {
@@ -183,7 +228,12 @@ pub fn load_policy(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Resul
     let (config, normalizer) = parse_config(&files, dir)?;
     check_shapes(dir, &config, expected)?;
     let device = cpu_device();
-    let model = load_model(&config, files[MODEL].clone(), &device, &dir.join(MODEL).display().to_string())?;
+    let model = load_model(
+        &config,
+        files[MODEL].clone(),
+        &device,
+        &dir.join(MODEL).display().to_string(),
+    )?;
     Ok(Policy::new(config, normalizer, model, device))
 }
 
@@ -192,15 +242,25 @@ pub fn load_trainer(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Resu
     let (_, files) = read_verified(dir)?;
     let (config, normalizer) = parse_config(&files, dir)?;
     check_shapes(dir, &config, expected)?;
-    let state: TrainerState = serde_json::from_slice(&files[STATE]).with_context(|| format!("{}: invalid {STATE}", dir.display()))?;
+    let state: TrainerState = serde_json::from_slice(&files[STATE])
+        .with_context(|| format!("{}: invalid {STATE}", dir.display()))?;
     let device = cpu_device();
     let mut trainer = Trainer::new(config.clone(), normalizer)?;
-    trainer.model = load_model(&config, files[MODEL].clone(), &device.clone().autodiff(), "checkpoint model")?;
+    trainer.model = load_model(
+        &config,
+        files[MODEL].clone(),
+        &device.clone().autodiff(),
+        "checkpoint model",
+    )?;
     trainer.optimizer = optimizer_for(&config)
-        .from_bytes(files[OPTIMIZER].clone().into())
+        .from_bytes(burn::tensor::Bytes::from_bytes_vec(
+            files[OPTIMIZER].clone(),
+        ))
         .map_err(|e| anyhow::anyhow!("{}: invalid optimizer state ({e:?})", dir.display()))?;
     if trainer.ema.is_some() {
-        let bytes = files.get(EMA).cloned().ok_or_else(|| anyhow::anyhow!("{}: config has an EMA baseline but no {EMA}", dir.display()))?;
+        let bytes = files.get(EMA).cloned().ok_or_else(|| {
+            anyhow::anyhow!("{}: config has an EMA baseline but no {EMA}", dir.display())
+        })?;
         trainer.ema = Some(load_model(&config, bytes, &device, "checkpoint EMA")?);
     }
     let mut rng = ChaCha8Rng::from_seed(state.rng_seed);
@@ -226,16 +286,32 @@ impl WeightsBlob {
         let config_json = serde_json::to_string_pretty(&policy.config)?;
         let normalizer_json = serde_json::to_string_pretty(&policy.normalizer)?;
         let model = model_bytes(&policy.model)?;
-        let content_hash = sha256_hex(&[config_json.as_bytes(), normalizer_json.as_bytes(), &model]);
-        Ok(Self { config_json, normalizer_json, model, content_hash })
+        let content_hash =
+            sha256_hex(&[config_json.as_bytes(), normalizer_json.as_bytes(), &model]);
+        Ok(Self {
+            config_json,
+            normalizer_json,
+            model,
+            content_hash,
+        })
     }
 
     /// Decodes and validates: the hash matches, the shapes fit, every weight is finite.
     pub fn into_policy(self, expected: Option<&PolicyConfig>) -> anyhow::Result<Policy> {
-        let hash = sha256_hex(&[self.config_json.as_bytes(), self.normalizer_json.as_bytes(), &self.model]);
-        anyhow::ensure!(hash == self.content_hash, "weights checksum mismatch: got {hash}, blob says {}", self.content_hash);
-        let config: PolicyConfig = serde_json::from_str(&self.config_json).context("weights blob: invalid config")?;
-        let normalizer: Normalizer = serde_json::from_str(&self.normalizer_json).context("weights blob: invalid normalizer")?;
+        let hash = sha256_hex(&[
+            self.config_json.as_bytes(),
+            self.normalizer_json.as_bytes(),
+            &self.model,
+        ]);
+        anyhow::ensure!(
+            hash == self.content_hash,
+            "weights checksum mismatch: got {hash}, blob says {}",
+            self.content_hash
+        );
+        let config: PolicyConfig =
+            serde_json::from_str(&self.config_json).context("weights blob: invalid config")?;
+        let normalizer: Normalizer = serde_json::from_str(&self.normalizer_json)
+            .context("weights blob: invalid normalizer")?;
         check_shapes(Path::new("<weights blob>"), &config, expected)?;
         let device = cpu_device();
         let model = load_model(&config, self.model, &device, "weights blob")?;

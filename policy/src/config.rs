@@ -168,25 +168,64 @@ impl PolicyConfig {
 
     /// Checks the invariants the network relies on, with errors that name the key to fix.
     pub fn validate(&self) -> anyhow::Result<()> {
-        let check = |ok: bool, msg: String| if ok { Ok(()) } else { Err(anyhow::anyhow!(msg)) };
-        check(self.action_dim > 0, "policy config: `action_dim` must be > 0".into())?;
-        check(self.obs_dim > 0, "policy config: `obs_dim` must be > 0".into())?;
-        check(!self.tasks.is_empty(), "policy config: `tasks` must list at least one task".into())?;
-        check(self.horizon > 0, "policy config: `horizon` must be > 0".into())?;
-        check(self.d_model > 0 && self.depth > 0, "policy config: `d_model` and `depth` must be > 0".into())?;
+        let check = |ok: bool, msg: String| {
+            if ok {
+                Ok(())
+            } else {
+                Err(anyhow::anyhow!(msg))
+            }
+        };
+        check(
+            self.action_dim > 0,
+            "policy config: `action_dim` must be > 0".into(),
+        )?;
+        check(
+            self.obs_dim > 0,
+            "policy config: `obs_dim` must be > 0".into(),
+        )?;
+        check(
+            !self.tasks.is_empty(),
+            "policy config: `tasks` must list at least one task".into(),
+        )?;
+        check(
+            self.horizon > 0,
+            "policy config: `horizon` must be > 0".into(),
+        )?;
+        check(
+            self.d_model > 0 && self.depth > 0,
+            "policy config: `d_model` and `depth` must be > 0".into(),
+        )?;
         check(
             self.backbone == Backbone::Mlp || self.d_model % self.heads == 0,
-            format!("policy config: `d_model` ({}) must be divisible by `heads` ({})", self.d_model, self.heads),
+            format!(
+                "policy config: `d_model` ({}) must be divisible by `heads` ({})",
+                self.d_model, self.heads
+            ),
         )?;
         check(self.nfe > 0, "policy config: `nfe` must be >= 1".into())?;
-        check(self.baseline_nfe > 0, "policy config: `baseline_nfe` must be >= 1".into())?;
-        check(self.tau > 0.0, format!("policy config: `tau` must be > 0, got {}", self.tau))?;
-        check(self.clip_m >= 1.0, format!("policy config: `clip_m` must be >= 1, got {}", self.clip_m))?;
+        check(
+            self.baseline_nfe > 0,
+            "policy config: `baseline_nfe` must be >= 1".into(),
+        )?;
+        check(
+            self.tau > 0.0,
+            format!("policy config: `tau` must be > 0, got {}", self.tau),
+        )?;
+        check(
+            self.clip_m >= 1.0,
+            format!("policy config: `clip_m` must be >= 1, got {}", self.clip_m),
+        )?;
         if let TimeSampling::Beta { alpha, beta } = self.time_sampling {
-            check(alpha > 0.0 && beta > 0.0, "policy config: Beta time sampling needs alpha, beta > 0".into())?;
+            check(
+                alpha > 0.0 && beta > 0.0,
+                "policy config: Beta time sampling needs alpha, beta > 0".into(),
+            )?;
         }
         if let BaselineSource::Ema { decay } = self.baseline {
-            check((0.0..1.0).contains(&decay), format!("policy config: EMA `decay` must be in [0, 1), got {decay}"))?;
+            check(
+                (0.0..1.0).contains(&decay),
+                format!("policy config: EMA `decay` must be in [0, 1), got {decay}"),
+            )?;
         }
         Ok(())
     }

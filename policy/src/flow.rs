@@ -17,7 +17,12 @@ pub fn cfm_target(x0: Tensor<3>, x1: Tensor<3>) -> Tensor<3> {
 
 /// Integrates dx/dsigma = v(x, sigma, c) from sigma = 0 to 1 with `nfe` Euler steps, starting
 /// from `x0`; `cond` is the encoded context ([B, d_model]), computed once for all steps.
-pub fn euler_integrate(model: &VelocityField, x0: Tensor<3>, cond: Tensor<2>, nfe: usize) -> Tensor<3> {
+pub fn euler_integrate(
+    model: &VelocityField,
+    x0: Tensor<3>,
+    cond: Tensor<2>,
+    nfe: usize,
+) -> Tensor<3> {
     let b = x0.dims()[0];
     let device = x0.device();
     let dt = 1.0 / nfe as f32;

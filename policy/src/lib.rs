@@ -25,7 +25,9 @@ pub mod trainer;
 
 pub use batch::{Batch, ChunkDataset};
 pub use checkpoint::{WeightsBlob, load_policy, load_trainer, save_checkpoint};
-pub use config::{BaselineSource, Backbone, LossMode, NormalizationMode, PolicyConfig, TimeSampling};
+pub use config::{
+    Backbone, BaselineSource, LossMode, NormalizationMode, PolicyConfig, TimeSampling,
+};
 pub use normalize::Normalizer;
 pub use sampler::{Decision, Policy};
 pub use trainer::{StepStats, Trainer};

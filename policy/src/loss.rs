@@ -14,7 +14,11 @@ pub fn clip_fraction(weights: &[f32], clip_m: f64) -> f32 {
     if weights.is_empty() {
         return 0.0;
     }
-    weights.iter().filter(|&&w| w as f64 >= clip_m * (1.0 - 1e-6)).count() as f32 / weights.len() as f32
+    weights
+        .iter()
+        .filter(|&&w| w as f64 >= clip_m * (1.0 - 1e-6))
+        .count() as f32
+        / weights.len() as f32
 }
 
 /// Per-sample squared errors of the action and potential velocities: (||v^(a) - u^(a)||^2,
@@ -23,8 +27,17 @@ pub fn clip_fraction(weights: &[f32], clip_m: f64) -> f32 {
 pub fn velocity_errors(v: Tensor<3>, u: Tensor<3>) -> (Tensor<1>, Tensor<1>) {
     let [b, h, t] = v.dims();
     let sq = (v - u).powi_scalar(2).div_scalar((h * t) as f32);
-    let action = sq.clone().narrow(2, 0, t - 1).reshape([b, h * (t - 1)]).sum_dim(1).reshape([b]);
-    let potential = sq.narrow(2, t - 1, 1).reshape([b, h]).sum_dim(1).reshape([b]);
+    let action = sq
+        .clone()
+        .narrow(2, 0, t - 1)
+        .reshape([b, h * (t - 1)])
+        .sum_dim(1)
+        .reshape([b]);
+    let potential = sq
+        .narrow(2, t - 1, 1)
+        .reshape([b, h])
+        .sum_dim(1)
+        .reshape([b]);
     (action, potential)
 }
 
@@ -69,7 +82,11 @@ fn reduce(action: Tensor<1>, potential: Tensor<1>) -> LossTerms {
 }
 
 fn reduce_scalar(action: Tensor<1>, potential: Tensor<1>) -> LossTerms {
-    LossTerms { total: action.clone() + potential.clone(), action, potential }
+    LossTerms {
+        total: action.clone() + potential.clone(),
+        action,
+        potential,
+    }
 }
 
 /// Dispatches on the configured mode. `w` is required for the weighted modes, `success_mask`
@@ -82,7 +99,9 @@ pub fn loss_for_mode(
     success_mask: Tensor<1>,
 ) -> LossTerms {
     match mode {
-        LossMode::Decoupled => decoupled_loss(err_action, err_potential, w.expect("decoupled needs w")),
+        LossMode::Decoupled => {
+            decoupled_loss(err_action, err_potential, w.expect("decoupled needs w"))
+        }
         LossMode::Coupled => coupled_loss(err_action, err_potential, w.expect("coupled needs w")),
         LossMode::Cfm => cfm_loss(err_action, err_potential),
         LossMode::Bc => {

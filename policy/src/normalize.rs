@@ -20,7 +20,11 @@ const QUANTILE_ROWS: usize = 200_000;
 
 impl Stats {
     /// Statistics of `rows`, each of length `dim`. Errors name the stream and the bad row.
-    pub fn fit<'a>(name: &str, dim: usize, rows: impl IntoIterator<Item = &'a [f32]>) -> anyhow::Result<Self> {
+    pub fn fit<'a>(
+        name: &str,
+        dim: usize,
+        rows: impl IntoIterator<Item = &'a [f32]>,
+    ) -> anyhow::Result<Self> {
         let mut columns: Vec<Vec<f32>> = vec![Vec::new(); dim];
         for (i, row) in rows.into_iter().enumerate() {
             anyhow::ensure!(
@@ -29,13 +33,24 @@ impl Stats {
                 row.len()
             );
             for (c, &v) in columns.iter_mut().zip(row) {
-                anyhow::ensure!(v.is_finite(), "normalizer: {name} row {i} holds a non-finite value {v}");
+                anyhow::ensure!(
+                    v.is_finite(),
+                    "normalizer: {name} row {i} holds a non-finite value {v}"
+                );
                 c.push(v);
             }
         }
         let n = columns.first().map_or(0, Vec::len);
-        anyhow::ensure!(n > 0, "normalizer: no {name} rows to compute statistics from");
-        let mut stats = Stats { mean: vec![], std: vec![], q01: vec![], q99: vec![] };
+        anyhow::ensure!(
+            n > 0,
+            "normalizer: no {name} rows to compute statistics from"
+        );
+        let mut stats = Stats {
+            mean: vec![],
+            std: vec![],
+            q01: vec![],
+            q99: vec![],
+        };
         for mut col in columns {
             let mean = col.iter().map(|&v| v as f64).sum::<f64>() / n as f64;
             let var = col.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / n as f64;
@@ -62,11 +77,19 @@ impl Stats {
         for (i, v) in x.iter_mut().enumerate() {
             *v = match mode {
                 NormalizationMode::MeanStd => {
-                    if self.std[i] < MIN_RANGE { 0.0 } else { (*v - self.mean[i]) / self.std[i] }
+                    if self.std[i] < MIN_RANGE {
+                        0.0
+                    } else {
+                        (*v - self.mean[i]) / self.std[i]
+                    }
                 }
                 NormalizationMode::Quantile => {
                     let range = self.q99[i] - self.q01[i];
-                    if range < MIN_RANGE { 0.0 } else { (*v - self.q01[i]) / range * 2.0 - 1.0 }
+                    if range < MIN_RANGE {
+                        0.0
+                    } else {
+                        (*v - self.q01[i]) / range * 2.0 - 1.0
+                    }
                 }
             };
         }
@@ -76,11 +99,19 @@ impl Stats {
         for (i, v) in x.iter_mut().enumerate() {
             *v = match mode {
                 NormalizationMode::MeanStd => {
-                    if self.std[i] < MIN_RANGE { self.mean[i] } else { *v * self.std[i] + self.mean[i] }
+                    if self.std[i] < MIN_RANGE {
+                        self.mean[i]
+                    } else {
+                        *v * self.std[i] + self.mean[i]
+                    }
                 }
                 NormalizationMode::Quantile => {
                     let range = self.q99[i] - self.q01[i];
-                    if range < MIN_RANGE { self.q01[i] } else { (*v + 1.0) / 2.0 * range + self.q01[i] }
+                    if range < MIN_RANGE {
+                        self.q01[i]
+                    } else {
+                        (*v + 1.0) / 2.0 * range + self.q01[i]
+                    }
                 }
             };
         }
@@ -104,7 +135,11 @@ impl Normalizer {
             q01: vec![-1.0; d],
             q99: vec![1.0; d],
         };
-        Self { mode: NormalizationMode::MeanStd, obs: unit(obs_dim), action: unit(action_dim) }
+        Self {
+            mode: NormalizationMode::MeanStd,
+            obs: unit(obs_dim),
+            action: unit(action_dim),
+        }
     }
 
     pub fn normalize_obs(&self, x: &mut [f32]) {

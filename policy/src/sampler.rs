@@ -48,8 +48,18 @@ pub struct Policy {
 }
 
 impl Policy {
-    pub fn new(config: PolicyConfig, normalizer: Normalizer, model: VelocityField, device: Device) -> Self {
-        Self { config, normalizer, model, device }
+    pub fn new(
+        config: PolicyConfig,
+        normalizer: Normalizer,
+        model: VelocityField,
+        device: Device,
+    ) -> Self {
+        Self {
+            config,
+            normalizer,
+            model,
+            device,
+        }
     }
 
     /// Number of floats of noise per candidate: H (d_a + 1).
@@ -59,7 +69,9 @@ impl Policy {
 
     /// Standard normal noise for `k` candidates.
     pub fn draw_noise(&self, rng: &mut impl Rng, k: usize) -> Vec<f32> {
-        (0..k * self.endpoint_len()).map(|_| rng.sample::<f32, _>(StandardNormal)).collect()
+        (0..k * self.endpoint_len())
+            .map(|_| rng.sample::<f32, _>(StandardNormal))
+            .collect()
     }
 
     fn encode(&self, obs: &[f32], task: usize, k: usize) -> anyhow::Result<Tensor<2>> {
@@ -69,8 +81,15 @@ impl Policy {
             obs.len(),
             self.config.obs_dim
         );
-        anyhow::ensure!(obs.iter().all(|v| v.is_finite()), "observation holds a non-finite value");
-        anyhow::ensure!(task < self.config.tasks.len(), "task index {task} out of range ({} tasks)", self.config.tasks.len());
+        anyhow::ensure!(
+            obs.iter().all(|v| v.is_finite()),
+            "observation holds a non-finite value"
+        );
+        anyhow::ensure!(
+            task < self.config.tasks.len(),
+            "task index {task} out of range ({} tasks)",
+            self.config.tasks.len()
+        );
         let mut o = obs.to_vec();
         self.normalizer.normalize_obs(&mut o);
         let context = Context {
@@ -83,7 +102,12 @@ impl Policy {
 
     /// Integrates the K endpoints from the given noise ([K, H, d_a + 1] flat); returns them
     /// normalized as the network sees them (actions normalized, potential raw).
-    pub fn sample_endpoints(&self, obs: &[f32], task: usize, noise: &[f32]) -> anyhow::Result<Tensor<3>> {
+    pub fn sample_endpoints(
+        &self,
+        obs: &[f32],
+        task: usize,
+        noise: &[f32],
+    ) -> anyhow::Result<Tensor<3>> {
         let n = self.endpoint_len();
         anyhow::ensure!(
             !noise.is_empty() && noise.len() % n == 0,
@@ -93,19 +117,32 @@ impl Policy {
         let k = noise.len() / n;
         let cond = self.encode(obs, task, k)?;
         let x0 = Tensor::<3>::from_data(
-            TensorData::new(noise.to_vec(), [k, self.config.horizon, self.config.token_dim()]),
+            TensorData::new(
+                noise.to_vec(),
+                [k, self.config.horizon, self.config.token_dim()],
+            ),
             &self.device,
         );
         Ok(euler_integrate(&self.model, x0, cond, self.config.nfe))
     }
 
     /// Best-of-K from the given noise (K = noise.len() / (H (d_a + 1))).
-    pub fn decide_with_noise(&self, obs: &[f32], task: usize, noise: &[f32]) -> anyhow::Result<Decision> {
+    pub fn decide_with_noise(
+        &self,
+        obs: &[f32],
+        task: usize,
+        noise: &[f32],
+    ) -> anyhow::Result<Decision> {
         let endpoints = self.sample_endpoints(obs, task, noise)?;
         let [_, h, t] = endpoints.dims();
-        let scores = chunk_score(endpoints.clone()).into_data().into_vec::<f32>()?;
+        let scores = chunk_score(endpoints.clone())
+            .into_data()
+            .try_into_vec::<f32>()?;
         let chosen = select_best(&scores);
-        let best = endpoints.narrow(0, chosen, 1).into_data().into_vec::<f32>()?;
+        let best = endpoints
+            .narrow(0, chosen, 1)
+            .into_data()
+            .try_into_vec::<f32>()?;
         let da = t - 1;
         let mut chunk = Vec::with_capacity(h * da);
         let mut potential = Vec::with_capacity(h);
@@ -114,11 +151,22 @@ impl Policy {
             potential.push(row[da]);
         }
         self.normalizer.denormalize_actions(&mut chunk);
-        Ok(Decision { chunk, potential, scores, chosen })
+        Ok(Decision {
+            chunk,
+            potential,
+            scores,
+            chosen,
+        })
     }
 
     /// Best-of-K with fresh noise from `rng`.
-    pub fn decide(&self, obs: &[f32], task: usize, k: usize, rng: &mut impl Rng) -> anyhow::Result<Decision> {
+    pub fn decide(
+        &self,
+        obs: &[f32],
+        task: usize,
+        k: usize,
+        rng: &mut impl Rng,
+    ) -> anyhow::Result<Decision> {
         anyhow::ensure!(k >= 1, "best-of-K needs K >= 1, got {k}");
         let noise = self.draw_noise(rng, k);
         self.decide_with_noise(obs, task, &noise)

@@ -10,8 +10,8 @@ use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use crate::sampler::Policy;
 use burn::module::{ModuleMapper, ModuleVisitor, Param};
-use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::optim::grad_clipping::GradientClippingConfig;
+use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -92,7 +92,12 @@ impl Trainer {
 
     /// The current weights as an inference policy (no autodiff).
     pub fn policy(&self) -> Policy {
-        Policy::new(self.config.clone(), self.normalizer.clone(), self.model.valid(), self.device.clone())
+        Policy::new(
+            self.config.clone(),
+            self.normalizer.clone(),
+            self.model.valid(),
+            self.device.clone(),
+        )
     }
 
     fn draw_sigma(&mut self, n: usize) -> Vec<f32> {
@@ -100,7 +105,9 @@ impl Trainer {
             TimeSampling::Uniform => (0..n).map(|_| self.rng.random::<f32>()).collect(),
             TimeSampling::Beta { alpha, beta } => {
                 let d = Beta::new(alpha, beta).expect("validated Beta parameters");
-                (0..n).map(|_| self.rng.sample::<f64, _>(d) as f32).collect()
+                (0..n)
+                    .map(|_| self.rng.sample::<f64, _>(d) as f32)
+                    .collect()
             }
         }
     }
@@ -127,7 +134,9 @@ impl Trainer {
                 x1.push(batch.y[i]);
             }
         }
-        let x0: Vec<f32> = (0..b * h * t).map(|_| self.rng.sample::<f32, _>(StandardNormal)).collect();
+        let x0: Vec<f32> = (0..b * h * t)
+            .map(|_| self.rng.sample::<f32, _>(StandardNormal))
+            .collect();
         let sigma = self.draw_sigma(b);
 
         // One-step baseline V_hat from x0 (Eq. 13, 14), advantage (Eq. 11), weight (Eq. 15):
@@ -144,7 +153,10 @@ impl Trainer {
             let v_hat = baseline_value(boundary_estimate(&net, x0p, cond, baseline_nfe));
             let y = Tensor::<1>::from_data(TensorData::new(batch.y.clone(), [b]), &plain);
             let w = awr_weight(advantage(y, v_hat.clone()), tau, clip_m);
-            (Some(w.into_data().into_vec::<f32>()?), Some(v_hat.into_data().into_vec::<f32>()?))
+            (
+                Some(w.into_data().try_into_vec::<f32>()?),
+                Some(v_hat.into_data().try_into_vec::<f32>()?),
+            )
         } else {
             (None, None)
         };
@@ -159,29 +171,50 @@ impl Trainer {
         let u = cfm_target(x0, x1);
         let v = self.model.forward(x_sigma, sigma, &ctx);
         let (err_a, err_s) = velocity_errors(v, u);
-        let w = weights.as_ref().map(|w| Tensor::<1>::from_data(TensorData::new(w.clone(), [b]), &dev));
+        let w = weights
+            .as_ref()
+            .map(|w| Tensor::<1>::from_data(TensorData::new(w.clone(), [b]), &dev));
         let success = Tensor::<1>::from_data(TensorData::new(batch.success.clone(), [b]), &dev);
         let terms = loss_for_mode(mode, err_a, err_s, w, success);
 
         let loss = terms.total.clone().into_scalar_f32()?;
-        anyhow::ensure!(loss.is_finite(), "training loss became non-finite at step {}", self.step);
+        anyhow::ensure!(
+            loss.is_finite(),
+            "training loss became non-finite at step {}",
+            self.step
+        );
         let grads = GradientsParams::from_grads(terms.total.backward(), &self.model);
-        self.model = self.optimizer.step(self.config.learning_rate, self.model.clone(), grads);
-        if let (BaselineSource::Ema { decay }, Some(ema)) = (self.config.baseline, self.ema.take()) {
+        self.model = self
+            .optimizer
+            .step(self.config.learning_rate, self.model.clone(), grads);
+        if let (BaselineSource::Ema { decay }, Some(ema)) = (self.config.baseline, self.ema.take())
+        {
             self.ema = Some(ema_update(ema, &self.model.valid(), decay as f32));
         }
         self.step += 1;
 
         let mean_of = |vals: &[f32], pick: &dyn Fn(usize) -> bool| {
-            let sel: Vec<f32> = vals.iter().enumerate().filter(|(i, _)| pick(*i)).map(|(_, v)| *v).collect();
-            if sel.is_empty() { f32::NAN } else { sel.iter().sum::<f32>() / sel.len() as f32 }
+            let sel: Vec<f32> = vals
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| pick(*i))
+                .map(|(_, v)| *v)
+                .collect();
+            if sel.is_empty() {
+                f32::NAN
+            } else {
+                sel.iter().sum::<f32>() / sel.len() as f32
+            }
         };
         let (mean_weight, clip) = match &weights {
             Some(w) => (mean_of(w, &|_| true), clip_fraction(w, clip_m)),
             None => (1.0, 0.0),
         };
         let (pf, ps) = match &v_hat {
-            Some(v) => (mean_of(v, &|i| batch.y[i] < 0.5), mean_of(v, &|i| batch.y[i] >= 0.5)),
+            Some(v) => (
+                mean_of(v, &|i| batch.y[i] < 0.5),
+                mean_of(v, &|i| batch.y[i] >= 0.5),
+            ),
             None => (f32::NAN, f32::NAN),
         };
         Ok(StepStats {
@@ -203,14 +236,22 @@ trait ScalarF32 {
 
 impl ScalarF32 for Tensor<1> {
     fn into_scalar_f32(self) -> anyhow::Result<f32> {
-        Ok(self.into_data().into_vec::<f32>()?.first().copied().unwrap_or(f32::NAN))
+        Ok(self
+            .into_data()
+            .try_into_vec::<f32>()?
+            .first()
+            .copied()
+            .unwrap_or(f32::NAN))
     }
 }
 
 pub fn context_tensors(batch: &Batch, device: &Device) -> Context {
     let b = batch.size;
     Context {
-        obs: Tensor::from_data(TensorData::new(batch.obs.clone(), [b, batch.obs.len() / b]), device),
+        obs: Tensor::from_data(
+            TensorData::new(batch.obs.clone(), [b, batch.obs.len() / b]),
+            device,
+        ),
         task: Tensor::from_data(TensorData::new(batch.task.clone(), [b]), device),
     }
 }
@@ -220,7 +261,13 @@ struct Collect(Vec<Vec<f32>>);
 
 impl ModuleVisitor for Collect {
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.push(param.val().into_data().into_vec::<f32>().expect("f32 parameters"));
+        self.0.push(
+            param
+                .val()
+                .into_data()
+                .try_into_vec::<f32>()
+                .expect("f32 parameters"),
+        );
     }
 }
 
@@ -232,7 +279,10 @@ struct EmaBlend {
 
 impl ModuleMapper for EmaBlend {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let src = self.source.next().expect("EMA copy has the model's structure");
+        let src = self
+            .source
+            .next()
+            .expect("EMA copy has the model's structure");
         param.map(|old| {
             let new = Tensor::<D>::from_data(TensorData::new(src, old.shape()), &old.device());
             old * self.decay + new * (1.0 - self.decay)
@@ -243,5 +293,8 @@ impl ModuleMapper for EmaBlend {
 pub fn ema_update(ema: VelocityField, current: &VelocityField, decay: f32) -> VelocityField {
     let mut collect = Collect(Vec::new());
     current.visit(&mut collect);
-    ema.map(&mut EmaBlend { source: collect.0.into_iter(), decay })
+    ema.map(&mut EmaBlend {
+        source: collect.0.into_iter(),
+        decay,
+    })
 }

@@ -6,7 +6,9 @@ mod synthetic;
 use burn::prelude::*;
 use foresight_policy::baseline::{advantage, baseline_value, boundary_estimate};
 use foresight_policy::flow::{cfm_target, interpolate};
-use foresight_policy::loss::{awr_weight, clip_fraction, coupled_loss, decoupled_loss, velocity_errors};
+use foresight_policy::loss::{
+    awr_weight, clip_fraction, coupled_loss, decoupled_loss, velocity_errors,
+};
 use foresight_policy::model::{Context, VelocityField};
 use foresight_policy::trainer::cpu_device;
 use foresight_policy::{LossMode, Trainer};
@@ -24,11 +26,19 @@ fn one_step_at(trainer: &Trainer, contexts: &[f32], rng: &mut ChaCha8Rng) -> Vec
         obs: Tensor::from_data(TensorData::new(contexts.to_vec(), [n, 1]), &dev),
         task: Tensor::from_data(TensorData::new(vec![0i64; n], [n]), &dev),
     };
-    let x0: Vec<f32> = (0..n * h * 2).map(|_| rng.sample::<f32, _>(rand_distr::StandardNormal)).collect();
+    let x0: Vec<f32> = (0..n * h * 2)
+        .map(|_| rng.sample::<f32, _>(rand_distr::StandardNormal))
+        .collect();
     let x0 = Tensor::<3>::from_data(TensorData::new(x0, [n, h, 2]), &dev);
     let cond = policy.model.encode(&ctx);
     let x1_hat = boundary_estimate(&policy.model, x0, cond, 1);
-    x1_hat.into_data().into_vec::<f32>().unwrap().chunks(h * 2).map(|r| r.to_vec()).collect()
+    x1_hat
+        .into_data()
+        .try_into_vec::<f32>()
+        .unwrap()
+        .chunks(h * 2)
+        .map(|r| r.to_vec())
+        .collect()
 }
 
 fn one_step_estimates(trainer: &Trainer, c: f32, n: usize, rng: &mut ChaCha8Rng) -> Vec<Vec<f32>> {
@@ -52,7 +62,11 @@ fn boundary_identity_recovers_conditional_mean_and_success_probability() {
     let config = tiny_config(LossMode::Cfm);
     let mut trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
-    for _ in 0..2500 {
+    for step in 0..5000 {
+        // A short anneal at the end: the identity holds at the optimum, so get close to it.
+        if step == 3500 {
+            trainer.config.learning_rate = 2e-4;
+        }
         let batch = mixture_batch(&mut rng, 256, config.horizon, p);
         trainer.train_step(&batch).unwrap();
     }
@@ -64,20 +78,45 @@ fn boundary_identity_recovers_conditional_mean_and_success_probability() {
         let action_err = (mean(&actions) - (2.0 * c - 1.0)).abs();
         let potential_err = (mean(&potentials) - p(c)).abs();
         let spread = std(&actions).max(std(&potentials));
-        eprintln!("c={c}: E[a|c] err {action_err:.3}, P(Y|c) err {potential_err:.3}, spread over x0 {spread:.3}");
-        worst = (worst.0.max(action_err), worst.1.max(potential_err), worst.2.max(spread));
+        eprintln!(
+            "c={c}: E[a|c] err {action_err:.3}, P(Y|c) err {potential_err:.3}, spread over x0 {spread:.3}"
+        );
+        worst = (
+            worst.0.max(action_err),
+            worst.1.max(potential_err),
+            worst.2.max(spread),
+        );
     }
-    assert!(worst.0 < 0.12, "one-step action estimate misses E[a|c] by {:.3}", worst.0);
-    assert!(worst.1 < 0.08, "one-step potential misses P(Y=1|c) by {:.3}", worst.1);
+    assert!(
+        worst.0 < 0.12,
+        "one-step action estimate misses E[a|c] by {:.3}",
+        worst.0
+    );
+    assert!(
+        worst.1 < 0.08,
+        "one-step potential misses P(Y=1|c) by {:.3}",
+        worst.1
+    );
     // The raw data spread of x1 is 1 (two modes at +-1); the estimate must not follow x0.
-    assert!(worst.2 < 0.15, "one-step estimate depends on x0: std {:.3}", worst.2);
+    assert!(
+        worst.2 < 0.15,
+        "one-step estimate depends on x0: std {:.3}",
+        worst.2
+    );
 }
 
 /// Mean one-step baseline V_hat on failure-labelled samples of a fresh batch, and the true
 /// success rate at those samples' contexts.
-fn potential_on_failures(trainer: &Trainer, p: impl Fn(f32) -> f32 + Copy, rng: &mut ChaCha8Rng) -> (f32, f32) {
+fn potential_on_failures(
+    trainer: &Trainer,
+    p: impl Fn(f32) -> f32 + Copy,
+    rng: &mut ChaCha8Rng,
+) -> (f32, f32) {
     let batch = mixed_quality_batch(rng, 1024, trainer.config.horizon, p, None);
-    let failures: Vec<f32> = (0..batch.size).filter(|&i| batch.y[i] < 0.5).map(|i| batch.obs[i]).collect();
+    let failures: Vec<f32> = (0..batch.size)
+        .filter(|&i| batch.y[i] < 0.5)
+        .map(|i| batch.obs[i])
+        .collect();
     let est = one_step_at(trainer, &failures, rng);
     let predicted: Vec<f32> = est.iter().map(|r| (r[1] + r[3]) / 2.0).collect();
     let truth: Vec<f32> = failures.iter().map(|&c| p(c)).collect();
@@ -97,7 +136,10 @@ fn coupled_weighting_hallucinates_value_on_failures_decoupled_stays_calibrated()
         optimist.train_step(&batch).unwrap();
     }
     let (start, truth) = potential_on_failures(&optimist, p, &mut rng);
-    assert!(start > 0.85, "the starting model should over-rate failures, got {start:.3}");
+    assert!(
+        start > 0.85,
+        "the starting model should over-rate failures, got {start:.3}"
+    );
 
     let dir = tempfile::tempdir().unwrap();
     foresight_policy::save_checkpoint(&optimist, dir.path()).unwrap();
@@ -111,12 +153,20 @@ fn coupled_weighting_hallucinates_value_on_failures_decoupled_stays_calibrated()
             t.train_step(&batch).unwrap();
         }
         let (v, truth_here) = potential_on_failures(&t, p, &mut rng);
-        eprintln!("{mode:?}: mean predicted potential on failures {v:.3} (true rate {truth_here:.3})");
+        eprintln!(
+            "{mode:?}: mean predicted potential on failures {v:.3} (true rate {truth_here:.3})"
+        );
         finals.push(v);
     }
     let (coupled, decoupled) = (finals[0], finals[1]);
-    assert!((decoupled - truth).abs() < 0.1, "decoupled potential on failures {decoupled:.3} vs true rate {truth:.3}");
-    assert!(coupled > decoupled + 0.25, "coupled {coupled:.3} should hallucinate well above decoupled {decoupled:.3}");
+    assert!(
+        (decoupled - truth).abs() < 0.1,
+        "decoupled potential on failures {decoupled:.3} vs true rate {truth:.3}"
+    );
+    assert!(
+        coupled > decoupled + 0.25,
+        "coupled {coupled:.3} should hallucinate well above decoupled {decoupled:.3}"
+    );
 }
 
 /// Gradient of the potential head's weight for one over-rated failure sample.
@@ -127,13 +177,23 @@ fn potential_head_grad(mode: LossMode) -> (f32, f32) {
     dev.seed(11);
     let mut model = VelocityField::new(&config, &dev);
     // Make the model over-rate: the potential velocity is biased so V_hat ~ 1.5 for y = 0.
-    model.potential_head.bias = Some(burn::module::Param::from_tensor(Tensor::full([1], 1.5, &dev)));
+    model.potential_head.bias = Some(burn::module::Param::from_tensor(Tensor::full(
+        [1],
+        1.5,
+        &dev,
+    )));
     let ctx = Context {
         obs: Tensor::from_data(TensorData::new(vec![0.3f32], [1, 1]), &dev),
         task: Tensor::from_data(TensorData::new(vec![0i64], [1]), &dev),
     };
-    let x0 = Tensor::<3>::from_data(TensorData::new(vec![0.1f32, -0.2, 0.05, 0.1], [1, 2, 2]), &dev);
-    let x1 = Tensor::<3>::from_data(TensorData::new(vec![-1.0f32, 0.0, -1.0, 0.0], [1, 2, 2]), &dev);
+    let x0 = Tensor::<3>::from_data(
+        TensorData::new(vec![0.1f32, -0.2, 0.05, 0.1], [1, 2, 2]),
+        &dev,
+    );
+    let x1 = Tensor::<3>::from_data(
+        TensorData::new(vec![-1.0f32, 0.0, -1.0, 0.0], [1, 2, 2]),
+        &dev,
+    );
     // The baseline pass runs on the plain device: no gradient can reach it.
     let plain = model.valid();
     let pdev = cpu_device();
@@ -146,18 +206,33 @@ fn potential_head_grad(mode: LossMode) -> (f32, f32) {
     let cond = plain.encode(&ctx_plain);
     let v_hat = baseline_value(boundary_estimate(&plain, x0_plain, cond, 1));
     let w = awr_weight(advantage(y, v_hat), config.tau, config.clip_m);
-    let w_val = w.clone().into_data().into_vec::<f32>().unwrap()[0];
+    let w_val = w.clone().into_data().try_into_vec::<f32>().unwrap()[0];
     let w = Tensor::<1>::from_data(w.into_data(), &dev);
     let sigma = Tensor::<1>::from_data(TensorData::new(vec![0.5f32], [1]), &dev);
-    let v = model.forward(interpolate(x0.clone(), x1.clone(), sigma.clone()), sigma, &ctx);
+    let v = model.forward(
+        interpolate(x0.clone(), x1.clone(), sigma.clone()),
+        sigma,
+        &ctx,
+    );
     let (ea, es) = velocity_errors(v, cfm_target(x0, x1));
     let terms = match mode {
         LossMode::Coupled => coupled_loss(ea, es, w),
         _ => decoupled_loss(ea, es, w),
     };
     let grads = terms.total.backward();
-    let g = model.potential_head.weight.val().grad(&grads).expect("potential head has a gradient");
-    let norm = g.powi_scalar(2).sum().sqrt().into_data().into_vec::<f32>().unwrap()[0];
+    let g = model
+        .potential_head
+        .weight
+        .val()
+        .grad(&grads)
+        .expect("potential head has a gradient");
+    let norm = g
+        .powi_scalar(2)
+        .sum()
+        .sqrt()
+        .into_data()
+        .try_into_vec::<f32>()
+        .unwrap()[0];
     (norm, w_val)
 }
 
@@ -165,10 +240,21 @@ fn potential_head_grad(mode: LossMode) -> (f32, f32) {
 fn potential_head_keeps_its_gradient_on_masked_failures_only_when_decoupled() {
     let (decoupled, w) = potential_head_grad(LossMode::Decoupled);
     let (coupled, w2) = potential_head_grad(LossMode::Coupled);
-    assert!(w < 1e-6 && w2 < 1e-6, "the over-rated failure should get w ~ 0, got {w}, {w2}");
-    eprintln!("potential-head grad norm: decoupled {decoupled:.3e}, coupled {coupled:.3e} (w = {w:.2e})");
-    assert!(decoupled > 1e-3, "decoupled potential-head gradient vanished: {decoupled}");
-    assert!(coupled < decoupled * 1e-4, "coupled potential-head gradient should be masked: {coupled} vs {decoupled}");
+    assert!(
+        w < 1e-6 && w2 < 1e-6,
+        "the over-rated failure should get w ~ 0, got {w}, {w2}"
+    );
+    eprintln!(
+        "potential-head grad norm: decoupled {decoupled:.3e}, coupled {coupled:.3e} (w = {w:.2e})"
+    );
+    assert!(
+        decoupled > 1e-3,
+        "decoupled potential-head gradient vanished: {decoupled}"
+    );
+    assert!(
+        coupled < decoupled * 1e-4,
+        "coupled potential-head gradient should be masked: {coupled} vs {decoupled}"
+    );
 }
 
 #[test]
@@ -176,13 +262,20 @@ fn awr_weight_is_clipped_exponential_of_advantage() {
     let dev = cpu_device();
     let a = vec![-2.0f32, -0.3, 0.0, 0.3, 0.5, 0.9, 1.0, 3.0];
     let (tau, m) = (0.3, 20.0);
-    let w = awr_weight(Tensor::<1>::from_data(TensorData::new(a.clone(), [a.len()]), &dev), tau, m)
-        .into_data()
-        .into_vec::<f32>()
-        .unwrap();
+    let w = awr_weight(
+        Tensor::<1>::from_data(TensorData::new(a.clone(), [a.len()]), &dev),
+        tau,
+        m,
+    )
+    .into_data()
+    .try_into_vec::<f32>()
+    .unwrap();
     for (ai, wi) in a.iter().zip(&w) {
         let expected = ((*ai as f64 / tau).exp()).min(m) as f32;
-        assert!((wi - expected).abs() <= 1e-5 * expected.max(1.0), "w({ai}) = {wi}, expected {expected}");
+        assert!(
+            (wi - expected).abs() <= 1e-5 * expected.max(1.0),
+            "w({ai}) = {wi}, expected {expected}"
+        );
     }
     // exp(0.9/0.3) = 20.09 > 20, exp(1/0.3) and exp(10) clip: 3 of 8.
     assert_eq!(clip_fraction(&w, m), 3.0 / 8.0);

@@ -1,28 +1,48 @@
 //! Best-of-K selection and checkpoints, on the default transformer backbone.
 
 use foresight_policy::sampler::select_best;
-use foresight_policy::{Backbone, Normalizer, PolicyConfig, Trainer, WeightsBlob, load_policy, load_trainer, save_checkpoint};
+use foresight_policy::{
+    Backbone, Normalizer, PolicyConfig, Trainer, WeightsBlob, load_policy, load_trainer,
+    save_checkpoint,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 fn small_transformer() -> PolicyConfig {
-    PolicyConfig::new(4, 6, vec!["a".into(), "b".into()]).with_horizon(8).with_d_model(32).with_depth(2).with_heads(4).with_nfe(4)
+    PolicyConfig::new(4, 6, vec!["a".into(), "b".into()])
+        .with_horizon(8)
+        .with_d_model(32)
+        .with_depth(2)
+        .with_heads(4)
+        .with_nfe(4)
 }
 
-fn random_batch(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> foresight_policy::Batch {
+fn random_batch(
+    config: &PolicyConfig,
+    rng: &mut ChaCha8Rng,
+    size: usize,
+) -> foresight_policy::Batch {
     let h = config.horizon;
     foresight_policy::Batch {
         size,
-        obs: (0..size * config.obs_dim).map(|_| rng.random::<f32>()).collect(),
+        obs: (0..size * config.obs_dim)
+            .map(|_| rng.random::<f32>())
+            .collect(),
         task: (0..size).map(|i| (i % 2) as i64).collect(),
-        actions: (0..size * h * config.action_dim).map(|_| rng.random::<f32>() * 2.0 - 1.0).collect(),
+        actions: (0..size * h * config.action_dim)
+            .map(|_| rng.random::<f32>() * 2.0 - 1.0)
+            .collect(),
         y: (0..size).map(|i| (i % 3 == 0) as i32 as f32).collect(),
         success: (0..size).map(|i| (i % 3 == 0) as i32 as f32).collect(),
     }
 }
 
 fn trained(config: &PolicyConfig, steps: usize) -> Trainer {
-    let mut t = Trainer::new(config.clone(), Normalizer::identity(config.obs_dim, config.action_dim)).unwrap();
+    let mut t = Trainer::new(
+        config.clone(),
+        Normalizer::identity(config.obs_dim, config.action_dim),
+    )
+    .unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     for _ in 0..steps {
         let b = random_batch(config, &mut rng, 16);
@@ -42,7 +62,12 @@ fn best_of_k_returns_the_argmax_potential_candidate() {
         let d = policy.decide_with_noise(&obs, 1, &noise).unwrap();
         assert_eq!(d.scores.len(), k);
         // Recompute every candidate's mean potential from the endpoints of the same noise.
-        let ends = policy.sample_endpoints(&obs, 1, &noise).unwrap().into_data().into_vec::<f32>().unwrap();
+        let ends = policy
+            .sample_endpoints(&obs, 1, &noise)
+            .unwrap()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
         let t = config.action_dim + 1;
         let means: Vec<f32> = ends
             .chunks(config.horizon * t)
@@ -51,8 +76,17 @@ fn best_of_k_returns_the_argmax_potential_candidate() {
         for (a, b) in means.iter().zip(&d.scores) {
             assert!((a - b).abs() < 1e-5, "score {b} vs mean potential {a}");
         }
-        let best = means.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).unwrap().0;
-        assert_eq!(d.chosen, best, "chose {} but the max-potential candidate is {best}", d.chosen);
+        let best = means
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .unwrap()
+            .0;
+        assert_eq!(
+            d.chosen, best,
+            "chose {} but the max-potential candidate is {best}",
+            d.chosen
+        );
         assert!(d.scores.iter().all(|&s| s <= d.scores[d.chosen]));
         assert_eq!(d.potential.len(), config.horizon);
         assert_eq!(d.chunk.len(), config.horizon * config.action_dim);
@@ -68,11 +102,22 @@ fn k_equal_one_is_plain_sampling_from_the_same_noise() {
     let obs = [0.3, -0.5, 0.2, 0.1, 0.0, 1.0];
     let noise = policy.draw_noise(&mut rng, 1);
     let d = policy.decide_with_noise(&obs, 0, &noise).unwrap();
-    let ends = policy.sample_endpoints(&obs, 0, &noise).unwrap().into_data().into_vec::<f32>().unwrap();
+    let ends = policy
+        .sample_endpoints(&obs, 0, &noise)
+        .unwrap()
+        .into_data()
+        .try_into_vec::<f32>()
+        .unwrap();
     let t = config.action_dim + 1;
-    let actions: Vec<f32> = ends.chunks(t).flat_map(|tok| tok[..t - 1].to_vec()).collect();
+    let actions: Vec<f32> = ends
+        .chunks(t)
+        .flat_map(|tok| tok[..t - 1].to_vec())
+        .collect();
     assert_eq!(d.chosen, 0);
-    assert_eq!(d.chunk, actions, "K = 1 must return the plain sample (identity normalizer)");
+    assert_eq!(
+        d.chunk, actions,
+        "K = 1 must return the plain sample (identity normalizer)"
+    );
 }
 
 #[test]
@@ -88,12 +133,22 @@ fn checkpoint_round_trip_gives_bit_identical_samples_and_resumes_training_exactl
     let obs = [0.3, -0.5, 0.2, 0.1, 0.0, 1.0];
     let noise = t.policy().draw_noise(&mut rng, 4);
     let before = t.policy().decide_with_noise(&obs, 1, &noise).unwrap();
-    let after = load_policy(&ckpt, Some(&config)).unwrap().decide_with_noise(&obs, 1, &noise).unwrap();
-    assert_eq!(before, after, "a loaded checkpoint must sample bit-identically");
+    let after = load_policy(&ckpt, Some(&config))
+        .unwrap()
+        .decide_with_noise(&obs, 1, &noise)
+        .unwrap();
+    assert_eq!(
+        before, after,
+        "a loaded checkpoint must sample bit-identically"
+    );
 
     // The weights blob actors receive decodes to the same policy.
     let blob = WeightsBlob::from_policy(&t.policy()).unwrap();
-    let from_blob = blob.into_policy(Some(&config)).unwrap().decide_with_noise(&obs, 1, &noise).unwrap();
+    let from_blob = blob
+        .into_policy(Some(&config))
+        .unwrap()
+        .decide_with_noise(&obs, 1, &noise)
+        .unwrap();
     assert_eq!(before, from_blob);
 
     // Resume: the same next steps from the original and the restored trainer.
@@ -103,7 +158,9 @@ fn checkpoint_round_trip_gives_bit_identical_samples_and_resumes_training_exactl
     let mut r2 = ChaCha8Rng::seed_from_u64(77);
     for _ in 0..3 {
         let s1 = t.train_step(&random_batch(&config, &mut r1, 16)).unwrap();
-        let s2 = resumed.train_step(&random_batch(&config, &mut r2, 16)).unwrap();
+        let s2 = resumed
+            .train_step(&random_batch(&config, &mut r2, 16))
+            .unwrap();
         assert_eq!(s1, s2, "resumed training diverged");
     }
 }
@@ -119,7 +176,10 @@ fn corrupt_or_mismatched_checkpoints_give_clear_errors() {
     // Another architecture: the error names both shapes.
     let other = config.clone().with_d_model(64);
     let err = load_policy(&ckpt, Some(&other)).unwrap_err().to_string();
-    assert!(err.contains("d_model=32") && err.contains("d_model=64"), "{err}");
+    assert!(
+        err.contains("d_model=32") && err.contains("d_model=64"),
+        "{err}"
+    );
 
     // A flipped byte in the weights.
     let model = ckpt.join("model.bpk");
@@ -128,7 +188,10 @@ fn corrupt_or_mismatched_checkpoints_give_clear_errors() {
     bytes[mid] ^= 0xff;
     std::fs::write(&model, &bytes).unwrap();
     let err = load_policy(&ckpt, None).unwrap_err().to_string();
-    assert!(err.contains("corrupt checkpoint") && err.contains("model.bpk"), "{err}");
+    assert!(
+        err.contains("corrupt checkpoint") && err.contains("model.bpk"),
+        "{err}"
+    );
 
     // A truncated file.
     std::fs::write(&model, &bytes[..bytes.len() / 3]).unwrap();
@@ -141,7 +204,20 @@ fn corrupt_or_mismatched_checkpoints_give_clear_errors() {
     // A tampered weights blob is refused, and so are non-finite weights.
     let mut blob = WeightsBlob::from_policy(&t.policy()).unwrap();
     blob.model[10] ^= 1;
-    assert!(blob.into_policy(None).unwrap_err().to_string().contains("checksum"));
+    assert!(
+        blob.into_policy(None)
+            .unwrap_err()
+            .to_string()
+            .contains("checksum")
+    );
+
+    let mut poisoned = t.policy();
+    poisoned.model.potential_head.bias = Some(burn::module::Param::from_tensor(
+        burn::tensor::Tensor::full([1], f32::NAN, &poisoned.device),
+    ));
+    let blob = WeightsBlob::from_policy(&poisoned).unwrap();
+    let err = blob.into_policy(None).unwrap_err().to_string();
+    assert!(err.contains("non-finite"), "{err}");
 }
 
 #[test]
@@ -149,7 +225,11 @@ fn parameter_counts_are_reported() {
     let config = PolicyConfig::new(10, 48, vec!["x".into()]);
     let t = Trainer::new(config.clone(), Normalizer::identity(48, 10)).unwrap();
     let (total, head) = foresight_policy::parameter_counts(&t.model);
-    assert_eq!(head, config.d_model + 1, "the potential head is d_model -> 1 with a bias");
+    assert_eq!(
+        head,
+        config.d_model + 1,
+        "the potential head is d_model -> 1 with a bias"
+    );
     assert!(total > 100 * head);
     let _ = Backbone::Mlp;
 }

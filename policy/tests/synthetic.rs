@@ -24,8 +24,20 @@ pub fn identity(config: &PolicyConfig) -> Normalizer {
 
 /// Two-mode mixture: with probability c both chunk actions are near +1, else near -1, so
 /// E[a | c] = 2c - 1; the potential label is Y ~ Bernoulli(p(c)) independently.
-pub fn mixture_batch(rng: &mut ChaCha8Rng, size: usize, horizon: usize, p: impl Fn(f32) -> f32) -> Batch {
-    let mut b = Batch { size, obs: vec![], task: vec![], actions: vec![], y: vec![], success: vec![] };
+pub fn mixture_batch(
+    rng: &mut ChaCha8Rng,
+    size: usize,
+    horizon: usize,
+    p: impl Fn(f32) -> f32,
+) -> Batch {
+    let mut b = Batch {
+        size,
+        obs: vec![],
+        task: vec![],
+        actions: vec![],
+        y: vec![],
+        success: vec![],
+    };
     for _ in 0..size {
         let c: f32 = rng.random();
         let mode = if rng.random::<f32>() < c { 1.0 } else { -1.0 };
@@ -42,8 +54,21 @@ pub fn mixture_batch(rng: &mut ChaCha8Rng, size: usize, horizon: usize, p: impl 
 }
 
 /// Mixed-quality data: success rate p(c); successful chunks act near +1, failed ones near -1.
-pub fn mixed_quality_batch(rng: &mut ChaCha8Rng, size: usize, horizon: usize, p: impl Fn(f32) -> f32, force_y: Option<f32>) -> Batch {
-    let mut b = Batch { size, obs: vec![], task: vec![], actions: vec![], y: vec![], success: vec![] };
+pub fn mixed_quality_batch(
+    rng: &mut ChaCha8Rng,
+    size: usize,
+    horizon: usize,
+    p: impl Fn(f32) -> f32,
+    force_y: Option<f32>,
+) -> Batch {
+    let mut b = Batch {
+        size,
+        obs: vec![],
+        task: vec![],
+        actions: vec![],
+        y: vec![],
+        success: vec![],
+    };
     for _ in 0..size {
         let c: f32 = rng.random();
         let success = rng.random::<f32>() < p(c);

@@ -19,7 +19,10 @@ impl ContextEncoder {
             obs_in: LinearConfig::new(config.obs_dim, d).init(device),
             obs_out: LinearConfig::new(d, d).init(device),
             task: EmbeddingConfig::new(config.tasks.len(), d)
-                .with_initializer(Initializer::Normal { mean: 0.0, std: 0.1 })
+                .with_initializer(Initializer::Normal {
+                    mean: 0.0,
+                    std: 0.1,
+                })
                 .init(device),
         }
     }
@@ -27,7 +30,10 @@ impl ContextEncoder {
     pub fn forward(&self, obs: Tensor<2>, task: Tensor<1, Int>) -> Tensor<2> {
         let b = obs.dims()[0];
         let h = self.obs_out.forward(silu(self.obs_in.forward(obs)));
-        let t = self.task.forward(task.reshape([b, 1])).reshape([b, h.dims()[1]]);
+        let t = self
+            .task
+            .forward(task.reshape([b, 1]))
+            .reshape([b, h.dims()[1]]);
         h + t
     }
 }

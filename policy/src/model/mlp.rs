@@ -25,7 +25,9 @@ impl MlpTrunk {
         let d_in = h * config.token_dim() + 2 * d;
         Self {
             input: LinearConfig::new(d_in, d).init(device),
-            hidden: (1..config.depth).map(|_| LinearConfig::new(d, d).init(device)).collect(),
+            hidden: (1..config.depth)
+                .map(|_| LinearConfig::new(d, d).init(device))
+                .collect(),
             output: LinearConfig::new(d, h * d).init(device),
             horizon: h,
             d_model: d,
@@ -35,7 +37,10 @@ impl MlpTrunk {
     pub fn forward(&self, x: Tensor<3>, sigma: Tensor<1>, cond: Tensor<2>) -> Tensor<3> {
         let [b, h, t] = x.dims();
         let s = sigma_embedding(sigma, self.d_model);
-        let mut z = silu(self.input.forward(Tensor::cat(vec![x.reshape([b, h * t]), s, cond], 1)));
+        let mut z = silu(
+            self.input
+                .forward(Tensor::cat(vec![x.reshape([b, h * t]), s, cond], 1)),
+        );
         for layer in &self.hidden {
             z = silu(layer.forward(z));
         }

@@ -57,7 +57,8 @@ impl VelocityField {
 
     /// Embeds the context once; a sampler reuses it for every Euler step.
     pub fn encode(&self, context: &Context) -> Tensor<2> {
-        self.context.forward(context.obs.clone(), context.task.clone())
+        self.context
+            .forward(context.obs.clone(), context.task.clone())
     }
 
     /// v_theta(x_sigma, sigma, c) for an already-encoded context.
@@ -90,7 +91,8 @@ pub fn sigma_embedding(sigma: Tensor<1>, dim: usize) -> Tensor<2> {
     let freqs: Vec<f32> = (0..half)
         .map(|i| 1000f32.powf(-(i as f32) / half.max(1) as f32) * 1000.0)
         .collect();
-    let freqs = Tensor::<1>::from_data(TensorData::new(freqs, [half]), &device).unsqueeze_dim::<2>(0);
+    let freqs =
+        Tensor::<1>::from_data(TensorData::new(freqs, [half]), &device).unsqueeze_dim::<2>(0);
     let angles = sigma.unsqueeze_dim::<2>(1).matmul(freqs);
     Tensor::cat(vec![angles.clone().sin(), angles.cos()], 1)
 }

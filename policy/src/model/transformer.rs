@@ -3,6 +3,7 @@
 
 use super::sigma_embedding;
 use crate::config::PolicyConfig;
+use burn::module::Param;
 use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{gelu, silu};
@@ -54,7 +55,11 @@ impl ActionExpert {
             .collect();
         Self {
             token_in: LinearConfig::new(config.token_dim(), d).init(device),
-            position: Initializer::Normal { mean: 0.0, std: 0.02 }.init([config.horizon, d], device),
+            position: Initializer::Normal {
+                mean: 0.0,
+                std: 0.02,
+            }
+            .init([config.horizon, d], device),
             time_in: LinearConfig::new(d, d).init(device),
             time_out: LinearConfig::new(d, d).init(device),
             modulation: LinearConfig::new(d, (6 * config.depth + 2) * d)
@@ -74,26 +79,54 @@ impl ActionExpert {
         let nh = self.heads;
         let dk = d / nh;
 
-        let t = self.time_out.forward(silu(self.time_in.forward(sigma_embedding(sigma, d))));
+        let t = self
+            .time_out
+            .forward(silu(self.time_in.forward(sigma_embedding(sigma, d))));
         let c = silu(t + cond);
-        let mods = self.modulation.forward(c).chunk(6 * self.blocks.len() + 2, 1);
+        let mods = self
+            .modulation
+            .forward(c)
+            .chunk(6 * self.blocks.len() + 2, 1);
 
         let mut z = self.token_in.forward(x) + self.position.val().unsqueeze_dim::<3>(0);
         for (i, block) in self.blocks.iter().enumerate() {
             let m = &mods[6 * i..6 * i + 6];
-            let y = modulate(block.norm_attn.forward(z.clone()), m[0].clone(), m[1].clone());
-            let qkv = block.qkv.forward(y).reshape([b, h, 3, nh, dk]).permute([2, 0, 3, 1, 4]);
-            let mut qkv = qkv.chunk(3, 0).into_iter().map(|t| t.reshape([b, nh, h, dk]));
-            let (q, k, v) = (qkv.next().unwrap(), qkv.next().unwrap(), qkv.next().unwrap());
+            let y = modulate(
+                block.norm_attn.forward(z.clone()),
+                m[0].clone(),
+                m[1].clone(),
+            );
+            let qkv = block
+                .qkv
+                .forward(y)
+                .reshape([b, h, 3, nh, dk])
+                .permute([2, 0, 3, 1, 4]);
+            let mut qkv = qkv
+                .chunk(3, 0)
+                .into_iter()
+                .map(|t| t.reshape([b, nh, h, dk]));
+            let (q, k, v) = (
+                qkv.next().unwrap(),
+                qkv.next().unwrap(),
+                qkv.next().unwrap(),
+            );
             let ctx = attention(q, k, v, None, None, AttentionModuleOptions::default());
             let ctx = ctx.swap_dims(1, 2).reshape([b, h, d]);
             z = z + block.attn_out.forward(ctx) * m[2].clone().unsqueeze_dim::<3>(1);
 
-            let y = modulate(block.norm_mlp.forward(z.clone()), m[3].clone(), m[4].clone());
+            let y = modulate(
+                block.norm_mlp.forward(z.clone()),
+                m[3].clone(),
+                m[4].clone(),
+            );
             let y = block.mlp_out.forward(gelu(block.mlp_in.forward(y)));
             z = z + y * m[5].clone().unsqueeze_dim::<3>(1);
         }
         let n = mods.len();
-        modulate(self.norm_out.forward(z), mods[n - 2].clone(), mods[n - 1].clone())
+        modulate(
+            self.norm_out.forward(z),
+            mods[n - 2].clone(),
+            mods[n - 1].clone(),
+        )
     }
 }
