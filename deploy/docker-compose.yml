@@ -1,0 +1,128 @@
+# A foresight cluster on one machine (docs/deploy.md):
+#
+#   deploy/base-image.sh && deploy/build-image.sh       # offline image build (once per binary)
+#   docker compose -f deploy/docker-compose.yml up -d --scale actor=8
+#   docker compose -f deploy/docker-compose.yml --profile observability up -d   # + Prometheus, Grafana
+#
+# Every service is a Zenoh client of `router`; actors on other machines connect to the router's
+# published port (FORESIGHT_ROUTER_PUBLISH, default 7447 on every interface).
+# Metrics: every service serves /metrics on container port 9100, published on an ephemeral
+# 127.0.0.1 port (`docker compose port <service> 9100`, `--index N` for actor N).
+# State lives in named volumes (below); `down` then `up` keeps it, `down -v` deletes it.
+# Works with Compose v2 (`docker compose`) and docker-compose 1.29+ (profiles need 1.28+).
+
+x-foresight: &foresight
+  image: ${FORESIGHT_IMAGE:-foresight:latest}
+  init: true
+  restart: unless-stopped
+  stop_grace_period: 30s
+  networks: [foresight]
+
+x-env: &env
+  FORESIGHT_ROUTER: tcp/router:7447
+  FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
+  FORESIGHT_METRICS: 0.0.0.0:9100
+  RUST_LOG: ${RUST_LOG:-info}
+
+services:
+  router:
+    <<: *foresight
+    command: ["router"]
+    environment:
+      FORESIGHT_LISTEN: tcp/0.0.0.0:7447
+      FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
+      FORESIGHT_METRICS: 0.0.0.0:9100
+      RUST_LOG: ${RUST_LOG:-info}
+    ports:
+      - "${FORESIGHT_ROUTER_PUBLISH:-7447}:7447"
+      - "127.0.0.1::9100"
+
+  learner:
+    <<: *foresight
+    command: ["learner"]
+    environment:
+      <<: *env
+    volumes:
+      # Working directory: relative default paths land here.
+      - learner-state:/data
+      - replay:/data/replay
+      - checkpoints:/data/checkpoints
+      - datasets:/datasets
+    ports:
+      - "127.0.0.1::9100"
+    depends_on: [router]
+
+  labeler:
+    <<: *foresight
+    command: ["labeler"]
+    environment:
+      <<: *env
+      FORESIGHT_LABELER__ANNOTATION_DIR: /annotations
+    volumes:
+      # Holds episodes that can't be labeled yet (hold_dir runs/labeler/unlabeled).
+      - labeler-state:/data
+      - annotations:/annotations:ro
+    ports:
+      - "127.0.0.1::9100"
+    depends_on: [router]
+
+  # Scalable: no container_name, no fixed host port. Each replica keeps its spool (finished
+  # episodes not yet acked by the learner) in its own container under /data; `docker kill`
+  # and `docker start` keep it; before `down` let the spools drain (foresight_spool_depth 0).
+  actor:
+    <<: *foresight
+    command: ["actor"]
+    environment:
+      <<: *env
+    volumes:
+      - datasets:/datasets:ro
+    ports:
+      - "127.0.0.1::9100"
+    depends_on: [router]
+
+  prometheus:
+    image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0}
+    profiles: [observability]
+    restart: unless-stopped
+    networks: [foresight]
+    command:
+      - --config.file=/etc/prometheus/prometheus.yml
+      - --storage.tsdb.path=/prometheus
+      - --storage.tsdb.retention.time=30d
+      - --web.enable-lifecycle
+    volumes:
+      - ./prometheus:/etc/prometheus:ro
+      - prometheus-data:/prometheus
+    ports:
+      - "${PROMETHEUS_PUBLISH:-127.0.0.1:9090}:9090"
+
+  grafana:
+    image: ${GRAFANA_IMAGE:-grafana/grafana:11.1.0}
+    profiles: [observability]
+    restart: unless-stopped
+    networks: [foresight]
+    environment:
+      GF_AUTH_ANONYMOUS_ENABLED: "true"
+      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
+      GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/foresight.json
+    volumes:
+      - ./grafana/provisioning:/etc/grafana/provisioning:ro
+      - ./grafana/dashboards:/var/lib/grafana/dashboards:ro
+      - grafana-data:/var/lib/grafana
+    ports:
+      - "${GRAFANA_PUBLISH:-127.0.0.1:3000}:3000"
+    depends_on: [prometheus]
+
+networks:
+  foresight: {}
+
+volumes:
+  datasets: {}
+  replay: {}
+  checkpoints: {}
+  learner-state: {}
+  labeler-state: {}
+  annotations: {}
+  prometheus-data: {}
+  grafana-data: {}
