@@ -80,6 +80,25 @@ services:
       - "127.0.0.1::9100"
     depends_on: [router]
 
+  # One-shot: an offline dataset in the `datasets` volume, e.g.
+  #   docker compose -f deploy/docker-compose.yml run --rm dataset
+  #   DATASET_EXPERT=20 DATASET_AUTONOMOUS=10 docker compose ... run --rm dataset
+  dataset:
+    <<: *foresight
+    profiles: [tools]
+    restart: "no"
+    command:
+      - dataset
+      - generate
+      - --out
+      - /datasets/offline
+      - --expert
+      - "${DATASET_EXPERT:-200}"
+      - --autonomous
+      - "${DATASET_AUTONOMOUS:-100}"
+    volumes:
+      - datasets:/datasets
+
   prometheus:
     image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0}
     profiles: [observability]

@@ -1,0 +1,122 @@
+#!/usr/bin/env python3
+"""Writes deploy/grafana/dashboards/foresight.json (the provisioned dashboard).
+
+Edit the PANELS table here, then run `python3 deploy/grafana/make-dashboard.py`; the JSON is
+committed so that Grafana needs nothing but the file. `.ci/deploy-smoke` runs every `expr` in
+the JSON against a live Prometheus and fails when one returns no data.
+
+Metric names: docs/protocol.md (Metrics) and the services' sources. `$__rate_interval` is
+Grafana's; the smoke test substitutes a fixed window for it.
+"""
+import json
+import os
+
+W = "$__rate_interval"
+
+# (title, unit, [(expr, legend)], kind) — kind: timeseries | stat
+PANELS = [
+    ("Success rate per task", "percentunit", [
+        (f'(sum by (task) (rate(foresight_labeler_episodes_total{{outcome="success"}}[{W}]))'
+         f' or 0 * sum by (task) (rate(foresight_labeler_episodes_total[{W}])))'
+         f' / sum by (task) (rate(foresight_labeler_episodes_total[{W}]))', "{{task}}"),
+    ], "timeseries"),
+    ("Stage completion (fraction of labeled episodes)", "percentunit", [
+        (f'sum by (task, stage) (rate(foresight_labeler_stage_completed_total[{W}]))'
+         f' / on (task) group_left sum by (task) (rate(foresight_labeler_episodes_total[{W}]))',
+         "{{task}} stage {{stage}}"),
+    ], "timeseries"),
+    ("Episodes/s", "ops", [
+        (f'sum by (task, outcome) (rate(foresight_learner_episodes_total[{W}]))',
+         "stored {{task}} {{outcome}}"),
+        (f'sum(rate(foresight_labeler_episodes_total[{W}]))', "labeled (all)"),
+        (f'sum(rate(foresight_spool_acked_total[{W}]))', "acked to actors (all)"),
+    ], "timeseries"),
+    ("Learner losses", "none", [
+        ('foresight_learner_loss', "{{component}}"),
+    ], "timeseries"),
+    ("AWR weight: mean and clip fraction", "none", [
+        ('foresight_learner_awr_weight_mean', "mean w"),
+        ('foresight_learner_awr_clip_fraction', "clip fraction (w = M)"),
+    ], "timeseries"),
+    ("Mean predicted potential: failures vs successes", "none", [
+        ('foresight_learner_potential_mean', "{{outcome}}"),
+    ], "timeseries"),
+    ("Weights version per actor", "none", [
+        ('max(foresight_learner_weights_version)', "learner (latest published)"),
+        ('foresight_actor_weights_version', "actor {{instance}}"),
+    ], "timeseries"),
+    ("Weights staleness (learner version - actor version)", "none", [
+        ('scalar(max(foresight_learner_weights_version)) - foresight_actor_weights_version',
+         "actor {{instance}}"),
+    ], "timeseries"),
+    ("Decision latency p50 / p99 by K", "s", [
+        (f'histogram_quantile(0.5, sum by (k, le) (rate(foresight_actor_decision_seconds_bucket[{W}])))',
+         "p50 K={{k}}"),
+        (f'histogram_quantile(0.99, sum by (k, le) (rate(foresight_actor_decision_seconds_bucket[{W}])))',
+         "p99 K={{k}}"),
+    ], "timeseries"),
+    ("Spool depth (episodes waiting for an ack)", "none", [
+        ('foresight_spool_depth', "actor {{instance}}"),
+    ], "timeseries"),
+    ("Replay store", "none", [
+        ('foresight_replay_episodes', "episodes"),
+    ], "timeseries"),
+    ("Train steps/s and step", "none", [
+        (f'rate(foresight_learner_train_steps_total[{W}])', "steps/s"),
+        ('foresight_learner_step', "step"),
+    ], "timeseries"),
+    ("Ingest lag", "s", [
+        ('foresight_learner_ingest_lag_seconds', "episode end to stored"),
+    ], "timeseries"),
+    ("Refused messages/s by service and reason", "ops", [
+        (f'sum by (service, reason) (rate(foresight_refused_messages_total[{W}])) or on () vector(0)',
+         "{{service}} {{reason}}"),
+    ], "timeseries"),
+    ("Services up", "none", [
+        ('sum by (service) (foresight_up)', "{{service}}"),
+    ], "stat"),
+]
+
+
+def panel(i, title, unit, targets, kind):
+    w, h = 12, 8
+    return {
+        "id": i + 1,
+        "type": kind,
+        "title": title,
+        "datasource": {"type": "prometheus", "uid": "prometheus"},
+        "gridPos": {"x": (i % 2) * w, "y": (i // 2) * h, "w": w, "h": h},
+        "fieldConfig": {"defaults": {"unit": unit}, "overrides": []},
+        "options": {"legend": {"displayMode": "list", "placement": "bottom"}},
+        "targets": [
+            {
+                "refId": chr(ord("A") + j),
+                "datasource": {"type": "prometheus", "uid": "prometheus"},
+                "expr": expr,
+                "legendFormat": legend,
+            }
+            for j, (expr, legend) in enumerate(targets)
+        ],
+    }
+
+
+dashboard = {
+    "uid": "foresight",
+    "title": "foresight",
+    "tags": ["foresight"],
+    "timezone": "browser",
+    "schemaVersion": 39,
+    "version": 1,
+    "refresh": "10s",
+    "time": {"from": "now-1h", "to": "now"},
+    "editable": True,
+    "panels": [panel(i, *p) for i, p in enumerate(PANELS)],
+    "templating": {"list": []},
+    "annotations": {"list": []},
+}
+
+out = os.path.join(os.path.dirname(os.path.abspath(__file__)), "dashboards", "foresight.json")
+with open(out, "w") as f:
+    json.dump(dashboard, f, indent=2)
+    f.write("\n")
+print(f"wrote {out}: {len(PANELS)} panels")
