@@ -20,9 +20,9 @@ COPY ${BINARY} /usr/local/bin/foresight
 # such as runs/... land there); docker-compose.yml mounts named volumes on it.
 WORKDIR /data
 ENV RUST_LOG=info
-# 7447: Zenoh (router). Metrics: each service's metrics.listen (docker-compose.yml sets
-# FORESIGHT_METRICS=0.0.0.0:9100 for all of them).
-EXPOSE 7447 9100
+# 7447: Zenoh (router). /metrics (metrics.listen defaults): router 9101, labeler 9102,
+# actor 9103, learner 9104.
+EXPOSE 7447 9101 9102 9103 9104
 # Run with an init (`docker run --init`, compose `init: true`) so signals reach the service.
 ENTRYPOINT ["/usr/local/bin/foresight"]
 CMD ["--help"]

@@ -6,8 +6,9 @@
 #
 # Every service is a Zenoh client of `router`; actors on other machines connect to the router's
 # published port (FORESIGHT_ROUTER_PUBLISH, default 7447 on every interface).
-# Metrics: every service serves /metrics on container port 9100, published on an ephemeral
-# 127.0.0.1 port (`docker compose port <service> 9100`, `--index N` for actor N).
+# Metrics: each service serves /metrics on its default port (router 9101, labeler 9102,
+# actor 9103, learner 9104), published on an ephemeral 127.0.0.1 port
+# (`docker compose port learner 9104`, `docker compose port --index 2 actor 9103`).
 # State lives in named volumes (below); `down` then `up` keeps it, `down -v` deletes it.
 # Works with Compose v2 (`docker compose`) and docker-compose 1.29+ (profiles need 1.28+).
 
@@ -21,7 +22,6 @@ x-foresight: &foresight
 x-env: &env
   FORESIGHT_ROUTER: tcp/router:7447
   FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
-  FORESIGHT_METRICS: 0.0.0.0:9100
   RUST_LOG: ${RUST_LOG:-info}
 
 services:
@@ -31,25 +31,28 @@ services:
     environment:
       FORESIGHT_LISTEN: tcp/0.0.0.0:7447
       FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
-      FORESIGHT_METRICS: 0.0.0.0:9100
       RUST_LOG: ${RUST_LOG:-info}
     ports:
       - "${FORESIGHT_ROUTER_PUBLISH:-7447}:7447"
-      - "127.0.0.1::9100"
+      - "127.0.0.1::9101"
 
   learner:
     <<: *foresight
     command: ["learner"]
     environment:
       <<: *env
+      # run_dir holds weights_version, replay/ (the replay store) and checkpoints/.
+      FORESIGHT_LEARNER__RUN_DIR: /data/learner
+      # The offline dataset (`docker compose run --rm dataset` writes it). Without a dataset
+      # the learner starts only from a checkpoint in run_dir or learner.init_checkpoint.
+      FORESIGHT_LEARNER__DATASET_DIR: /datasets/offline
     volumes:
-      # Working directory: relative default paths land here.
-      - learner-state:/data
-      - replay:/data/replay
-      - checkpoints:/data/checkpoints
-      - datasets:/datasets
+      - learner-state:/data/learner
+      - replay:/data/learner/replay
+      - checkpoints:/data/learner/checkpoints
+      - datasets:/datasets:ro
     ports:
-      - "127.0.0.1::9100"
+      - "127.0.0.1::9104"
     depends_on: [router]
 
   labeler:
@@ -63,21 +66,21 @@ services:
       - labeler-state:/data
       - annotations:/annotations:ro
     ports:
-      - "127.0.0.1::9100"
+      - "127.0.0.1::9102"
     depends_on: [router]
 
-  # Scalable: no container_name, no fixed host port. Each replica keeps its spool (finished
-  # episodes not yet acked by the learner) in its own container under /data; `docker kill`
-  # and `docker start` keep it; before `down` let the spools drain (foresight_spool_depth 0).
+  # Scalable: no container_name, no fixed host port. The actor id is the container's hostname.
+  # Each replica keeps its spool (finished episodes not yet acked by the learner) in its own
+  # container under /data/spool: `docker kill` + `docker start` (and `restart`, `stop`/`start`)
+  # keep it; `down` removes the containers, so let spools drain first (foresight_spool_depth 0).
   actor:
     <<: *foresight
     command: ["actor"]
     environment:
       <<: *env
-    volumes:
-      - datasets:/datasets:ro
+      FORESIGHT_ACTOR__SPOOL_DIR: /data/spool
     ports:
-      - "127.0.0.1::9100"
+      - "127.0.0.1::9103"
     depends_on: [router]
 
   # One-shot: an offline dataset in the `datasets` volume, e.g.

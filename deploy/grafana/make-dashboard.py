@@ -15,21 +15,21 @@ W = "$__rate_interval"
 
 # (title, unit, [(expr, legend)], kind) — kind: timeseries | stat
 PANELS = [
-    ("Success rate per task", "percentunit", [
-        (f'(sum by (task) (rate(foresight_labeler_episodes_total{{outcome="success"}}[{W}]))'
-         f' or 0 * sum by (task) (rate(foresight_labeler_episodes_total[{W}])))'
-         f' / sum by (task) (rate(foresight_labeler_episodes_total[{W}]))', "{{task}}"),
+    ("Success rate per task (actor episodes)", "percentunit", [
+        (f'(sum by (task) (rate(foresight_actor_episodes_total{{outcome="success"}}[{W}]))'
+         f' or 0 * sum by (task) (rate(foresight_actor_episodes_total[{W}])))'
+         f' / sum by (task) (rate(foresight_actor_episodes_total[{W}]))', "{{task}}"),
     ], "timeseries"),
-    ("Stage completion (fraction of labeled episodes)", "percentunit", [
-        (f'sum by (task, stage) (rate(foresight_labeler_stage_completed_total[{W}]))'
-         f' / on (task) group_left sum by (task) (rate(foresight_labeler_episodes_total[{W}]))',
+    ("Stage completion (fraction of episodes completing each stage)", "percentunit", [
+        (f'sum by (task, stage) (rate(foresight_actor_stage_completions_total[{W}]))'
+         f' / on (task) group_left sum by (task) (rate(foresight_actor_episodes_total[{W}]))',
          "{{task}} stage {{stage}}"),
     ], "timeseries"),
     ("Episodes/s", "ops", [
-        (f'sum by (task, outcome) (rate(foresight_learner_episodes_total[{W}]))',
-         "stored {{task}} {{outcome}}"),
+        (f'sum by (task, outcome) (rate(foresight_actor_episodes_total[{W}]))',
+         "finished {{task}} {{outcome}}"),
         (f'sum(rate(foresight_labeler_episodes_total[{W}]))', "labeled (all)"),
-        (f'sum(rate(foresight_spool_acked_total[{W}]))', "acked to actors (all)"),
+        (f'sum(rate(foresight_learner_episodes_total[{W}]))', "stored in replay (all)"),
     ], "timeseries"),
     ("Learner losses", "none", [
         ('foresight_learner_loss', "{{component}}"),
@@ -38,35 +38,34 @@ PANELS = [
         ('foresight_learner_awr_weight_mean', "mean w"),
         ('foresight_learner_awr_clip_fraction', "clip fraction (w = M)"),
     ], "timeseries"),
-    ("Mean predicted potential: failures vs successes", "none", [
-        ('foresight_learner_potential_mean', "{{outcome}}"),
+    ("Mean predicted potential (one-step V̂): failures vs successes", "none", [
+        ('foresight_learner_potential', "{{label}}"),
     ], "timeseries"),
     ("Weights version per actor", "none", [
         ('max(foresight_learner_weights_version)', "learner (latest published)"),
         ('foresight_actor_weights_version', "actor {{instance}}"),
     ], "timeseries"),
-    ("Weights staleness (learner version - actor version)", "none", [
+    ("Weights staleness", "none", [
         ('scalar(max(foresight_learner_weights_version)) - foresight_actor_weights_version',
-         "actor {{instance}}"),
+         "learner - actor {{instance}}"),
+        ('foresight_actor_weights_staleness', "newest accepted - in use, {{instance}}"),
     ], "timeseries"),
     ("Decision latency p50 / p99 by K", "s", [
-        (f'histogram_quantile(0.5, sum by (k, le) (rate(foresight_actor_decision_seconds_bucket[{W}])))',
+        (f'histogram_quantile(0.5, sum by (k, le) (rate(foresight_actor_decision_latency_seconds_bucket[{W}])))',
          "p50 K={{k}}"),
-        (f'histogram_quantile(0.99, sum by (k, le) (rate(foresight_actor_decision_seconds_bucket[{W}])))',
+        (f'histogram_quantile(0.99, sum by (k, le) (rate(foresight_actor_decision_latency_seconds_bucket[{W}])))',
          "p99 K={{k}}"),
     ], "timeseries"),
     ("Spool depth (episodes waiting for an ack)", "none", [
         ('foresight_spool_depth', "actor {{instance}}"),
     ], "timeseries"),
-    ("Replay store", "none", [
-        ('foresight_replay_episodes', "episodes"),
+    ("Replay store and online set", "none", [
+        ('foresight_replay_episodes', "replay episodes"),
+        ('foresight_learner_online_episodes', "online training set"),
     ], "timeseries"),
     ("Train steps/s and step", "none", [
-        (f'rate(foresight_learner_train_steps_total[{W}])', "steps/s"),
-        ('foresight_learner_step', "step"),
-    ], "timeseries"),
-    ("Ingest lag", "s", [
-        ('foresight_learner_ingest_lag_seconds', "episode end to stored"),
+        ('foresight_learner_train_steps_per_second', "steps/s"),
+        ('foresight_learner_train_step', "step"),
     ], "timeseries"),
     ("Refused messages/s by service and reason", "ops", [
         (f'sum by (service, reason) (rate(foresight_refused_messages_total[{W}])) or on () vector(0)',

@@ -1,8 +1,8 @@
 # Prometheus on the host (Debian's `prometheus` package) against the containers' published
 # metrics ports, for machines where the prometheus image cannot be pulled. The targets live in
 # targets.json (file_sd), written by `.ci/deploy-smoke` from `docker compose port`; by hand:
-#   for s in router learner labeler; do docker compose -f deploy/docker-compose.yml port $s 9100; done
-#   for i in 1 2 3; do docker compose -f deploy/docker-compose.yml port --index $i actor 9100; done
+#   docker compose -f deploy/docker-compose.yml port router 9101     # labeler 9102, learner 9104
+#   for i in 1 2 3; do docker compose -f deploy/docker-compose.yml port --index $i actor 9103; done
 # Run: prometheus --config.file=deploy/prometheus/prometheus-host.yml --storage.tsdb.path=/tmp/p
 global:
   scrape_interval: 2s

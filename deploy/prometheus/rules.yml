@@ -15,7 +15,7 @@ groups:
         expr: |
           max by (instance) (foresight_up{service="learner"}) == 1
           and on (instance)
-          max by (instance) (changes(foresight_learner_step[5m])) == 0
+          max by (instance) (changes(foresight_learner_train_step[5m])) == 0
         for: 5m
         labels: {severity: critical}
         annotations:
