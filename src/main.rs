@@ -5,7 +5,11 @@ mod cmd;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "foresight", version, about = "ForesightFlow policy improvement from mixed-quality robot experience")]
+#[command(
+    name = "foresight",
+    version,
+    about = "ForesightFlow policy improvement from mixed-quality robot experience"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -20,6 +24,10 @@ enum Command {
     Router(cmd::router::RouterArgs),
     /// Run the labeler service: raw episodes in, labeled episodes out.
     Labeler(cmd::labeler::LabelerArgs),
+    /// Run an actor: roll the current policy out in the simulator, stream episodes.
+    Actor(cmd::actor::ActorArgs),
+    /// Run the learner: pretrain offline, then improve online from the actors' episodes.
+    Learner(cmd::learner::LearnerArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -28,5 +36,7 @@ fn main() -> anyhow::Result<()> {
         Command::Dataset(c) => cmd::dataset::run(c),
         Command::Router(a) => cmd::router::run(a),
         Command::Labeler(a) => cmd::labeler::run(a),
+        Command::Actor(a) => cmd::actor::run(a),
+        Command::Learner(a) => cmd::learner::run(a),
     }
 }

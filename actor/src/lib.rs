@@ -1,6 +1,10 @@
 //! Actor-side plumbing that does not need the model: the durable episode spool ([`spool`])
 //! and validated weight swaps ([`weights`]).
 
+pub mod config;
+pub mod policy_weights;
+pub mod rollout;
+pub mod service;
 pub mod spool;
 pub mod weights;
 

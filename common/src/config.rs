@@ -198,9 +198,15 @@ impl ZenohConfig {
             "scouting/multicast/enabled",
             json(&self.multicast_scouting),
         )?;
-        // Never give up on a router that is down or restarting: open at once and keep trying
-        // in the background, so a service comes up (and serves metrics) before its router.
-        set(&mut c, "connect/timeout_ms", "0".into())?;
+        // Never give up on a router that is down or restarting. A peer opens at once and keeps
+        // trying in the background; a client can't run without its router, so opening waits
+        // (retrying) until the router answers. Metrics are served before the session opens.
+        let timeout = if self.mode == ZenohMode::Client {
+            "-1"
+        } else {
+            "0"
+        };
+        set(&mut c, "connect/timeout_ms", timeout.into())?;
         set(&mut c, "connect/exit_on_failure", "false".into())?;
         set(
             &mut c,

@@ -2,8 +2,11 @@
 //! episodes ([`replay`]), online ingest with acks ([`ingest`]) and the weights publisher
 //! ([`weights`]).
 
+pub mod config;
 pub mod ingest;
+pub mod offline;
 pub mod replay;
+pub mod service;
 pub mod weights;
 
 pub use ingest::{Ingest, IngestMetrics};

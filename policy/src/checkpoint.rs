@@ -31,6 +31,8 @@ struct TrainerState {
     rng_seed: [u8; 32],
     rng_stream: u64,
     rng_word_pos: u128,
+    #[serde(default)]
+    extra: serde_json::Value,
 }
 
 /// sha256 of every file, and the content hash of the policy (config + normalizer + weights).
@@ -143,6 +145,7 @@ pub fn save_checkpoint(trainer: &Trainer, dir: &Path) -> anyhow::Result<Manifest
         rng_seed: trainer.rng.get_seed(),
         rng_stream: trainer.rng.get_stream(),
         rng_word_pos: trainer.rng.get_word_pos(),
+        extra: trainer.extra.clone(),
     })?;
     let mut files: Vec<(&str, Vec<u8>)> = vec![
         (CONFIG, config),
@@ -268,6 +271,7 @@ pub fn load_trainer(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Resu
     rng.set_word_pos(state.rng_word_pos);
     trainer.rng = rng;
     trainer.step = state.step;
+    trainer.extra = state.extra;
     Ok(trainer)
 }
 

@@ -45,6 +45,9 @@ pub struct Trainer {
     pub rng: ChaCha8Rng,
     pub step: u64,
     pub device: Device,
+    /// State of the program driving the trainer (e.g. the learner's replay position), saved
+    /// and restored with the checkpoint.
+    pub extra: serde_json::Value,
 }
 
 /// The CPU device the policy runs on.
@@ -82,6 +85,7 @@ impl Trainer {
             ema,
             step: 0,
             device,
+            extra: serde_json::Value::Null,
             config,
         })
     }

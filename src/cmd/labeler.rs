@@ -30,9 +30,10 @@ pub fn run(mut args: LabelerArgs) -> anyhow::Result<()> {
     ] {
         if let Some(v) = value {
             // Quoted so that the value is always read as a string.
-            args.service
-                .set
-                .push(format!("{key}={}", toml_string(&v.display().to_string())));
+            args.service.set.push(format!(
+                "{key}={}",
+                super::toml_string(&v.display().to_string())
+            ));
         }
     }
     let cfg: LabelerConfig = config::load(&args.service)?;
@@ -56,8 +57,4 @@ pub fn run(mut args: LabelerArgs) -> anyhow::Result<()> {
             .unwrap_or_else(|| "(disabled)".into())
     );
     foresight_labeler::service::run(cfg, metrics, Arc::new(AtomicBool::new(false)))
-}
-
-fn toml_string(s: &str) -> String {
-    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
 }

@@ -1,5 +1,34 @@
 //! One module per subcommand.
 
+pub mod actor;
 pub mod dataset;
 pub mod labeler;
+pub mod learner;
 pub mod router;
+
+use foresight_common::config::ServiceArgs;
+use foresight_common::metrics::{MetricsServer, ServiceMetrics};
+
+/// A TOML string literal of `s`, so a `--set key=value` is always read as a string.
+pub fn toml_string(s: &str) -> String {
+    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
+}
+
+/// Turns a typed flag into a `--set key=value` override (flags win over file and env).
+pub fn set_key(args: &mut ServiceArgs, key: &str, value: Option<String>) {
+    if let Some(v) = value {
+        args.set.push(format!("{key}={v}"));
+    }
+}
+
+/// Starts the /metrics endpoint unless `listen` is empty; returns where it listens. The server
+/// lives for the rest of the process.
+pub fn serve_metrics(base: &ServiceMetrics, listen: &str) -> anyhow::Result<String> {
+    if listen.is_empty() {
+        return Ok("(disabled)".into());
+    }
+    let server: MetricsServer = base.serve(listen)?;
+    let at = format!("http://{}/metrics", server.local_addr());
+    std::mem::forget(server);
+    Ok(at)
+}

@@ -1,0 +1,95 @@
+//! `foresight actor` configuration (TOML, `FORESIGHT_ACTOR__*`, flags; see common::config).
+
+use foresight_common::config::{MetricsConfig, ServiceConfig, ZenohConfig};
+use foresight_common::protocol::validate_key_chunk;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorConfig {
+    /// Actor id, part of its keys and episode ids; empty means the host name (one id per
+    /// container when scaled with compose).
+    pub instance: String,
+    /// Tasks to roll out, in turn; empty means every task of the environment.
+    pub tasks: Vec<String>,
+    /// Best-of-K candidates per decision.
+    pub k: usize,
+    /// Steps of each chosen chunk executed before the next decision (receding horizon).
+    pub execute_steps: usize,
+    /// Where finished episodes wait for the learner's ack.
+    pub spool_dir: PathBuf,
+    /// Stop after this many episodes (0: run until stopped).
+    pub max_episodes: u64,
+    /// Seconds to wait for the first weights before giving up (0: forever).
+    pub weights_timeout_s: f64,
+    /// Period of the status message, in seconds.
+    pub status_period_s: f64,
+    pub zenoh: ZenohConfig,
+    pub metrics: MetricsConfig,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        ActorConfig {
+            instance: String::new(),
+            tasks: Vec::new(),
+            k: 5,
+            execute_steps: 8,
+            spool_dir: PathBuf::from("runs/actor/spool"),
+            max_episodes: 0,
+            weights_timeout_s: 0.0,
+            status_period_s: 2.0,
+            zenoh: ZenohConfig::default(),
+            metrics: MetricsConfig {
+                listen: "0.0.0.0:9103".into(),
+            },
+        }
+    }
+}
+
+impl ServiceConfig for ActorConfig {
+    const SERVICE: &'static str = "actor";
+
+    fn validate(&self) -> Result<(), String> {
+        if !self.instance.is_empty() {
+            validate_key_chunk("instance", &self.instance)?;
+        }
+        if self.k == 0 {
+            return Err("k is 0; best-of-K needs k >= 1 (the paper uses 5)".into());
+        }
+        if self.execute_steps == 0 {
+            return Err("execute_steps is 0; execute at least 1 step of each chunk".into());
+        }
+        if !self.status_period_s.is_finite() || self.status_period_s <= 0.0 {
+            return Err(format!(
+                "status_period_s is {}; it must be > 0",
+                self.status_period_s
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl ActorConfig {
+    /// The actor id: `instance`, or the host name with characters keys can't hold replaced.
+    pub fn actor_id(&self) -> String {
+        if !self.instance.is_empty() {
+            return self.instance.clone();
+        }
+        let host = std::fs::read_to_string("/etc/hostname")
+            .ok()
+            .map(|h| h.trim().to_string())
+            .filter(|h| !h.is_empty())
+            .unwrap_or_else(|| format!("actor-{}", std::process::id()));
+        host.chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                    c
+                } else {
+                    '-'
+                }
+            })
+            .collect()
+    }
+}

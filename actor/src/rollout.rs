@@ -1,0 +1,118 @@
+//! Rolling the policy out: best-of-K chunks executed in receding-horizon fashion, the first
+//! `execute_steps` of each chosen chunk, with weights swapped only between chunks.
+
+use foresight_common::{
+    ChunkDecision, EPISODE_SCHEMA_VERSION, Environment, Episode, EpisodeSource, EpisodeStep,
+};
+use foresight_policy::Policy;
+use rand::Rng;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// How the actor samples and executes chunks.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RolloutSettings {
+    /// Candidates per decision (best-of-K).
+    pub k: usize,
+    /// Steps of each chosen chunk executed before deciding again (1..=H).
+    pub execute_steps: usize,
+}
+
+/// Where the policy for the next chunk comes from: the weights in use and their version.
+pub trait PolicySource {
+    fn current(&mut self) -> anyhow::Result<(Arc<Policy>, u64)>;
+}
+
+/// A fixed policy (evaluation).
+pub struct Fixed(pub Arc<Policy>, pub u64);
+
+impl PolicySource for Fixed {
+    fn current(&mut self) -> anyhow::Result<(Arc<Policy>, u64)> {
+        Ok((self.0.clone(), self.1))
+    }
+}
+
+/// One episode of `task` from `seed`. `on_decision(k, seconds)` sees every decision's latency.
+#[allow(clippy::too_many_arguments)]
+pub fn run_episode(
+    env: &mut dyn Environment,
+    source: &mut dyn PolicySource,
+    task: &str,
+    seed: u64,
+    id: String,
+    actor_id: &str,
+    settings: RolloutSettings,
+    rng: &mut impl Rng,
+    on_decision: &mut dyn FnMut(usize, f64),
+) -> anyhow::Result<Episode> {
+    let spec = env.spec(task)?;
+    let mut obs = env.reset(task, seed)?;
+    let (mut policy, first_version) = source.current()?;
+    let task_index = policy.config.task_index(task)?;
+    let da = policy.config.action_dim;
+    anyhow::ensure!(
+        da == spec.action_dim && policy.config.obs_dim == spec.obs_dim,
+        "policy expects obs/action dims {}/{}, the environment's task `{task}` has {}/{}",
+        policy.config.obs_dim,
+        da,
+        spec.obs_dim,
+        spec.action_dim
+    );
+    let execute = settings.execute_steps.clamp(1, policy.config.horizon);
+    let mut steps = Vec::new();
+    let mut events = Vec::new();
+    let mut decisions = Vec::new();
+    let mut chunk: Vec<f32> = Vec::new();
+    let mut cursor = execute;
+    for t in 0..spec.max_steps {
+        if cursor >= execute {
+            if t > 0 {
+                policy = source.current()?.0;
+            }
+            let start = Instant::now();
+            let d = policy.decide(&obs.state, task_index, settings.k, rng)?;
+            on_decision(settings.k, start.elapsed().as_secs_f64());
+            decisions.push(ChunkDecision {
+                step: t as u32,
+                chosen: d.chosen as u32,
+                scores: d.scores,
+            });
+            chunk = d.chunk;
+            cursor = 0;
+        }
+        let action: Vec<f32> = chunk[cursor * da..(cursor + 1) * da]
+            .iter()
+            .map(|a| a.clamp(-1.0, 1.0))
+            .collect();
+        cursor += 1;
+        let result = env.step(&action)?;
+        steps.push(EpisodeStep {
+            obs: obs.state,
+            action,
+            privileged: obs.privileged,
+        });
+        events.extend(result.events);
+        obs = result.observation;
+        if result.done {
+            break;
+        }
+    }
+    Ok(Episode {
+        schema_version: EPISODE_SCHEMA_VERSION,
+        id,
+        task: task.to_string(),
+        instruction: spec.instruction,
+        seed,
+        source: EpisodeSource::Policy {
+            actor_id: actor_id.to_string(),
+            policy_version: first_version,
+            k: settings.k as u32,
+        },
+        control_hz: spec.control_hz,
+        num_stages: spec.stage_names.len() as u32,
+        steps,
+        stage_events: events,
+        decisions,
+        labels: None,
+    })
+}

@@ -1,0 +1,229 @@
+//! The actor service: roll the current weights out in the environment, spool every finished
+//! episode durably, publish it until the learner acks it.
+
+use crate::config::ActorConfig;
+use crate::policy_weights::{Interface, PolicyDecoder};
+use crate::rollout::{PolicySource, RolloutSettings, run_episode};
+use crate::spool::{Backoff, Spool, SpoolMetrics, SpoolSender};
+use crate::weights::{WeightsListener, WeightsMetrics, WeightsReceiver};
+use foresight_common::Environment;
+use foresight_common::metrics::ServiceMetrics;
+use foresight_common::protocol::{StatusMsg, WireMessage, unix_ms};
+use foresight_policy::Policy;
+use prometheus::{HistogramVec, IntCounterVec, IntGauge};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The actor's own metrics (spool and weights metrics are registered by their modules).
+#[derive(Clone)]
+pub struct ActorMetrics {
+    pub base: ServiceMetrics,
+    /// `foresight_actor_episodes_total{task,outcome}`.
+    pub episodes: IntCounterVec,
+    /// `foresight_actor_stage_completions_total{task,stage}`.
+    pub stage_completions: IntCounterVec,
+    /// `foresight_actor_decision_latency_seconds{k}`.
+    pub decision_latency: HistogramVec,
+    /// `foresight_actor_weights_staleness`: newest accepted version minus the version that
+    /// drove the last chunk.
+    pub staleness: IntGauge,
+    /// `foresight_actor_env_steps_total`.
+    pub env_steps: prometheus::IntCounter,
+}
+
+impl ActorMetrics {
+    pub fn new(base: &ServiceMetrics) -> Self {
+        ActorMetrics {
+            episodes: base.counter_vec(
+                "foresight_actor_episodes_total",
+                "Finished episodes by task and outcome",
+                &["task", "outcome"],
+            ),
+            stage_completions: base.counter_vec(
+                "foresight_actor_stage_completions_total",
+                "Stages completed at the end of finished episodes, by task and stage",
+                &["task", "stage"],
+            ),
+            decision_latency: base.histogram_vec(
+                "foresight_actor_decision_latency_seconds",
+                "Best-of-K decision latency (K batched candidates, NFE Euler steps)",
+                &["k"],
+                foresight_common::metrics::latency_buckets(),
+            ),
+            staleness: base.int_gauge(
+                "foresight_actor_weights_staleness",
+                "Newest accepted weights version minus the version that drove the last chunk",
+            ),
+            env_steps: base.counter(
+                "foresight_actor_env_steps_total",
+                "Environment control steps",
+            ),
+            base: base.clone(),
+        }
+    }
+}
+
+struct FromReceiver {
+    receiver: Arc<WeightsReceiver<PolicyDecoder>>,
+    staleness: IntGauge,
+}
+
+impl PolicySource for FromReceiver {
+    fn current(&mut self) -> anyhow::Result<(Arc<Policy>, u64)> {
+        let c = self
+            .receiver
+            .current()
+            .ok_or_else(|| anyhow::anyhow!("no weights yet"))?;
+        self.staleness
+            .set(self.receiver.version().unwrap_or(c.version) as i64 - c.version as i64);
+        Ok((c.model, c.version))
+    }
+}
+
+/// Runs the actor until `stop` is set or `max_episodes` are done.
+pub fn run(
+    cfg: ActorConfig,
+    env: &mut dyn Environment,
+    base: ServiceMetrics,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<()> {
+    use zenoh::Wait;
+    let actor_id = cfg.actor_id();
+    let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
+    let tasks = if cfg.tasks.is_empty() {
+        env.tasks()
+    } else {
+        cfg.tasks.clone()
+    };
+    anyhow::ensure!(!tasks.is_empty(), "the environment serves no tasks");
+    let spec = env.spec(&tasks[0])?;
+    let interface = Interface {
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+        tasks: env.tasks(),
+    };
+    let metrics = ActorMetrics::new(&base);
+
+    let session = cfg.zenoh.open()?;
+    let spool = Spool::open(
+        &cfg.spool_dir,
+        &actor_id,
+        Backoff::default(),
+        Some(SpoolMetrics::new(&base)),
+    )?;
+    let pending = spool.len();
+    let sender = SpoolSender::start(&session, &keys, spool, &base)?;
+    let receiver = Arc::new(WeightsReceiver::new(
+        PolicyDecoder { interface },
+        WeightsMetrics::new(&base),
+    ));
+    let _listener = WeightsListener::start(
+        &session,
+        &keys,
+        receiver.clone(),
+        Duration::from_millis(250),
+    )?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive("actor", &actor_id))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot declare the liveliness token: {e}"))?;
+    tracing::info!(
+        "actor `{actor_id}` up: tasks {tasks:?}, K = {}, {pending} spooled episodes to re-send",
+        cfg.k
+    );
+
+    let waited = Instant::now();
+    while receiver.current().is_none() {
+        if stop.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        if cfg.weights_timeout_s > 0.0 && waited.elapsed().as_secs_f64() > cfg.weights_timeout_s {
+            anyhow::bail!(
+                "no weights arrived within {} s; is the learner running and reachable?",
+                cfg.weights_timeout_s
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    // Episode ids stay unique across restarts: the start time is part of them.
+    let run_start = unix_ms();
+    let mut rng = ChaCha8Rng::seed_from_u64(
+        run_start ^ foresight_common::protocol::sha256(actor_id.as_bytes())[0] as u64,
+    );
+    let settings = RolloutSettings {
+        k: cfg.k,
+        execute_steps: cfg.execute_steps,
+    };
+    let mut source = FromReceiver {
+        receiver: receiver.clone(),
+        staleness: metrics.staleness.clone(),
+    };
+    let started = Instant::now();
+    let mut next_status = Instant::now();
+    let mut done = 0u64;
+    while !stop.load(Ordering::Relaxed) && (cfg.max_episodes == 0 || done < cfg.max_episodes) {
+        let task = &tasks[(done as usize) % tasks.len()];
+        let seed = rand::Rng::random::<u64>(&mut rng);
+        let id = format!("{actor_id}-{run_start}-{done}");
+        let latency = metrics.decision_latency.clone();
+        let episode = run_episode(
+            env,
+            &mut source,
+            task,
+            seed,
+            id,
+            &actor_id,
+            settings,
+            &mut rng,
+            &mut |k, s| latency.with_label_values(&[&k.to_string()]).observe(s),
+        )?;
+        metrics.env_steps.inc_by(episode.steps.len() as u64);
+        metrics
+            .episodes
+            .with_label_values(&[task, episode.outcome().as_str()])
+            .inc();
+        for (stage, p) in episode.stage_points().iter().enumerate() {
+            if *p >= 1.0 {
+                metrics
+                    .stage_completions
+                    .with_label_values(&[task, &stage.to_string()])
+                    .inc();
+            }
+        }
+        sender.put(&episode)?;
+        done += 1;
+        if Instant::now() >= next_status {
+            let status = StatusMsg {
+                service: "actor".into(),
+                instance: actor_id.clone(),
+                state: "running".into(),
+                uptime_s: started.elapsed().as_secs_f64(),
+                values: [
+                    ("episodes".to_string(), done as f64),
+                    (
+                        "weights_version".to_string(),
+                        receiver.version().unwrap_or(0) as f64,
+                    ),
+                    ("spool_depth".to_string(), sender.depth() as f64),
+                ]
+                .into_iter()
+                .collect(),
+                unix_ms: unix_ms(),
+            };
+            let _ = session
+                .put(keys.status("actor", &actor_id), status.encode())
+                .wait();
+            next_status = Instant::now() + Duration::from_secs_f64(cfg.status_period_s);
+        }
+    }
+    // Give the sender a moment to deliver what is spooled; what is not acked stays on disk.
+    sender.wait_empty(Duration::from_secs(10));
+    sender.stop();
+    let _ = session.close().wait();
+    Ok(())
+}

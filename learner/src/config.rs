@@ -1,0 +1,125 @@
+//! `foresight learner` configuration (TOML, `FORESIGHT_LEARNER__*`, flags; see common::config).
+
+use foresight_common::config::{MetricsConfig, ServiceConfig, ZenohConfig};
+use foresight_common::protocol::validate_key_chunk;
+use foresight_policy::LossMode;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// The network and objective; everything else of `PolicyConfig` keeps its defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ModelSettings {
+    pub horizon: usize,
+    pub d_model: usize,
+    pub depth: usize,
+    pub heads: usize,
+    pub loss_mode: LossMode,
+    pub learning_rate: f64,
+    pub tau: f64,
+    pub nfe: usize,
+    pub seed: u64,
+}
+
+impl Default for ModelSettings {
+    fn default() -> Self {
+        ModelSettings {
+            horizon: 16,
+            d_model: 128,
+            depth: 3,
+            heads: 4,
+            loss_mode: LossMode::Decoupled,
+            learning_rate: 3e-4,
+            tau: 0.3,
+            nfe: 10,
+            seed: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// Instance name, part of the status and liveliness keys and of acks.
+    pub instance: String,
+    /// Offline dataset directory (MCAP episodes, `foresight dataset generate`).
+    pub dataset_dir: PathBuf,
+    /// Replay store and checkpoints live here.
+    pub run_dir: PathBuf,
+    /// Start from this checkpoint when `run_dir` has none (e.g. a pretrained policy).
+    pub init_checkpoint: Option<PathBuf>,
+    /// Offline gradient steps before going online, when starting fresh.
+    pub offline_steps: u64,
+    /// Chunks per gradient step.
+    pub batch_size: usize,
+    /// Fraction of each batch drawn from online (replay) data once there is any.
+    pub online_fraction: f64,
+    /// Publish weights every this many steps.
+    pub publish_every: u64,
+    /// Checkpoint every this many steps.
+    pub checkpoint_every: u64,
+    /// Stop after this many total steps (0: run until stopped).
+    pub max_steps: u64,
+    /// Weight versions kept for `weights/v/<n>` queries.
+    pub keep_versions: usize,
+    /// Period of the status message, in seconds.
+    pub status_period_s: f64,
+    pub model: ModelSettings,
+    pub zenoh: ZenohConfig,
+    pub metrics: MetricsConfig,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig {
+            instance: "learner".into(),
+            dataset_dir: PathBuf::from("data/dataset"),
+            run_dir: PathBuf::from("runs/learner"),
+            init_checkpoint: None,
+            offline_steps: 2000,
+            batch_size: 64,
+            online_fraction: 0.5,
+            publish_every: 25,
+            checkpoint_every: 100,
+            max_steps: 0,
+            keep_versions: 8,
+            status_period_s: 2.0,
+            model: ModelSettings::default(),
+            zenoh: ZenohConfig::default(),
+            metrics: MetricsConfig {
+                listen: "0.0.0.0:9104".into(),
+            },
+        }
+    }
+}
+
+impl ServiceConfig for LearnerConfig {
+    const SERVICE: &'static str = "learner";
+
+    fn validate(&self) -> Result<(), String> {
+        validate_key_chunk("instance", &self.instance)?;
+        if self.batch_size == 0 {
+            return Err("batch_size is 0; use at least 1 (the paper uses 128)".into());
+        }
+        if !(0.0..=1.0).contains(&self.online_fraction) {
+            return Err(format!(
+                "online_fraction is {}; it must be in [0, 1]",
+                self.online_fraction
+            ));
+        }
+        if self.publish_every == 0 || self.checkpoint_every == 0 {
+            return Err("publish_every and checkpoint_every must be >= 1".into());
+        }
+        Ok(())
+    }
+}
+
+impl LearnerConfig {
+    pub fn replay_dir(&self) -> PathBuf {
+        self.run_dir.join("replay")
+    }
+
+    pub fn checkpoint_dir(&self) -> PathBuf {
+        self.run_dir.join("checkpoints").join("latest")
+    }
+}

@@ -1,0 +1,116 @@
+//! The offline phase: read an MCAP dataset, label it, fit the normalizer, pretrain.
+
+use anyhow::Context as _;
+use foresight_common::Episode;
+use foresight_common::mcap_episode::{list_episode_files, read_episode};
+use foresight_labeler::{LabelOutcome, label_in_place};
+use foresight_policy::normalize::Stats;
+use foresight_policy::{
+    Batch, ChunkDataset, NormalizationMode, Normalizer, PolicyConfig, StepStats, Trainer,
+};
+use rand::Rng;
+use std::path::Path;
+
+/// Reads every episode under `dir` and labels it from its stage events. Unreadable files are
+/// errors naming the file; episodes with no label source are skipped and counted.
+pub fn load_labeled_dataset(
+    dir: &Path,
+    progress: &dyn Fn(usize, usize),
+) -> anyhow::Result<(Vec<Episode>, usize)> {
+    let files =
+        list_episode_files(dir).with_context(|| format!("listing dataset {}", dir.display()))?;
+    anyhow::ensure!(
+        !files.is_empty(),
+        "dataset {} holds no .mcap episodes; run `foresight dataset generate --out {}`",
+        dir.display(),
+        dir.display()
+    );
+    let mut episodes = Vec::with_capacity(files.len());
+    let mut unlabeled = 0;
+    for (i, f) in files.iter().enumerate() {
+        let mut ep = read_episode(f).map_err(|e| anyhow::anyhow!("{e}"))?;
+        match label_in_place(&mut ep, None).map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))? {
+            LabelOutcome::Labeled(_) => episodes.push(ep),
+            LabelOutcome::NoSource => unlabeled += 1,
+        }
+        progress(i + 1, files.len());
+    }
+    Ok((episodes, unlabeled))
+}
+
+/// Normalization statistics of the dataset's observations and actions.
+pub fn fit_normalizer(episodes: &[Episode], mode: NormalizationMode) -> anyhow::Result<Normalizer> {
+    let first = episodes
+        .first()
+        .and_then(|e| e.steps.first())
+        .context("no steps to fit the normalizer on")?;
+    let (od, ad) = (first.obs.len(), first.action.len());
+    let steps = episodes.iter().flat_map(|e| &e.steps);
+    let obs = Stats::fit("observation", od, steps.clone().map(|s| s.obs.as_slice()))?;
+    let action = Stats::fit("action", ad, steps.map(|s| s.action.as_slice()))?;
+    Ok(Normalizer { mode, obs, action })
+}
+
+/// Chunks of every episode; errors name the episode.
+pub fn chunk_dataset(
+    config: &PolicyConfig,
+    normalizer: &Normalizer,
+    episodes: &[Episode],
+) -> anyhow::Result<ChunkDataset> {
+    let mut data = ChunkDataset::new(config, normalizer.clone());
+    for ep in episodes {
+        data.push(ep)?;
+    }
+    Ok(data)
+}
+
+/// A batch mixing offline and online chunks: `online_fraction` of it from `online` when that
+/// has data, the rest from `offline`.
+pub fn mixed_batch(
+    offline: &ChunkDataset,
+    online: &ChunkDataset,
+    size: usize,
+    online_fraction: f64,
+    rng: &mut impl Rng,
+) -> Batch {
+    let n_online = if online.is_empty() {
+        0
+    } else {
+        ((size as f64) * online_fraction).round() as usize
+    };
+    let n_online = if offline.is_empty() {
+        size
+    } else {
+        n_online.min(size)
+    };
+    let mut parts = Vec::new();
+    if n_online < size {
+        parts.push(offline.sample(rng, size - n_online));
+    }
+    if n_online > 0 {
+        parts.push(online.sample(rng, n_online));
+    }
+    Batch::concat(parts)
+}
+
+/// `steps` gradient steps on `data`; `progress` sees every step's stats.
+pub fn pretrain(
+    trainer: &mut Trainer,
+    data: &ChunkDataset,
+    steps: u64,
+    batch_size: usize,
+    progress: &mut dyn FnMut(&StepStats),
+) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        !data.is_empty(),
+        "no training chunks (episodes shorter than the horizon?)"
+    );
+    for _ in 0..steps {
+        let mut rng = trainer.rng.clone();
+        let batch = data.sample(&mut rng, batch_size);
+        trainer.rng = rng;
+        let stats = trainer.train_step(&batch)?;
+        progress(&stats);
+    }
+    Ok(())
+}

@@ -1,0 +1,334 @@
+//! The learner service: offline pretraining (or resume), then online decoupled-AWR training on
+//! a mix of offline and replayed online chunks, publishing weight versions as it goes.
+
+use crate::config::LearnerConfig;
+use crate::ingest::{Ingest, IngestMetrics};
+use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, mixed_batch, pretrain};
+use crate::replay::{ReplayMetrics, ReplayStore};
+use crate::weights::WeightsPublisher;
+use foresight_actor::policy_weights::{Interface, encode_payload};
+use foresight_common::Episode;
+use foresight_common::metrics::ServiceMetrics;
+use foresight_common::protocol::{StatusMsg, WeightsMsg, WireMessage, unix_ms};
+use foresight_policy::{
+    ChunkDataset, NormalizationMode, PolicyConfig, StepStats, Trainer, load_trainer,
+    save_checkpoint,
+};
+use prometheus::{Gauge, GaugeVec, IntCounter, IntGauge};
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+#[derive(Clone)]
+pub struct LearnerMetrics {
+    pub base: ServiceMetrics,
+    /// `foresight_learner_train_steps_total`.
+    pub steps: IntCounter,
+    /// `foresight_learner_train_step` (the trainer's step, restored on resume).
+    pub step: IntGauge,
+    /// `foresight_learner_train_steps_per_second`.
+    pub steps_per_s: Gauge,
+    /// `foresight_learner_loss{component=total|action|potential}`.
+    pub loss: GaugeVec,
+    /// `foresight_learner_awr_weight_mean`, `foresight_learner_awr_clip_fraction`.
+    pub weight_mean: Gauge,
+    pub clip_fraction: Gauge,
+    /// `foresight_learner_potential{labels=failure|success}`: mean one-step V_hat by label.
+    pub potential: GaugeVec,
+    /// `foresight_learner_weights_version`.
+    pub version: IntGauge,
+    /// `foresight_learner_online_episodes`: replayed episodes in the online training set.
+    pub online_episodes: IntGauge,
+}
+
+impl LearnerMetrics {
+    pub fn new(base: &ServiceMetrics) -> Self {
+        LearnerMetrics {
+            steps: base.counter("foresight_learner_train_steps_total", "Gradient steps taken by this process"),
+            step: base.int_gauge("foresight_learner_train_step", "The trainer's step (restored on resume)"),
+            steps_per_s: base.gauge("foresight_learner_train_steps_per_second", "Gradient steps per second (last status period)"),
+            loss: base.gauge_vec("foresight_learner_loss", "Loss of the last step by component", &["component"]),
+            weight_mean: base.gauge("foresight_learner_awr_weight_mean", "Mean AWR weight of the last batch"),
+            clip_fraction: base.gauge("foresight_learner_awr_clip_fraction", "Fraction of AWR weights at the clip M"),
+            potential: base.gauge_vec(
+                "foresight_learner_potential",
+                "Mean one-step baseline V_hat on failure- vs success-labelled chunks of the last batch",
+                &["label"],
+            ),
+            version: base.int_gauge("foresight_learner_weights_version", "Latest published weights version"),
+            online_episodes: base.int_gauge("foresight_learner_online_episodes", "Replayed episodes in the online training set"),
+            base: base.clone(),
+        }
+    }
+
+    fn record(&self, s: &StepStats) {
+        self.steps.inc();
+        self.step.set(s.step as i64);
+        self.loss.with_label_values(&["total"]).set(s.loss as f64);
+        self.loss
+            .with_label_values(&["action"])
+            .set(s.action_loss as f64);
+        self.loss
+            .with_label_values(&["potential"])
+            .set(s.potential_loss as f64);
+        self.weight_mean.set(s.mean_weight as f64);
+        self.clip_fraction.set(s.clip_fraction as f64);
+        if s.potential_on_failures.is_finite() {
+            self.potential
+                .with_label_values(&["failure"])
+                .set(s.potential_on_failures as f64);
+        }
+        if s.potential_on_successes.is_finite() {
+            self.potential
+                .with_label_values(&["success"])
+                .set(s.potential_on_successes as f64);
+        }
+    }
+}
+
+/// The policy configuration for episodes of this shape and the model settings.
+pub fn policy_config(
+    cfg: &LearnerConfig,
+    obs_dim: usize,
+    action_dim: usize,
+    tasks: Vec<String>,
+) -> PolicyConfig {
+    let m = &cfg.model;
+    PolicyConfig::new(action_dim, obs_dim, tasks)
+        .with_horizon(m.horizon)
+        .with_d_model(m.d_model)
+        .with_depth(m.depth)
+        .with_heads(m.heads)
+        .with_loss_mode(m.loss_mode)
+        .with_learning_rate(m.learning_rate)
+        .with_tau(m.tau)
+        .with_nfe(m.nfe)
+        .with_seed(m.seed)
+        .with_normalization(NormalizationMode::Quantile)
+}
+
+/// Builds (or restores) the trainer and the offline chunks.
+pub fn prepare(
+    cfg: &LearnerConfig,
+    tasks: &[String],
+    metrics: Option<&LearnerMetrics>,
+) -> anyhow::Result<(Trainer, ChunkDataset)> {
+    let ckpt = cfg.checkpoint_dir();
+    let have_dataset = cfg.dataset_dir.exists();
+    let episodes: Vec<Episode> = if have_dataset {
+        let (eps, unlabeled) = load_labeled_dataset(&cfg.dataset_dir, &|_, _| {})?;
+        tracing::info!(
+            "offline dataset {}: {} episodes ({unlabeled} without labels, skipped)",
+            cfg.dataset_dir.display(),
+            eps.len()
+        );
+        eps
+    } else {
+        Vec::new()
+    };
+    let from = if ckpt.join("manifest.json").exists() {
+        Some(ckpt.clone())
+    } else {
+        cfg.init_checkpoint.clone()
+    };
+    let trainer = match from {
+        Some(dir) => {
+            let t = load_trainer(&dir, None)?;
+            tracing::info!("resumed from {} at step {}", dir.display(), t.step);
+            t
+        }
+        None => {
+            anyhow::ensure!(
+                !episodes.is_empty(),
+                "no checkpoint in {} and no dataset at {}: generate one with `foresight dataset generate`",
+                ckpt.display(),
+                cfg.dataset_dir.display()
+            );
+            let first = &episodes[0].steps[0];
+            let config = policy_config(cfg, first.obs.len(), first.action.len(), tasks.to_vec());
+            let normalizer = fit_normalizer(&episodes, config.normalization)?;
+            Trainer::new(config, normalizer)?
+        }
+    };
+    let offline = chunk_dataset(&trainer.config, &trainer.normalizer, &episodes)?;
+    let mut trainer = trainer;
+    if trainer.step < cfg.offline_steps && !offline.is_empty() {
+        let remaining = cfg.offline_steps - trainer.step;
+        tracing::info!(
+            "offline pretraining: {remaining} steps on {} chunks",
+            offline.len()
+        );
+        let t0 = Instant::now();
+        pretrain(
+            &mut trainer,
+            &offline,
+            remaining,
+            cfg.batch_size,
+            &mut |s| {
+                if let Some(m) = metrics {
+                    m.record(s);
+                }
+                if s.step % 200 == 0 {
+                    tracing::info!(
+                        "offline step {} loss {:.4} ({:.1} steps/s)",
+                        s.step,
+                        s.loss,
+                        s.step as f64 / t0.elapsed().as_secs_f64()
+                    );
+                }
+            },
+        )?;
+        save_checkpoint(&trainer, &cfg.checkpoint_dir())?;
+    }
+    Ok((trainer, offline))
+}
+
+fn read_version(path: &Path) -> u64 {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|s| s.trim().parse().ok())
+        .unwrap_or(0)
+}
+
+/// Runs the learner until `stop` is set or `max_steps` is reached.
+pub fn run(
+    cfg: LearnerConfig,
+    tasks: Vec<String>,
+    base: ServiceMetrics,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<()> {
+    use zenoh::Wait;
+    let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
+    let metrics = LearnerMetrics::new(&base);
+    let (mut trainer, offline) = prepare(&cfg, &tasks, Some(&metrics))?;
+    let interface = Interface::of(&trainer.config);
+
+    let (store, report) = ReplayStore::open(&cfg.replay_dir(), Some(ReplayMetrics::new(&base)))?;
+    tracing::info!("replay store {}: {report:?}", cfg.replay_dir().display());
+    let store = Arc::new(Mutex::new(store));
+    let session = cfg.zenoh.open()?;
+    let _ingest = Ingest::start(
+        &session,
+        &keys,
+        store.clone(),
+        &cfg.instance,
+        IngestMetrics::new(&base),
+    )?;
+    let publisher = WeightsPublisher::start(&session, &keys, cfg.keep_versions)?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive("learner", &cfg.instance))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot declare the liveliness token: {e}"))?;
+
+    // Versions only increase, across restarts too: the last one is kept on disk.
+    let version_file = cfg.run_dir.join("weights_version");
+    let mut version = read_version(&version_file);
+    let publish = |trainer: &Trainer, version: &mut u64| -> anyhow::Result<()> {
+        *version += 1;
+        foresight_common::durable::write_atomic(&version_file, version.to_string().as_bytes())?;
+        let payload = encode_payload(&trainer.policy())?;
+        publisher.publish(&WeightsMsg::new(
+            *version,
+            trainer.step,
+            interface.hash(),
+            payload,
+        ))?;
+        metrics.version.set(*version as i64);
+        tracing::info!(
+            "published weights version {version} (step {})",
+            trainer.step
+        );
+        Ok(())
+    };
+    publish(&trainer, &mut version)?;
+
+    // Online chunks: replay entries [0, consumed) in replay order; restored on resume.
+    let mut online = ChunkDataset::new(&trainer.config, trainer.normalizer.clone());
+    let mut consumed = trainer
+        .extra
+        .get("replay_consumed")
+        .and_then(|v| v.as_u64())
+        .unwrap_or(0) as usize;
+    {
+        let s = store.lock().expect("replay lock");
+        let upto = consumed.min(s.len());
+        for i in 0..upto {
+            online.push(&s.get(i)?.episode)?;
+        }
+        consumed = upto;
+    }
+    let started = Instant::now();
+    let mut last_status = (Instant::now(), trainer.step);
+    while !stop.load(Ordering::Relaxed) && (cfg.max_steps == 0 || trainer.step < cfg.max_steps) {
+        let fresh = {
+            let s = store.lock().expect("replay lock");
+            let new: Vec<_> = (consumed..s.len()).filter_map(|i| s.get(i).ok()).collect();
+            new
+        };
+        for msg in fresh {
+            if let Err(e) = online.push(&msg.episode) {
+                metrics.base.refuse("replay", "unusable_episode", &e);
+            }
+            consumed += 1;
+        }
+        metrics.online_episodes.set(online.num_episodes() as i64);
+        trainer.extra =
+            serde_json::json!({ "replay_consumed": consumed, "weights_version": version });
+        let mut rng = trainer.rng.clone();
+        let batch = mixed_batch(
+            &offline,
+            &online,
+            cfg.batch_size,
+            cfg.online_fraction,
+            &mut rng,
+        );
+        trainer.rng = rng;
+        if batch.size == 0 {
+            std::thread::sleep(Duration::from_millis(100));
+            continue;
+        }
+        let stats = trainer.train_step(&batch)?;
+        metrics.record(&stats);
+        if trainer.step % cfg.publish_every == 0 {
+            publish(&trainer, &mut version)?;
+        }
+        if trainer.step % cfg.checkpoint_every == 0 {
+            trainer.extra =
+                serde_json::json!({ "replay_consumed": consumed, "weights_version": version });
+            save_checkpoint(&trainer, &cfg.checkpoint_dir())?;
+        }
+        let now = Instant::now();
+        let since = now.duration_since(last_status.0).as_secs_f64();
+        if since >= cfg.status_period_s {
+            let rate = (trainer.step - last_status.1) as f64 / since;
+            metrics.steps_per_s.set(rate);
+            let status = StatusMsg {
+                service: "learner".into(),
+                instance: cfg.instance.clone(),
+                state: "training".into(),
+                uptime_s: started.elapsed().as_secs_f64(),
+                values: [
+                    ("step".to_string(), trainer.step as f64),
+                    ("weights_version".to_string(), version as f64),
+                    ("replay_episodes".to_string(), consumed as f64),
+                    ("steps_per_s".to_string(), rate),
+                    ("loss".to_string(), stats.loss as f64),
+                ]
+                .into_iter()
+                .collect(),
+                unix_ms: unix_ms(),
+            };
+            let _ = session
+                .put(keys.status("learner", &cfg.instance), status.encode())
+                .wait();
+            last_status = (now, trainer.step);
+        }
+    }
+    trainer.extra = serde_json::json!({ "replay_consumed": consumed, "weights_version": version });
+    save_checkpoint(&trainer, &cfg.checkpoint_dir())?;
+    drop(publisher);
+    let _ = session.close().wait();
+    Ok(())
+}
