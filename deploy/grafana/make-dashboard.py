@@ -21,8 +21,10 @@ PANELS = [
          f' / sum by (task) (rate(foresight_actor_episodes_total[{W}]))', "{{task}}"),
     ], "timeseries"),
     ("Stage completion (fraction of episodes completing each stage)", "percentunit", [
-        (f'sum by (task, stage) (rate(foresight_actor_stage_completions_total[{W}]))'
-         f' / on (task) group_left sum by (task) (rate(foresight_actor_episodes_total[{W}]))',
+        # A task whose episodes completed no stage yet has no stage series: show it as 0.
+        (f'(sum by (task, stage) (rate(foresight_actor_stage_completions_total[{W}]))'
+         f' / on (task) group_left sum by (task) (rate(foresight_actor_episodes_total[{W}])))'
+         f' or 0 * sum by (task) (rate(foresight_actor_episodes_total[{W}]))',
          "{{task}} stage {{stage}}"),
     ], "timeseries"),
     ("Episodes/s", "ops", [
