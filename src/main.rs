@@ -17,6 +17,11 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the whole loop locally: dataset, pretraining, router, labeler, learner, actors over
+    /// Zenoh on loopback, online improvement, success rate before and after.
+    Up(cmd::up::UpArgs),
+    /// Evaluate a checkpoint: success rate and stage score per task, best-of-K.
+    Eval(cmd::eval::EvalArgs),
     /// Generate or inspect episode datasets (MCAP).
     #[command(subcommand)]
     Dataset(cmd::dataset::DatasetCommand),
@@ -33,6 +38,8 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
+        Command::Up(a) => cmd::up::run(a),
+        Command::Eval(a) => cmd::eval::run(a),
         Command::Dataset(c) => cmd::dataset::run(c),
         Command::Router(a) => cmd::router::run(a),
         Command::Labeler(a) => cmd::labeler::run(a),

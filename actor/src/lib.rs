@@ -2,6 +2,7 @@
 //! and validated weight swaps ([`weights`]).
 
 pub mod config;
+pub mod eval;
 pub mod policy_weights;
 pub mod rollout;
 pub mod service;

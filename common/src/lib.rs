@@ -11,6 +11,6 @@ pub mod protocol;
 
 pub use env::{EnvSpec, Environment, Observation, StepResult};
 pub use episode::{
-    ChunkDecision, Episode, EpisodeSource, EpisodeStep, Outcome, StageEvent, StageEventKind,
-    StageLabels, EPISODE_SCHEMA_VERSION,
+    ChunkDecision, EPISODE_SCHEMA_VERSION, Episode, EpisodeSource, EpisodeStep, Outcome,
+    StageEvent, StageEventKind, StageLabels,
 };

@@ -22,17 +22,19 @@ pub struct ModelSettings {
 }
 
 impl Default for ModelSettings {
+    /// The policy's own defaults.
     fn default() -> Self {
+        let p = foresight_policy::PolicyConfig::new(1, 1, vec![String::new()]);
         ModelSettings {
-            horizon: 16,
-            d_model: 128,
-            depth: 3,
-            heads: 4,
-            loss_mode: LossMode::Decoupled,
-            learning_rate: 3e-4,
-            tau: 0.3,
-            nfe: 10,
-            seed: 0,
+            horizon: p.horizon,
+            d_model: p.d_model,
+            depth: p.depth,
+            heads: p.heads,
+            loss_mode: p.loss_mode,
+            learning_rate: p.learning_rate,
+            tau: p.tau,
+            nfe: p.nfe,
+            seed: p.seed,
         }
     }
 }

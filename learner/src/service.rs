@@ -113,6 +113,7 @@ pub fn prepare(
     cfg: &LearnerConfig,
     tasks: &[String],
     metrics: Option<&LearnerMetrics>,
+    on_step: &mut dyn FnMut(&StepStats),
 ) -> anyhow::Result<(Trainer, ChunkDataset)> {
     let ckpt = cfg.checkpoint_dir();
     let have_dataset = cfg.dataset_dir.exists();
@@ -169,7 +170,8 @@ pub fn prepare(
                 if let Some(m) = metrics {
                     m.record(s);
                 }
-                if s.step % 200 == 0 {
+                on_step(s);
+                if s.step % 500 == 0 {
                     tracing::info!(
                         "offline step {} loss {:.4} ({:.1} steps/s)",
                         s.step,
@@ -201,7 +203,7 @@ pub fn run(
     use zenoh::Wait;
     let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
     let metrics = LearnerMetrics::new(&base);
-    let (mut trainer, offline) = prepare(&cfg, &tasks, Some(&metrics))?;
+    let (mut trainer, offline) = prepare(&cfg, &tasks, Some(&metrics), &mut |_| {})?;
     let interface = Interface::of(&trainer.config);
 
     let (store, report) = ReplayStore::open(&cfg.replay_dir(), Some(ReplayMetrics::new(&base)))?;

@@ -10,12 +10,21 @@ use std::time::Instant;
 const OBS_DIM: usize = 64;
 const ACTION_DIM: usize = 10;
 
+/// The default model, or another width/depth from FORESIGHT_BENCH_D_MODEL / _DEPTH.
 fn default_config() -> PolicyConfig {
-    PolicyConfig::new(
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse().ok());
+    let mut c = PolicyConfig::new(
         ACTION_DIM,
         OBS_DIM,
         (0..5).map(|i| format!("task{i}")).collect(),
-    )
+    );
+    if let Some(d) = env("FORESIGHT_BENCH_D_MODEL") {
+        c.d_model = d;
+    }
+    if let Some(d) = env("FORESIGHT_BENCH_DEPTH") {
+        c.depth = d;
+    }
+    c
 }
 
 fn batch(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Batch {

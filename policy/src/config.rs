@@ -112,11 +112,12 @@ pub struct PolicyConfig {
     pub horizon: usize,
     #[config(default = "Backbone::Transformer")]
     pub backbone: Backbone,
-    /// Trunk width d_model.
-    #[config(default = 128)]
+    /// Trunk width d_model. Small by default: the embedded tasks are low-dimensional and the
+    /// whole loop trains on a CPU (docs/benchmarks.md has the 128-wide, 3-deep figures).
+    #[config(default = 64)]
     pub d_model: usize,
     /// Number of transformer blocks (or hidden layers of the MLP).
-    #[config(default = 3)]
+    #[config(default = 2)]
     pub depth: usize,
     /// Attention heads per block.
     #[config(default = 4)]

@@ -39,7 +39,7 @@ pub struct Decision {
 }
 
 /// A trained velocity field with its normalization, ready to act.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct Policy {
     pub config: PolicyConfig,
     pub normalizer: Normalizer,

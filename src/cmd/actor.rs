@@ -5,8 +5,6 @@ use super::set_key;
 use foresight_actor::config::ActorConfig;
 use foresight_common::config::{self, ServiceArgs};
 use foresight_common::metrics::ServiceMetrics;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 #[derive(clap::Args)]
 pub struct ActorArgs {
@@ -60,5 +58,5 @@ pub fn run(mut args: ActorArgs) -> anyhow::Result<()> {
         cfg.zenoh.mode
     );
     let mut env = foresight_sim::Sim::new();
-    foresight_actor::service::run(cfg, &mut env, base, Arc::new(AtomicBool::new(false)))
+    foresight_actor::service::run(cfg, &mut env, base, super::stop_on_signal())
 }

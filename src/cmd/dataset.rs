@@ -63,29 +63,39 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
                 threads,
                 resume: !force,
             };
-            let total = (cfg.expert + cfg.autonomous) * cfg.tasks.len();
-            let bar = ProgressBar::new(total as u64);
-            bar.set_style(
-                ProgressStyle::with_template(
-                    "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} episodes ({per_sec}, eta {eta})",
-                )
-                .expect("valid template"),
-            );
-            let t0 = Instant::now();
-            let comp = generate_dataset(&out, &cfg, |done, _| bar.set_position(done as u64))?;
-            bar.finish();
-            println!(
-                "wrote {} of {} episodes to {} in {:.1} s",
-                comp.written,
-                total,
-                out.display(),
-                t0.elapsed().as_secs_f64()
-            );
-            print!("{}", comp.table());
-            Ok(())
+            generate(&out, &cfg)
         }
         DatasetCommand::Inspect { path, events } => inspect(&path, events),
     }
+}
+
+/// Generates `cfg` into `out` with a progress bar and prints the composition table.
+pub fn generate(out: &Path, cfg: &DatasetConfig) -> anyhow::Result<()> {
+    let total = (cfg.expert + cfg.autonomous) * cfg.tasks.len();
+    let bar = ProgressBar::new(total as u64);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {bar:40} {pos}/{len} episodes ({per_sec}, eta {eta})",
+        )
+        .expect("valid template"),
+    );
+    let t0 = Instant::now();
+    let comp = generate_dataset(out, cfg, |done, _| bar.set_position(done as u64))?;
+    bar.finish();
+    println!(
+        "wrote {} of {} episodes to {} in {:.1} s",
+        comp.written,
+        total,
+        out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    print!("{}", comp.table());
+    Ok(())
+}
+
+/// The default composition (200 expert + 100 autonomous per task, all tasks).
+pub fn generate_default(out: &Path) -> anyhow::Result<()> {
+    generate(out, &DatasetConfig::default())
 }
 
 fn source_str(s: &EpisodeSource) -> String {

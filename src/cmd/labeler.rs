@@ -4,8 +4,6 @@ use foresight_common::config::{self, LabelerConfig, ServiceArgs};
 use foresight_common::metrics::ServiceMetrics;
 use foresight_labeler::LabelerMetrics;
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 #[derive(clap::Args)]
 pub struct LabelerArgs {
@@ -56,5 +54,5 @@ pub fn run(mut args: LabelerArgs) -> anyhow::Result<()> {
             .map(|s| format!("http://{}/metrics", s.local_addr()))
             .unwrap_or_else(|| "(disabled)".into())
     );
-    foresight_labeler::service::run(cfg, metrics, Arc::new(AtomicBool::new(false)))
+    foresight_labeler::service::run(cfg, metrics, super::stop_on_signal())
 }

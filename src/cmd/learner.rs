@@ -5,8 +5,6 @@ use super::set_key;
 use foresight_common::config::{self, ServiceArgs};
 use foresight_common::metrics::ServiceMetrics;
 use foresight_learner::config::LearnerConfig;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 #[derive(clap::Args)]
 pub struct LearnerArgs {
@@ -63,5 +61,5 @@ pub fn run(mut args: LearnerArgs) -> anyhow::Result<()> {
         cfg.instance, cfg.zenoh.mode
     );
     let tasks = foresight_sim::TASKS.iter().map(|t| t.to_string()).collect();
-    foresight_learner::service::run(cfg, tasks, base, Arc::new(AtomicBool::new(false)))
+    foresight_learner::service::run(cfg, tasks, base, super::stop_on_signal())
 }

@@ -2,12 +2,16 @@
 
 pub mod actor;
 pub mod dataset;
+pub mod eval;
 pub mod labeler;
 pub mod learner;
 pub mod router;
+pub mod up;
 
 use foresight_common::config::ServiceArgs;
 use foresight_common::metrics::{MetricsServer, ServiceMetrics};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 /// A TOML string literal of `s`, so a `--set key=value` is always read as a string.
 pub fn toml_string(s: &str) -> String {
@@ -31,4 +35,15 @@ pub fn serve_metrics(base: &ServiceMetrics, listen: &str) -> anyhow::Result<Stri
     let at = format!("http://{}/metrics", server.local_addr());
     std::mem::forget(server);
     Ok(at)
+}
+
+/// A flag set by SIGINT or SIGTERM, so a service stops cleanly (the learner checkpoints, the
+/// actor leaves unacked episodes in its spool) under `docker stop` and Ctrl-C alike.
+pub fn stop_on_signal() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)) {
+        eprintln!("cannot install the signal handler ({e}); stop with SIGKILL");
+    }
+    stop
 }

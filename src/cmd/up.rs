@@ -1,0 +1,369 @@
+//! `foresight up`: the whole loop on one machine. Generates the default dataset if absent,
+//! pretrains, evaluates, then runs a router, a labeler, a learner and N actors as separate
+//! processes talking over real Zenoh on loopback (the deployed path), improves online for a
+//! bounded time, evaluates again and prints success rates before and after.
+
+use super::eval::{all_tasks, default_threads, run_eval};
+use foresight_actor::eval::{TaskResult, markdown};
+use foresight_actor::rollout::RolloutSettings;
+use foresight_common::metrics::sample_value;
+use foresight_learner::config::LearnerConfig;
+use indicatif::{ProgressBar, ProgressStyle};
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args)]
+pub struct UpArgs {
+    /// Number of actor processes.
+    #[arg(long, default_value_t = 4)]
+    pub actors: usize,
+    /// Minutes of online improvement.
+    #[arg(long, default_value_t = 8.0)]
+    pub minutes: f64,
+    /// Offline pretraining steps.
+    #[arg(long, default_value_t = 3000)]
+    pub offline_steps: u64,
+    /// Restrict to these tasks (repeatable; default: all five).
+    #[arg(long = "task")]
+    pub tasks: Vec<String>,
+    /// Evaluation trials per task, before and after.
+    #[arg(long, default_value_t = 10)]
+    pub eval_trials: usize,
+    /// Best-of-K for actors and evaluation.
+    #[arg(long, default_value_t = 5)]
+    pub k: usize,
+    /// Dataset directory (generated with the default composition if absent).
+    #[arg(long, default_value = "data/dataset")]
+    pub dataset: PathBuf,
+    /// Run directory (default: runs/up-<unix time>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
+}
+
+struct Service {
+    name: String,
+    child: Child,
+    metrics: String,
+}
+
+fn spawn(name: &str, args: &[String], logs: &Path, metrics_port: u16) -> anyhow::Result<Service> {
+    let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
+    let child = Command::new(std::env::current_exe()?)
+        .args(args)
+        .args(["--metrics".to_string(), format!("127.0.0.1:{metrics_port}")])
+        .env(
+            "RUST_LOG",
+            std::env::var("RUST_LOG").unwrap_or_else(|_| "info".into()),
+        )
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .stdin(Stdio::null())
+        .spawn()?;
+    Ok(Service {
+        name: name.to_string(),
+        child,
+        metrics: format!("127.0.0.1:{metrics_port}"),
+    })
+}
+
+fn scrape(addr: &str) -> Option<String> {
+    foresight_common::metrics::scrape(addr.parse().ok()?).ok()
+}
+
+/// Sum of every sample of `name` in an exposition.
+fn sum_of(text: &str, name: &str) -> f64 {
+    text.lines()
+        .filter(|l| l.starts_with(name) && l[name.len()..].starts_with(['{', ' ']))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+fn stop_gracefully(services: &mut [Service]) {
+    for s in services.iter() {
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(s.child.id().to_string())
+            .status();
+    }
+    let deadline = Instant::now() + Duration::from_secs(30);
+    for s in services.iter_mut() {
+        while Instant::now() < deadline {
+            if let Ok(Some(_)) = s.child.try_wait() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if !matches!(s.child.try_wait(), Ok(Some(_))) {
+            eprintln!("{} did not stop in time; killing it", s.name);
+            let _ = s.child.kill();
+            let _ = s.child.wait();
+        }
+    }
+}
+
+fn comparison(before: &[TaskResult], after: &[TaskResult]) -> String {
+    let mut s = String::from(
+        "| task | SR before | SR after | score before | score after |\n|---|---|---|---|---|\n",
+    );
+    for (b, a) in before.iter().zip(after) {
+        s += &format!(
+            "| {} | {:.0}% | {:.0}% | {:.3} | {:.3} |\n",
+            b.task,
+            b.success_rate * 100.0,
+            a.success_rate * 100.0,
+            b.stage_score,
+            a.stage_score
+        );
+    }
+    s
+}
+
+pub fn run(args: UpArgs) -> anyhow::Result<()> {
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| {
+        PathBuf::from(format!(
+            "runs/up-{}",
+            foresight_common::protocol::unix_ms() / 1000
+        ))
+    });
+    let logs = run_dir.join("logs");
+    std::fs::create_dir_all(&logs)?;
+    let tasks = if args.tasks.is_empty() {
+        all_tasks()
+    } else {
+        args.tasks.clone()
+    };
+    println!("foresight up: run directory {}", run_dir.display());
+
+    // 1. The offline dataset.
+    if !args.dataset.exists() {
+        println!(
+            "\n[1/5] generating the default dataset in {}",
+            args.dataset.display()
+        );
+        super::dataset::generate_default(&args.dataset)?;
+    } else {
+        println!("\n[1/5] dataset {} present", args.dataset.display());
+    }
+
+    // 2. Offline pretraining, in this process, into the learner's checkpoint.
+    let mut learner_cfg = LearnerConfig {
+        dataset_dir: args.dataset.clone(),
+        run_dir: run_dir.join("learner"),
+        offline_steps: args.offline_steps,
+        ..LearnerConfig::default()
+    };
+    learner_cfg.metrics.listen = String::new();
+    println!(
+        "\n[2/5] offline pretraining ({} steps, batch {})",
+        args.offline_steps, learner_cfg.batch_size
+    );
+    let bar = ProgressBar::new(args.offline_steps).with_style(
+        ProgressStyle::with_template(
+            "{msg:>12} [{bar:40}] {pos}/{len} steps ({per_sec}, eta {eta})",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_message("pretrain");
+    let (trainer, _) =
+        foresight_learner::service::prepare(&learner_cfg, &all_tasks(), None, &mut |s| {
+            bar.set_position(s.step);
+            if s.step % 50 == 0 {
+                bar.set_message(format!("loss {:.3}", s.loss));
+            }
+        })?;
+    bar.finish();
+    let offline_policy = trainer.policy();
+    drop(trainer);
+
+    // 3. Success rate of the offline policy.
+    let settings = RolloutSettings {
+        k: args.k,
+        execute_steps: 8,
+    };
+    println!(
+        "\n[3/5] evaluating the offline policy ({} trials per task, K = {})",
+        args.eval_trials, args.k
+    );
+    let before = run_eval(
+        &offline_policy,
+        &tasks,
+        args.eval_trials,
+        settings,
+        default_threads(),
+        "before",
+    )?;
+    std::fs::write(
+        run_dir.join("eval-before.json"),
+        serde_json::to_vec_pretty(&before)?,
+    )?;
+
+    // 4. The services, as processes over Zenoh on loopback.
+    println!(
+        "\n[4/5] online improvement: router, labeler, learner, {} actors for {} min",
+        args.actors, args.minutes
+    );
+    let zport = free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{zport}");
+    let router = ["--router".to_string(), endpoint.clone()];
+    let s = |v: &str| v.to_string();
+    let mut services = vec![spawn(
+        "router",
+        &[s("router"), s("--listen"), endpoint.clone()],
+        &logs,
+        free_port()?,
+    )?];
+    let args_for = |role: &str, extra: Vec<String>| -> Vec<String> {
+        let mut v = vec![role.to_string()];
+        v.extend(router.iter().cloned());
+        v.extend(extra);
+        v
+    };
+    services.push(spawn(
+        "labeler",
+        &args_for(
+            "labeler",
+            vec![
+                s("--hold-dir"),
+                run_dir.join("labeler-hold").display().to_string(),
+            ],
+        ),
+        &logs,
+        free_port()?,
+    )?);
+    let learner_args = args_for(
+        "learner",
+        vec![
+            s("--dataset-dir"),
+            args.dataset.display().to_string(),
+            s("--run-dir"),
+            learner_cfg.run_dir.display().to_string(),
+            s("--offline-steps"),
+            args.offline_steps.to_string(),
+        ],
+    );
+    services.push(spawn("learner", &learner_args, &logs, free_port()?)?);
+    for i in 0..args.actors {
+        let mut extra = vec![
+            s("--instance"),
+            format!("actor-{i}"),
+            s("--k"),
+            args.k.to_string(),
+            s("--spool-dir"),
+            run_dir
+                .join(format!("actor-{i}/spool"))
+                .display()
+                .to_string(),
+        ];
+        if !args.tasks.is_empty() {
+            let list: Vec<String> = args.tasks.iter().map(|t| super::toml_string(t)).collect();
+            extra.extend([s("--set"), format!("tasks=[{}]", list.join(","))]);
+        }
+        services.push(spawn(
+            &format!("actor-{i}"),
+            &args_for("actor", extra),
+            &logs,
+            free_port()?,
+        )?);
+    }
+    let learner_metrics = services[2].metrics.clone();
+    let budget = Duration::from_secs_f64(args.minutes * 60.0);
+    let bar = ProgressBar::new(budget.as_secs()).with_style(
+        ProgressStyle::with_template("{msg} [{bar:30}] {elapsed}/{duration}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let start = Instant::now();
+    let mut crashed = None;
+    while start.elapsed() < budget {
+        std::thread::sleep(Duration::from_secs(2));
+        bar.set_position(start.elapsed().as_secs());
+        if let Some(text) = scrape(&learner_metrics) {
+            let step = sample_value(&text, "foresight_learner_train_step", &[]).unwrap_or(0.0);
+            let version =
+                sample_value(&text, "foresight_learner_weights_version", &[]).unwrap_or(0.0);
+            let stored = sample_value(&text, "foresight_replay_episodes", &[]).unwrap_or(0.0);
+            let successes: f64 = text
+                .lines()
+                .filter(|l| {
+                    l.starts_with("foresight_learner_episodes_total{")
+                        && l.contains("outcome=\"success\"")
+                })
+                .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+                .sum();
+            let total = sum_of(&text, "foresight_learner_episodes_total");
+            bar.set_message(format!(
+                "step {step:.0} | weights v{version:.0} | {stored:.0} online episodes ({:.0}% success)",
+                if total > 0.0 { successes / total * 100.0 } else { 0.0 }
+            ));
+        }
+        for s in services.iter_mut() {
+            if let Ok(Some(status)) = s.child.try_wait() {
+                crashed = Some(format!(
+                    "{} exited with {status}; see {}",
+                    s.name,
+                    logs.join(format!("{}.log", s.name)).display()
+                ));
+            }
+        }
+        if crashed.is_some() {
+            break;
+        }
+    }
+    bar.finish();
+    // A metrics snapshot of every service, then a graceful stop (the learner checkpoints).
+    let snapshot = run_dir.join("metrics");
+    std::fs::create_dir_all(&snapshot)?;
+    for s in &services {
+        if let Some(text) = scrape(&s.metrics) {
+            std::fs::write(snapshot.join(format!("{}.prom", s.name)), text)?;
+        }
+    }
+    stop_gracefully(&mut services);
+    if let Some(why) = crashed {
+        anyhow::bail!("a service stopped early: {why}");
+    }
+
+    // 5. Success rate after online improvement.
+    let ckpt = learner_cfg.checkpoint_dir();
+    let improved = foresight_policy::load_policy(&ckpt, None)?;
+    println!(
+        "\n[5/5] evaluating the improved policy ({})",
+        ckpt.display()
+    );
+    let after = run_eval(
+        &improved,
+        &tasks,
+        args.eval_trials,
+        settings,
+        default_threads(),
+        "after",
+    )?;
+    std::fs::write(
+        run_dir.join("eval-after.json"),
+        serde_json::to_vec_pretty(&after)?,
+    )?;
+
+    let table = comparison(&before, &after);
+    let report = format!(
+        "# foresight up\n\nbefore (offline policy):\n\n{}\nafter {} min online with {} actors:\n\n{}\n{}",
+        markdown(&before),
+        args.minutes,
+        args.actors,
+        markdown(&after),
+        table
+    );
+    std::fs::write(run_dir.join("report.md"), &report)?;
+    println!("\n{table}");
+    println!(
+        "run directory: {} (checkpoints, episodes in the replay store, logs, metrics snapshot, report.md)",
+        run_dir.display()
+    );
+    Ok(())
+}

@@ -1,0 +1,294 @@
+//! The closed loop as separate OS processes over real Zenoh on loopback: router, labeler,
+//! learner and two actors running the real policy in the embedded simulator.
+//!
+//! Phase 1: the learner ingests episodes from both actors and at least 3 weight versions reach
+//! both. Phase 2: the labeler and then the learner are SIGKILLed mid-run and restarted; the
+//! learner resumes from its checkpoint at the checkpoint's step with the replay it had. Phase 3:
+//! the actors stop; every episode they finished is in the replay store exactly once.
+
+mod support;
+
+use foresight_common::metrics::{sample_value, scrape};
+use std::net::SocketAddr;
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+use support::*;
+
+fn metric(addr: SocketAddr, name: &str) -> f64 {
+    scrape(addr)
+        .ok()
+        .and_then(|t| sample_value(&t, name, &[]))
+        .unwrap_or(-1.0)
+}
+
+fn metric_sum(addr: SocketAddr, name: &str) -> f64 {
+    let Ok(text) = scrape(addr) else { return -1.0 };
+    text.lines()
+        .filter(|l| l.starts_with(name) && l[name.len()..].starts_with(['{', ' ']))
+        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+fn checkpoint_step(run_dir: &Path) -> u64 {
+    let m: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run_dir.join("checkpoints/latest/manifest.json")).expect("a checkpoint"),
+    )
+    .unwrap();
+    m["step"].as_u64().unwrap()
+}
+
+struct Cluster {
+    endpoint: String,
+    ns: String,
+    dir: TempDir,
+}
+
+impl Cluster {
+    fn common(&self, v: &mut Vec<String>) {
+        v.extend([
+            "--router".into(),
+            self.endpoint.clone(),
+            "--namespace".into(),
+            self.ns.clone(),
+            "--metrics".into(),
+            "127.0.0.1:0".into(),
+        ]);
+    }
+
+    fn start(&self, name: &str, role: &str, extra: &[String]) -> Proc {
+        let mut v = vec![role.to_string()];
+        self.common(&mut v);
+        v.extend(extra.iter().cloned());
+        let args: Vec<&str> = v.iter().map(String::as_str).collect();
+        Proc::foresight(name, &args)
+    }
+
+    fn labeler(&self) -> Proc {
+        self.start(
+            "labeler",
+            "labeler",
+            &[
+                "--hold-dir".into(),
+                self.dir.path().join("hold").display().to_string(),
+            ],
+        )
+    }
+
+    fn learner(&self) -> Proc {
+        let d = self.dir.path();
+        let mut extra: Vec<String> = vec![
+            "--dataset-dir".into(),
+            d.join("dataset").display().to_string(),
+            "--run-dir".into(),
+            d.join("learner").display().to_string(),
+            "--offline-steps".into(),
+            "10".into(),
+        ];
+        for kv in [
+            "batch_size=8",
+            "publish_every=5",
+            "checkpoint_every=10",
+            "model.d_model=16",
+            "model.depth=1",
+            "model.horizon=8",
+            "model.nfe=2",
+        ] {
+            extra.extend(["--set".into(), kv.into()]);
+        }
+        self.start("learner", "learner", &extra)
+    }
+
+    fn actor(&self, i: usize) -> Proc {
+        let mut extra: Vec<String> = vec![
+            "--instance".into(),
+            format!("a{i}"),
+            "--k".into(),
+            "2".into(),
+            "--spool-dir".into(),
+            self.dir
+                .path()
+                .join(format!("spool{i}"))
+                .display()
+                .to_string(),
+        ];
+        extra.extend(["--set".into(), "tasks=[\"set_paper_roll\"]".into()]);
+        self.start(&format!("actor{i}"), "actor", &extra)
+    }
+}
+
+#[test]
+fn closed_loop_ingests_from_both_actors_survives_kills_and_loses_nothing() {
+    let dir = TempDir::new("loop");
+    let status = Command::new(env!("CARGO_BIN_EXE_foresight"))
+        .args(["dataset", "generate", "--out"])
+        .arg(dir.path().join("dataset"))
+        .args([
+            "--expert",
+            "3",
+            "--autonomous",
+            "2",
+            "--tasks",
+            "set_paper_roll",
+        ])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let c = Cluster {
+        endpoint: format!("tcp/127.0.0.1:{}", free_port()),
+        ns: namespace("loop"),
+        dir,
+    };
+    let router = Proc::foresight(
+        "router",
+        &[
+            "router",
+            "--listen",
+            &c.endpoint,
+            "--metrics",
+            "127.0.0.1:0",
+            "--namespace",
+            &c.ns,
+        ],
+    );
+    router.metrics_addr();
+    let mut labeler = c.labeler();
+    labeler.metrics_addr();
+    let mut learner = c.learner();
+    let mut learner_m = learner.metrics_addr();
+    let a0 = c.actor(0);
+    let a1 = c.actor(1);
+    let (m0, m1) = (a0.metrics_addr(), a1.metrics_addr());
+
+    // Phase 1: episodes from both actors are stored and acked; >= 3 versions reach both.
+    let long = Duration::from_secs(240);
+    let first_version = wait_for(long, || {
+        let v = metric(m0, "foresight_actor_weights_version")
+            .min(metric(m1, "foresight_actor_weights_version"));
+        (v >= 1.0).then_some(v)
+    })
+    .expect("both actors receive weights");
+    wait_for(long, || {
+        (metric(m0, "foresight_spool_acked_total") >= 1.0
+            && metric(m1, "foresight_spool_acked_total") >= 1.0)
+            .then_some(())
+    })
+    .expect("the learner stores and acks episodes from both actors");
+    wait_for(long, || {
+        let v = metric(m0, "foresight_actor_weights_version")
+            .min(metric(m1, "foresight_actor_weights_version"));
+        (v >= first_version + 2.0).then_some(())
+    })
+    .expect("at least 3 weight versions reach both actors");
+
+    // Phase 2: SIGKILL the labeler mid-run, restart it; then the learner.
+    labeler.kill();
+    std::thread::sleep(Duration::from_secs(2));
+    let labeler = c.labeler();
+    labeler.metrics_addr();
+    let stored_before = metric(learner_m, "foresight_replay_episodes");
+    wait_for(long, || {
+        (metric(learner_m, "foresight_replay_episodes") > stored_before).then_some(())
+    })
+    .expect("episodes keep arriving after the labeler restart");
+    let run_dir = c.dir.path().join("learner");
+    // Kill right after a checkpoint lands, so the kill is mid-run and the resume point known.
+    let ckpt = wait_for(long, || {
+        let s = checkpoint_step(&run_dir);
+        (s >= 20).then_some(s)
+    })
+    .unwrap();
+    let replay_before = metric(learner_m, "foresight_replay_episodes");
+    learner.kill();
+    let ckpt_at_kill = checkpoint_step(&run_dir);
+    assert!(ckpt_at_kill >= ckpt);
+    learner = c.learner();
+    learner_m = learner.metrics_addr();
+    let resumed = wait_for(long, || {
+        let step = metric(learner_m, "foresight_learner_train_step");
+        let taken = metric(learner_m, "foresight_learner_train_steps_total");
+        (step >= 0.0 && taken >= 0.0 && step > 0.0).then_some(step - taken)
+    })
+    .unwrap();
+    assert_eq!(
+        resumed as u64, ckpt_at_kill,
+        "the learner must resume at its checkpoint's step"
+    );
+    let replay_after = wait_for(long, || {
+        let r = metric(learner_m, "foresight_replay_episodes");
+        (r >= 0.0).then_some(r)
+    })
+    .unwrap();
+    assert!(
+        replay_after >= replay_before,
+        "replay shrank across the restart: {replay_before} -> {replay_after}"
+    );
+
+    // Phase 3: stop the actors once more episodes went through, then account for every one.
+    let more = replay_after + 2.0;
+    wait_for(long, || {
+        (metric(learner_m, "foresight_replay_episodes") >= more).then_some(())
+    })
+    .expect("ingest resumes");
+    for a in [a0, a1] {
+        let mut a = a;
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(a.child.id().to_string())
+            .status();
+        wait_for(Duration::from_secs(60), || {
+            a.child.try_wait().ok().flatten()
+        })
+        .expect("actor stops on SIGTERM");
+    }
+    // Let the last acks land, then stop the learner cleanly (it releases the replay lock).
+    std::thread::sleep(Duration::from_secs(3));
+    let _ = Command::new("kill")
+        .arg("-TERM")
+        .arg(learner.child.id().to_string())
+        .status();
+    wait_for(Duration::from_secs(60), || {
+        learner.child.try_wait().ok().flatten()
+    })
+    .expect("learner stops on SIGTERM");
+
+    let (store, _) = foresight_learner::ReplayStore::open(&run_dir.join("replay"), None).unwrap();
+    let stored: Vec<String> = (0..store.len())
+        .map(|i| store.id_at(i).unwrap().to_string())
+        .collect();
+    let mut unique = stored.clone();
+    unique.sort();
+    unique.dedup();
+    assert_eq!(unique.len(), stored.len(), "an episode was stored twice");
+    for i in 0..2 {
+        let actor = format!("a{i}");
+        let spool = foresight_actor::Spool::open(
+            &c.dir.path().join(format!("spool{i}")),
+            &actor,
+            foresight_actor::Backoff::default(),
+            None,
+        )
+        .unwrap();
+        let spooled = spool.pending_ids();
+        // Ids are `<actor>-<start time>-<n>` with n counting the episodes this run finished:
+        // every n from 0 to the last must be stored or, not yet acked, still spooled.
+        let mut seen: Vec<u64> = stored
+            .iter()
+            .chain(&spooled)
+            .filter(|id| id.starts_with(&format!("{actor}-")))
+            .map(|id| id.rsplit('-').next().unwrap().parse().unwrap())
+            .collect();
+        seen.sort();
+        assert!(!seen.is_empty(), "{actor} finished no episode");
+        let last = *seen.last().unwrap();
+        assert_eq!(
+            seen,
+            (0..=last).collect::<Vec<_>>(),
+            "{actor}: an episode went missing (stored {stored:?}, spooled {spooled:?})"
+        );
+        assert!(
+            stored.iter().any(|id| id.starts_with(&format!("{actor}-"))),
+            "nothing of {actor} was stored"
+        );
+    }
+}
