@@ -22,14 +22,6 @@ fn metric(addr: SocketAddr, name: &str) -> f64 {
         .unwrap_or(-1.0)
 }
 
-fn metric_sum(addr: SocketAddr, name: &str) -> f64 {
-    let Ok(text) = scrape(addr) else { return -1.0 };
-    text.lines()
-        .filter(|l| l.starts_with(name) && l[name.len()..].starts_with(['{', ' ']))
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum()
-}
-
 fn checkpoint_step(run_dir: &Path) -> u64 {
     let m: serde_json::Value = serde_json::from_slice(
         &std::fs::read(run_dir.join("checkpoints/latest/manifest.json")).expect("a checkpoint"),

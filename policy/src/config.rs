@@ -197,7 +197,7 @@ impl PolicyConfig {
             "policy config: `d_model` and `depth` must be > 0".into(),
         )?;
         check(
-            self.backbone == Backbone::Mlp || self.d_model % self.heads == 0,
+            self.backbone == Backbone::Mlp || self.d_model.is_multiple_of(self.heads),
             format!(
                 "policy config: `d_model` ({}) must be divisible by `heads` ({})",
                 self.d_model, self.heads

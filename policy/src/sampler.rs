@@ -110,7 +110,7 @@ impl Policy {
     ) -> anyhow::Result<Tensor<3>> {
         let n = self.endpoint_len();
         anyhow::ensure!(
-            !noise.is_empty() && noise.len() % n == 0,
+            !noise.is_empty() && noise.len().is_multiple_of(n),
             "noise has {} values, expected a multiple of H (d_a + 1) = {n}",
             noise.len()
         );
