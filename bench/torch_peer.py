@@ -16,7 +16,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-OBS, DA, H, D, DEPTH, HEADS, MLP, TASKS = 64, 10, 16, 128, 3, 4, 2, 5
+OBS, DA, H, D, DEPTH, HEADS, MLP, TASKS = 64, 10, 16, 64, 2, 4, 2, 5
 
 
 def sigma_embedding(sigma, dim):
@@ -114,14 +114,18 @@ def decide(model, obs, task, k, nfe=10):
 
 
 def main():
+    global D, DEPTH
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--decisions", type=int, default=50)
+    ap.add_argument("--d-model", type=int, default=D)
+    ap.add_argument("--depth", type=int, default=DEPTH)
     a = ap.parse_args()
+    D, DEPTH = a.d_model, a.depth
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, d_model {D}, depth {DEPTH}")
     batch = (torch.rand(128, OBS) * 2 - 1, torch.randint(0, TASKS, (128,)), torch.rand(128, H, DA) * 2 - 1,
              torch.randint(0, 2, (128,)).float())
     print("| loss mode | train steps/s (batch 128) | ms/step (median) |\n|---|---|---|")
