@@ -71,21 +71,7 @@ fn spool_child() {
 fn spool_survives_sigkill_and_redelivers_exactly_once() {
     const N: usize = 25;
     let ns = namespace("spool");
-    let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let router = Proc::foresight(
-        "router",
-        &[
-            "router",
-            "--listen",
-            &endpoint,
-            "--metrics",
-            "127.0.0.1:0",
-            "--namespace",
-            &ns,
-        ],
-    );
-    router.metrics_addr();
+    let (_router, endpoint) = Proc::router(&ns);
     let spool_dir = TempDir::new("spool");
 
     // 1. An actor spools N episodes; no labeler or learner runs, so none is acked. SIGKILL it.

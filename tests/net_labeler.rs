@@ -23,21 +23,7 @@ struct Cluster {
 
 fn start(tag: &str) -> Cluster {
     let ns = namespace(tag);
-    let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let router = Proc::foresight(
-        "router",
-        &[
-            "router",
-            "--listen",
-            &endpoint,
-            "--metrics",
-            "127.0.0.1:0",
-            "--namespace",
-            &ns,
-        ],
-    );
-    router.metrics_addr();
+    let (router, endpoint) = Proc::router(&ns);
     let hold = TempDir::new("hold");
     let ann = TempDir::new("ann");
     let labeler = Proc::foresight(

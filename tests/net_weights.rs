@@ -46,20 +46,7 @@ fn wait_version(r: &WeightsReceiver<Floats>, v: u64, timeout: Duration) -> bool 
 #[test]
 fn versions_reach_actors_and_late_actor_gets_latest_at_once() {
     let ns = namespace("w");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let router = Proc::foresight(
-        "router",
-        &[
-            "router",
-            "--listen",
-            &endpoint,
-            "--metrics",
-            "127.0.0.1:0",
-            "--namespace",
-            &ns,
-        ],
-    );
-    router.metrics_addr();
+    let (_router, endpoint) = Proc::router(&ns);
     let mut z = ZenohConfig::client(&[&endpoint]);
     z.namespace = ns;
     let keys = z.keys().unwrap();

@@ -99,6 +99,26 @@ impl Proc {
         Proc::spawn(name, cmd)
     }
 
+    /// A `foresight router` on a free loopback port in namespace `ns`, up and serving; returns
+    /// it with its endpoint.
+    pub fn router(ns: &str) -> (Proc, String) {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+        let router = Proc::foresight(
+            "router",
+            &[
+                "router",
+                "--listen",
+                &endpoint,
+                "--metrics",
+                "127.0.0.1:0",
+                "--namespace",
+                ns,
+            ],
+        );
+        router.metrics_addr();
+        (router, endpoint)
+    }
+
     /// Waits for a stdout line containing `needle`; returns it.
     pub fn wait_line(&self, needle: &str, timeout: Duration) -> String {
         let end = Instant::now() + timeout;

@@ -22,13 +22,13 @@ pub fn identity(config: &PolicyConfig) -> Normalizer {
     Normalizer::identity(config.obs_dim, config.action_dim)
 }
 
-/// Two-mode mixture: with probability c both chunk actions are near +1, else near -1, so
-/// E[a | c] = 2c - 1; the potential label is Y ~ Bernoulli(p(c)) independently.
-pub fn mixture_batch(
+/// A batch of `size` chunks: context c ~ U[0, 1] and, per chunk, `draw(c, rng)` gives the
+/// chunk's action level (every step near it) and its label y.
+fn batch_of(
     rng: &mut ChaCha8Rng,
     size: usize,
     horizon: usize,
-    p: impl Fn(f32) -> f32,
+    mut draw: impl FnMut(f32, &mut ChaCha8Rng) -> (f32, f32),
 ) -> Batch {
     let mut b = Batch {
         size,
@@ -40,11 +40,10 @@ pub fn mixture_batch(
     };
     for _ in 0..size {
         let c: f32 = rng.random();
-        let mode = if rng.random::<f32>() < c { 1.0 } else { -1.0 };
+        let (a, y) = draw(c, rng);
         for _ in 0..horizon {
-            b.actions.push(mode + 0.05 * (rng.random::<f32>() - 0.5));
+            b.actions.push(a + 0.05 * (rng.random::<f32>() - 0.5));
         }
-        let y = if rng.random::<f32>() < p(c) { 1.0 } else { 0.0 };
         b.obs.push(c);
         b.task.push(0);
         b.y.push(y);
@@ -53,7 +52,25 @@ pub fn mixture_batch(
     b
 }
 
+fn bernoulli(rng: &mut ChaCha8Rng, p: f32) -> f32 {
+    if rng.random::<f32>() < p { 1.0 } else { 0.0 }
+}
+
+/// Two-mode mixture: with probability c both chunk actions are near +1, else near -1, so
+/// E[a | c] = 2c - 1; the potential label is Y ~ Bernoulli(p(c)) independently.
+pub fn mixture_batch(
+    rng: &mut ChaCha8Rng,
+    size: usize,
+    horizon: usize,
+    p: impl Fn(f32) -> f32,
+) -> Batch {
+    batch_of(rng, size, horizon, |c, rng| {
+        (2.0 * bernoulli(rng, c) - 1.0, bernoulli(rng, p(c)))
+    })
+}
+
 /// Mixed-quality data: success rate p(c); successful chunks act near +1, failed ones near -1.
+/// `force_y` overrides every label (an over-optimistic labelling).
 pub fn mixed_quality_batch(
     rng: &mut ChaCha8Rng,
     size: usize,
@@ -61,26 +78,8 @@ pub fn mixed_quality_batch(
     p: impl Fn(f32) -> f32,
     force_y: Option<f32>,
 ) -> Batch {
-    let mut b = Batch {
-        size,
-        obs: vec![],
-        task: vec![],
-        actions: vec![],
-        y: vec![],
-        success: vec![],
-    };
-    for _ in 0..size {
-        let c: f32 = rng.random();
-        let success = rng.random::<f32>() < p(c);
-        let a = if success { 1.0 } else { -1.0 };
-        for _ in 0..horizon {
-            b.actions.push(a + 0.05 * (rng.random::<f32>() - 0.5));
-        }
-        let y = force_y.unwrap_or(if success { 1.0 } else { 0.0 });
-        b.obs.push(c);
-        b.task.push(0);
-        b.y.push(y);
-        b.success.push(y);
-    }
-    b
+    batch_of(rng, size, horizon, |c, rng| {
+        let success = bernoulli(rng, p(c));
+        (2.0 * success - 1.0, force_y.unwrap_or(success))
+    })
 }
