@@ -11,6 +11,11 @@ pub struct ActorConfig {
     /// Actor id, part of its keys and episode ids; empty means the host name (one id per
     /// container when scaled with compose).
     pub instance: String,
+    /// The environment: `sim` (the embedded simulator) or `remote:<name>`, an outside simulator
+    /// or robot driver serving `<namespace>/env/<name>/*` (docs/env-bridge.md).
+    pub env: String,
+    /// Seconds a remote environment may take to answer one query.
+    pub remote_timeout_s: f64,
     /// Tasks to roll out, in turn; empty means every task of the environment.
     pub tasks: Vec<String>,
     /// Best-of-K candidates per decision.
@@ -33,6 +38,8 @@ impl Default for ActorConfig {
     fn default() -> Self {
         ActorConfig {
             instance: String::new(),
+            env: "sim".into(),
+            remote_timeout_s: 10.0,
             tasks: Vec::new(),
             k: 5,
             execute_steps: 8,
@@ -55,6 +62,12 @@ impl ServiceConfig for ActorConfig {
         if !self.instance.is_empty() {
             validate_key_chunk("instance", &self.instance)?;
         }
+        if self.env != "sim" && self.remote_name().is_none() {
+            return Err(format!(
+                "env is `{}`; use `sim` or `remote:<name>`",
+                self.env
+            ));
+        }
         if self.k == 0 {
             return Err("k is 0; best-of-K needs k >= 1 (the paper uses 5)".into());
         }
@@ -72,6 +85,11 @@ impl ServiceConfig for ActorConfig {
 }
 
 impl ActorConfig {
+    /// The remote environment's name, when `env` is `remote:<name>`.
+    pub fn remote_name(&self) -> Option<&str> {
+        self.env.strip_prefix("remote:").filter(|n| !n.is_empty())
+    }
+
     /// The actor id: `instance`, or the host name with characters keys can't hold replaced.
     pub fn actor_id(&self) -> String {
         if !self.instance.is_empty() {

@@ -4,6 +4,7 @@
 pub mod config;
 pub mod eval;
 pub mod policy_weights;
+pub mod remote_env;
 pub mod rollout;
 pub mod service;
 pub mod spool;

@@ -153,6 +153,11 @@ pub fn prepare(
         }
     };
     let offline = chunk_dataset(&trainer.config, &trainer.normalizer, &episodes)?;
+    let (params, head) = foresight_policy::parameter_counts(&trainer.model);
+    tracing::info!(
+        "policy {}: {params} parameters, potential head {head}",
+        trainer.config.shape_signature()
+    );
     let mut trainer = trainer;
     if trainer.step < cfg.offline_steps && !offline.is_empty() {
         let remaining = cfg.offline_steps - trainer.step;

@@ -57,6 +57,18 @@ pub fn run(mut args: ActorArgs) -> anyhow::Result<()> {
         cfg.actor_id(),
         cfg.zenoh.mode
     );
-    let mut env = foresight_sim::Sim::new();
-    foresight_actor::service::run(cfg, &mut env, base, super::stop_on_signal())
+    let stop = super::stop_on_signal();
+    match cfg.remote_name() {
+        Some(name) => {
+            let session = cfg.zenoh.open()?;
+            let mut env = foresight_actor::remote_env::RemoteEnv::new(
+                session,
+                &cfg.zenoh.namespace,
+                name,
+                std::time::Duration::from_secs_f64(cfg.remote_timeout_s),
+            );
+            foresight_actor::service::run(cfg, &mut env, base, stop)
+        }
+        None => foresight_actor::service::run(cfg, &mut foresight_sim::Sim::new(), base, stop),
+    }
 }

@@ -179,6 +179,11 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             }
         })?;
     bar.finish();
+    let (params, head) = foresight_policy::parameter_counts(&trainer.model);
+    println!(
+        "policy {}: {params} parameters, potential head {head}",
+        trainer.config.shape_signature()
+    );
     let offline_policy = trainer.policy();
     drop(trainer);
 
