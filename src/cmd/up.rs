@@ -52,9 +52,22 @@ struct Service {
     metrics: String,
 }
 
+/// This binary; when it was rebuilt while `up` runs, Linux reports the old file as
+/// "<path> (deleted)", and the new file at <path> serves as well.
+fn this_binary() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe()?;
+    if exe.exists() {
+        return Ok(exe);
+    }
+    let text = exe.display().to_string();
+    let path = PathBuf::from(text.trim_end_matches(" (deleted)"));
+    anyhow::ensure!(path.exists(), "cannot find the foresight binary to start the services ({text})");
+    Ok(path)
+}
+
 fn spawn(name: &str, args: &[String], logs: &Path, metrics_port: u16) -> anyhow::Result<Service> {
     let log = std::fs::File::create(logs.join(format!("{name}.log")))?;
-    let child = Command::new(std::env::current_exe()?)
+    let child = Command::new(this_binary()?)
         .args(args)
         .args(["--metrics".to_string(), format!("127.0.0.1:{metrics_port}")])
         .env(
