@@ -61,7 +61,10 @@ fn this_binary() -> anyhow::Result<PathBuf> {
     }
     let text = exe.display().to_string();
     let path = PathBuf::from(text.trim_end_matches(" (deleted)"));
-    anyhow::ensure!(path.exists(), "cannot find the foresight binary to start the services ({text})");
+    anyhow::ensure!(
+        path.exists(),
+        "cannot find the foresight binary to start the services ({text})"
+    );
     Ok(path)
 }
 
