@@ -23,10 +23,10 @@ fn metric(addr: SocketAddr, name: &str) -> f64 {
 }
 
 fn checkpoint_step(run_dir: &Path) -> u64 {
-    let m: serde_json::Value = serde_json::from_slice(
-        &std::fs::read(run_dir.join("checkpoints/latest/manifest.json")).expect("a checkpoint"),
-    )
-    .unwrap();
+    let dir = foresight_policy::checkpoint::resolve_checkpoint(&run_dir.join("checkpoints/latest"))
+        .expect("a checkpoint");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
     m["step"].as_u64().unwrap()
 }
 

@@ -128,11 +128,8 @@ pub fn prepare(
     } else {
         Vec::new()
     };
-    let from = if ckpt.join("manifest.json").exists() {
-        Some(ckpt.clone())
-    } else {
-        cfg.init_checkpoint.clone()
-    };
+    let from = foresight_policy::checkpoint::resolve_checkpoint(&ckpt)
+        .or_else(|| cfg.init_checkpoint.clone());
     let trainer = match from {
         Some(dir) => {
             let t = load_trainer(&dir, None)?;

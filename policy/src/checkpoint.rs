@@ -100,6 +100,22 @@ pub fn all_finite(model: &VelocityField) -> bool {
     f.0
 }
 
+fn previous_of(dir: &Path) -> std::path::PathBuf {
+    let name = dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("checkpoint");
+    dir.with_file_name(format!("{name}.prev"))
+}
+
+/// Where the checkpoint `dir` is: `dir` itself, or, after a crash in the middle of replacing it,
+/// the previous checkpoint kept beside it. `None` when there is none.
+pub fn resolve_checkpoint(dir: &Path) -> Option<std::path::PathBuf> {
+    [dir.to_path_buf(), previous_of(dir)]
+        .into_iter()
+        .find(|d| d.join(MANIFEST).exists())
+}
+
 fn write_atomically(dir: &Path, files: &[(&str, Vec<u8>)]) -> anyhow::Result<()> {
     let parent = dir.parent().unwrap_or(Path::new("."));
     std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
@@ -119,11 +135,19 @@ fn write_atomically(dir: &Path, files: &[(&str, Vec<u8>)]) -> anyhow::Result<()>
         std::io::Write::write_all(&mut f, bytes)?;
         f.sync_all()?;
     }
+    // The previous checkpoint stays on disk until the new one is in place, so a crash at any
+    // point leaves a complete checkpoint at `dir` or at its `.prev` sibling.
+    let prev = previous_of(dir);
     if dir.exists() {
-        std::fs::remove_dir_all(dir).with_context(|| format!("replacing {}", dir.display()))?;
+        let _ = std::fs::remove_dir_all(&prev);
+        std::fs::rename(dir, &prev).with_context(|| format!("moving {} aside", dir.display()))?;
     }
     std::fs::rename(&tmp, dir)
         .with_context(|| format!("moving checkpoint into {}", dir.display()))?;
+    if let Ok(d) = std::fs::File::open(parent) {
+        let _ = d.sync_all();
+    }
+    let _ = std::fs::remove_dir_all(&prev);
     if let Ok(d) = std::fs::File::open(parent) {
         let _ = d.sync_all();
     }
@@ -174,6 +198,8 @@ pub fn save_checkpoint(trainer: &Trainer, dir: &Path) -> anyhow::Result<Manifest
 fn read_verified(
     dir: &Path,
 ) -> anyhow::Result<(Manifest, std::collections::HashMap<String, Vec<u8>>)> {
+    let resolved = resolve_checkpoint(dir).unwrap_or_else(|| dir.to_path_buf());
+    let dir = resolved.as_path();
     let mpath = dir.join(MANIFEST);
     let manifest: Manifest = serde_json::from_slice(
         &std::fs::read(&mpath)

@@ -151,6 +151,20 @@ fn checkpoint_round_trip_gives_bit_identical_samples_and_resumes_training_exactl
         .unwrap();
     assert_eq!(before, from_blob);
 
+    // A crash while a newer checkpoint replaces this one leaves it beside the target as
+    // `<dir>.prev`; loading finds it there.
+    std::fs::rename(&ckpt, dir.path().join("ckpt.prev")).unwrap();
+    let crashed = load_policy(&ckpt, Some(&config))
+        .unwrap()
+        .decide_with_noise(&obs, 1, &noise)
+        .unwrap();
+    assert_eq!(before, crashed);
+    save_checkpoint(&t, &ckpt).unwrap();
+    assert!(
+        !dir.path().join("ckpt.prev").exists(),
+        "the previous checkpoint is removed once the new one is in place"
+    );
+
     // Resume: the same next steps from the original and the restored trainer.
     let mut resumed = load_trainer(&ckpt, Some(&config)).unwrap();
     assert_eq!(resumed.step, 15);
