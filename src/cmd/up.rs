@@ -34,6 +34,9 @@ pub struct UpArgs {
     /// Best-of-K for actors and evaluation.
     #[arg(long, default_value_t = 5)]
     pub k: usize,
+    /// Steps of each chosen chunk executed before the next decision (actors and evaluation).
+    #[arg(long, default_value_t = 8)]
+    pub execute_steps: usize,
     /// Dataset directory (generated with the default composition if absent).
     #[arg(long, default_value = "data/dataset")]
     pub dataset: PathBuf,
@@ -206,7 +209,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     // 3. Success rate of the offline policy.
     let settings = RolloutSettings {
         k: args.k,
-        execute_steps: 8,
+        execute_steps: args.execute_steps,
     };
     println!(
         "\n[3/5] evaluating the offline policy ({} trials per task, K = {})",
@@ -276,6 +279,8 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             format!("actor-{i}"),
             s("--k"),
             args.k.to_string(),
+            s("--set"),
+            format!("execute_steps={}", args.execute_steps),
             s("--spool-dir"),
             run_dir
                 .join(format!("actor-{i}/spool"))
