@@ -106,9 +106,7 @@ pub fn pretrain(
         "no training chunks (episodes shorter than the horizon?)"
     );
     for _ in 0..steps {
-        let mut rng = trainer.rng.clone();
-        let batch = data.sample(&mut rng, batch_size);
-        trainer.rng = rng;
+        let batch = data.sample(&mut trainer.rng, batch_size);
         let stats = trainer.train_step(&batch)?;
         progress(&stats);
     }

@@ -278,17 +278,13 @@ pub fn run(
             consumed += 1;
         }
         metrics.online_episodes.set(online.num_episodes() as i64);
-        trainer.extra =
-            serde_json::json!({ "replay_consumed": consumed, "weights_version": version });
-        let mut rng = trainer.rng.clone();
         let batch = mixed_batch(
             &offline,
             &online,
             cfg.batch_size,
             cfg.online_fraction,
-            &mut rng,
+            &mut trainer.rng,
         );
-        trainer.rng = rng;
         if batch.size == 0 {
             std::thread::sleep(Duration::from_millis(100));
             continue;

@@ -2,8 +2,7 @@
 
 use foresight_policy::sampler::select_best;
 use foresight_policy::{
-    Backbone, Normalizer, PolicyConfig, Trainer, WeightsBlob, load_policy, load_trainer,
-    save_checkpoint,
+    Normalizer, PolicyConfig, Trainer, WeightsBlob, load_policy, load_trainer, save_checkpoint,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -245,5 +244,4 @@ fn parameter_counts_are_reported() {
         "the potential head is d_model -> 1 with a bias"
     );
     assert!(total > 100 * head);
-    let _ = Backbone::Mlp;
 }

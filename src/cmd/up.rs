@@ -95,10 +95,11 @@ fn scrape(addr: &str) -> Option<String> {
     foresight_common::metrics::scrape(addr.parse().ok()?).ok()
 }
 
-/// Sum of every sample of `name` in an exposition.
-fn sum_of(text: &str, name: &str) -> f64 {
+/// Sum of every sample of `name` in an exposition whose line contains `containing`.
+fn sum_of(text: &str, name: &str, containing: &str) -> f64 {
     text.lines()
         .filter(|l| l.starts_with(name) && l[name.len()..].starts_with(['{', ' ']))
+        .filter(|l| l.contains(containing))
         .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
         .sum()
 }
@@ -315,15 +316,12 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             let version =
                 sample_value(&text, "foresight_learner_weights_version", &[]).unwrap_or(0.0);
             let stored = sample_value(&text, "foresight_replay_episodes", &[]).unwrap_or(0.0);
-            let successes: f64 = text
-                .lines()
-                .filter(|l| {
-                    l.starts_with("foresight_learner_episodes_total{")
-                        && l.contains("outcome=\"success\"")
-                })
-                .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-                .sum();
-            let total = sum_of(&text, "foresight_learner_episodes_total");
+            let successes = sum_of(
+                &text,
+                "foresight_learner_episodes_total",
+                "outcome=\"success\"",
+            );
+            let total = sum_of(&text, "foresight_learner_episodes_total", "");
             bar.set_message(format!(
                 "step {step:.0} | weights v{version:.0} | {stored:.0} online episodes ({:.0}% success)",
                 if total > 0.0 { successes / total * 100.0 } else { 0.0 }
