@@ -109,6 +109,7 @@ fn raw_episode_is_labeled_and_arrives() {
     let raw = RawEpisode {
         actor_id: "actor-0".into(),
         episode: sim_episode("ep-net-1", "actor-0", 6, true),
+        finished_unix_ms: 1,
     };
     let got = c.publish_until_labeled(&c.keys.raw_episode("actor-0"), &raw.encode(), "ep-net-1");
     assert_eq!(got.actor_id, "actor-0");
@@ -143,12 +144,14 @@ fn malformed_payloads_are_counted_dropped_and_the_labeler_stays_up() {
     let mut future = RawEpisode {
         actor_id: "actor-0".into(),
         episode: sim_episode("ep-future", "actor-0", 3, true),
+        finished_unix_ms: 1,
     }
     .encode();
     future[6] = 77; // schema version byte of the header
     let mut truncated = RawEpisode {
         actor_id: "actor-0".into(),
         episode: sim_episode("ep-cut", "actor-0", 3, true),
+        finished_unix_ms: 1,
     }
     .encode();
     truncated.truncate(truncated.len() / 2);
@@ -197,6 +200,7 @@ fn malformed_payloads_are_counted_dropped_and_the_labeler_stays_up() {
     let raw = RawEpisode {
         actor_id: "actor-1".into(),
         episode: sim_episode("ep-after-junk", "actor-1", 4, true),
+        finished_unix_ms: 1,
     };
     let got = c.publish_until_labeled(
         &c.keys.raw_episode("actor-1"),
@@ -213,6 +217,7 @@ fn unlabeled_episode_is_held_until_its_annotation_arrives() {
     let raw = RawEpisode {
         actor_id: "robot-1".into(),
         episode: sim_episode("take/17", "robot-1", 5, false),
+        finished_unix_ms: 1,
     };
     let key = c.keys.raw_episode("robot-1");
     let held = wait_for(Duration::from_secs(30), || {

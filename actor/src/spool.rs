@@ -245,6 +245,7 @@ impl Spool {
         let msg = RawEpisode {
             actor_id: self.actor_id.clone(),
             episode: episode.clone(),
+            finished_unix_ms: foresight_common::protocol::unix_ms(),
         };
         msg.validate().map_err(SpoolError::Invalid)?;
         let path = file_for(&self.dir, &episode.id);

@@ -390,11 +390,14 @@ pub struct RawEpisode {
     pub actor_id: String,
     #[serde(with = "episode_wire")]
     pub episode: Episode,
+    /// Unix time in milliseconds when the actor finished the episode (and spooled it); the
+    /// learner's ingest lag is measured from here.
+    pub finished_unix_ms: u64,
 }
 
 impl WireMessage for RawEpisode {
     const KIND: MessageKind = MessageKind::RawEpisode;
-    const SCHEMA_VERSION: u32 = 1;
+    const SCHEMA_VERSION: u32 = 2;
 
     fn validate(&self) -> Result<(), String> {
         validate_key_chunk("actor_id", &self.actor_id)?;
@@ -409,11 +412,13 @@ pub struct LabeledEpisode {
     /// `episode.labels` is always `Some`, with one stage id and one y per step.
     #[serde(with = "episode_wire")]
     pub episode: Episode,
+    /// Copied from the [`RawEpisode`].
+    pub finished_unix_ms: u64,
 }
 
 impl WireMessage for LabeledEpisode {
     const KIND: MessageKind = MessageKind::LabeledEpisode;
-    const SCHEMA_VERSION: u32 = 1;
+    const SCHEMA_VERSION: u32 = 2;
 
     fn validate(&self) -> Result<(), String> {
         validate_key_chunk("actor_id", &self.actor_id)?;
@@ -680,6 +685,7 @@ mod tests {
         let raw = RawEpisode {
             actor_id: "actor-0".into(),
             episode: episode("e1"),
+            finished_unix_ms: 1,
         };
         let key = "foresight/episodes/raw/actor-0";
         assert_eq!(RawEpisode::decode(key, &raw.encode()).unwrap(), raw);
@@ -693,6 +699,7 @@ mod tests {
         let labeled = LabeledEpisode {
             actor_id: "actor-0".into(),
             episode: ep,
+            finished_unix_ms: 1,
         };
         assert_eq!(
             LabeledEpisode::decode("k", &labeled.encode()).unwrap(),
@@ -741,6 +748,7 @@ mod tests {
             let raw = RawEpisode {
                 actor_id: "a".into(),
                 episode: ep,
+                finished_unix_ms: 1,
             };
             assert_eq!(RawEpisode::decode("k", &raw.encode()).unwrap(), raw);
         }
@@ -787,6 +795,7 @@ mod tests {
         let raw = RawEpisode {
             actor_id: "actor-0".into(),
             episode: episode("e1"),
+            finished_unix_ms: 1,
         };
         let bytes = raw.encode();
         for cut in [8, bytes.len() / 2, bytes.len() - 1] {
@@ -808,6 +817,7 @@ mod tests {
         let bad_actor = RawEpisode {
             actor_id: "a/b".into(),
             episode: episode("e1"),
+            finished_unix_ms: 1,
         };
         assert_eq!(
             RawEpisode::decode("k", &bad_actor.encode())
@@ -819,6 +829,7 @@ mod tests {
         let unlabeled = LabeledEpisode {
             actor_id: "a".into(),
             episode: episode("e3"),
+            finished_unix_ms: 1,
         };
         let e = LabeledEpisode::decode("k", &unlabeled.encode()).unwrap_err();
         assert!(e.to_string().contains("no labels"), "{e}");

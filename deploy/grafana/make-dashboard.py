@@ -61,6 +61,12 @@ PANELS = [
     ("Spool depth (episodes waiting for an ack)", "none", [
         ('foresight_spool_depth', "actor {{instance}}"),
     ], "timeseries"),
+    ("Ingest lag p50 / p99 (actor finished -> stored in replay)", "s", [
+        (f'histogram_quantile(0.5, sum by (le) (rate(foresight_learner_ingest_lag_seconds_bucket[{W}])))',
+         "p50"),
+        (f'histogram_quantile(0.99, sum by (le) (rate(foresight_learner_ingest_lag_seconds_bucket[{W}])))',
+         "p99"),
+    ], "timeseries"),
     ("Replay store and online set", "none", [
         ('foresight_replay_episodes', "replay episodes"),
         ('foresight_learner_online_episodes', "online training set"),

@@ -241,6 +241,7 @@ impl LabelerCore {
                 let msg = LabeledEpisode {
                     actor_id: raw.actor_id,
                     episode: raw.episode,
+                    finished_unix_ms: raw.finished_unix_ms,
                 };
                 Ok(Publish {
                     key,
@@ -512,6 +513,7 @@ mod tests {
         RawEpisode {
             actor_id: "a0".into(),
             episode: episode(id, events),
+            finished_unix_ms: 1,
         }
         .encode()
     }

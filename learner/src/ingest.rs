@@ -8,8 +8,8 @@
 
 use crate::replay::{Appended, ReplayStore};
 use foresight_common::metrics::ServiceMetrics;
-use foresight_common::protocol::{EpisodeAck, Keys, LabeledEpisode, WireMessage};
-use prometheus::{IntCounter, IntCounterVec};
+use foresight_common::protocol::{EpisodeAck, Keys, LabeledEpisode, WireMessage, unix_ms};
+use prometheus::{Histogram, IntCounter, IntCounterVec};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -26,6 +26,9 @@ pub struct IngestMetrics {
     pub acks: IntCounter,
     /// `foresight_learner_store_errors_total`: appends that failed (not acked).
     pub store_errors: IntCounter,
+    /// `foresight_learner_ingest_lag_seconds`: from the actor finishing an episode to its
+    /// record being durable in the replay store (labeling, transport and resends included).
+    pub ingest_lag: Histogram,
 }
 
 impl IngestMetrics {
@@ -40,6 +43,11 @@ impl IngestMetrics {
             store_errors: base.counter(
                 "foresight_learner_store_errors_total",
                 "Episodes that could not be stored (not acked; the actor resends)",
+            ),
+            ingest_lag: base.histogram(
+                "foresight_learner_ingest_lag_seconds",
+                "Seconds from an actor finishing an episode to the episode stored in the replay store",
+                vec![0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 300.0],
             ),
             base: base.clone(),
         }
@@ -65,6 +73,8 @@ pub fn store_batch(
         match store.append(&msg) {
             Ok(a) => {
                 if let Appended::Stored(_) = a {
+                    let lag_ms = unix_ms().saturating_sub(msg.finished_unix_ms);
+                    metrics.ingest_lag.observe(lag_ms as f64 / 1000.0);
                     metrics
                         .stored
                         .with_label_values(&[
@@ -199,5 +209,10 @@ mod tests {
             m.stored.with_label_values(&["cube_stack", "success"]).get(),
             2
         );
+        // Stored ones only (not the duplicate); the fixtures finished at unix ms 1, so the lag
+        // is the age of the epoch.
+        assert_eq!(m.ingest_lag.get_sample_count(), 2);
+        let now_s = unix_ms() as f64 / 1000.0;
+        assert!((m.ingest_lag.get_sample_sum() - 2.0 * now_s).abs() < 10.0);
     }
 }

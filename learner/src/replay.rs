@@ -603,6 +603,7 @@ pub mod tests_support {
                     source: "sim_events".into(),
                 }),
             },
+            finished_unix_ms: 1,
         }
     }
 }
