@@ -11,23 +11,31 @@
 //! | best-of-K self-guided inference (Eq. 9, 17; Algorithm 2) | `sampler.rs` |
 //! | chunks (i, t) and stage targets y (Eq. 10) | `batch.rs` |
 //! | normalization, checkpoints | `normalize.rs`, `checkpoint.rs` |
+//! | separate critics: twin Q, V, expectile, TD (B.4, B.5) | `critic.rs`, `transitions.rs` |
+//! | IDQL and FQL baselines; one interface over the three | `idql.rs`, `fql.rs`, `method.rs` |
 
 pub mod baseline;
 pub mod batch;
 pub mod checkpoint;
 pub mod config;
+pub mod critic;
 pub mod flow;
+pub mod fql;
+pub mod idql;
 pub mod loss;
+pub mod method;
 pub mod model;
 pub mod normalize;
 pub mod sampler;
 pub mod trainer;
+pub mod transitions;
 
 pub use batch::{Batch, ChunkDataset};
 pub use checkpoint::{WeightsBlob, load_policy, load_trainer, save_checkpoint};
 pub use config::{
     Backbone, BaselineSource, LossMode, NormalizationMode, PolicyConfig, TimeSampling,
 };
+pub use method::{AnyPolicy, ChunkPolicy, Method, ParamCounts, load_any_policy};
 pub use normalize::Normalizer;
 pub use sampler::{Decision, Policy};
 pub use trainer::{StepStats, Trainer};

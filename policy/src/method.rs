@@ -1,0 +1,425 @@
+//! The three systems of the paper's separate-critic comparison behind one interface:
+//! ForesightFlow (`Policy`), IDQL and FQL. [`ChunkPolicy`] is what an actor or an evaluation
+//! needs (the interface config and a best-of-K decision), [`AnyPolicy`] holds any of them, and a
+//! method checkpoint stores IDQL / FQL beside the flow checkpoint they build on.
+//!
+//! Method checkpoint layout (a directory, replaced atomically):
+//! - `method.json`: the method, its config, and the sha256 of every file below;
+//! - `policy/`: an ordinary policy checkpoint of the BC flow (IDQL's sampler, FQL's teacher);
+//! - `critic.bpk`: IDQL's IQL critic (twin Q and V) or FQL's twin Q;
+//! - `student.bpk`: FQL's one-step student.
+//!
+//! A directory without `method.json` is a ForesightFlow checkpoint.
+
+use crate::checkpoint::{load_policy, save_checkpoint};
+use crate::config::PolicyConfig;
+use crate::critic::TwinQ;
+use crate::fql::{FqlConfig, FqlPolicy};
+use crate::idql::{IdqlConfig, IdqlPolicy, IqlCritic};
+use crate::model::VelocityField;
+use crate::sampler::{Decision, Policy};
+use crate::trainer::Trainer;
+use anyhow::{Context as _, bail};
+use burn::module::Module;
+use burn::store::ModuleRecord;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::path::Path;
+
+/// Which system trains and acts.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Method {
+    /// The paper's method: one flow over [a; s], self-guided best-of-K.
+    #[default]
+    #[serde(rename = "foresightflow")]
+    ForesightFlow,
+    /// BC flow + separate IQL critic; the critic picks among the flow's candidates.
+    #[serde(rename = "idql")]
+    Idql,
+    /// BC flow teacher distilled into a one-step student with Q maximization.
+    #[serde(rename = "fql")]
+    Fql,
+}
+
+impl Method {
+    pub const ALL: [Method; 3] = [Method::ForesightFlow, Method::Idql, Method::Fql];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Method::ForesightFlow => "foresightflow",
+            Method::Idql => "idql",
+            Method::Fql => "fql",
+        }
+    }
+
+    /// The name the paper's tables use.
+    pub fn display_name(self) -> &'static str {
+        match self {
+            Method::ForesightFlow => "ForesightFlow",
+            Method::Idql => "IDQL",
+            Method::Fql => "FQL",
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> anyhow::Result<Self> {
+        Method::ALL
+            .into_iter()
+            .find(|m| m.as_str() == s.to_ascii_lowercase())
+            .ok_or_else(|| {
+                anyhow::anyhow!("unknown method `{s}`; expected one of foresightflow, idql, fql")
+            })
+    }
+}
+
+/// What acting needs from a policy: its interface and a best-of-K decision.
+pub trait ChunkPolicy {
+    fn config(&self) -> &PolicyConfig;
+    fn method(&self) -> Method;
+    /// One decision over `k` candidates (k >= 1); the chunk is in environment units.
+    fn decide_chunk<R: Rng>(
+        &self,
+        obs: &[f32],
+        task: usize,
+        k: usize,
+        rng: &mut R,
+    ) -> anyhow::Result<Decision>;
+}
+
+impl ChunkPolicy for Policy {
+    fn config(&self) -> &PolicyConfig {
+        &self.config
+    }
+    fn method(&self) -> Method {
+        Method::ForesightFlow
+    }
+    fn decide_chunk<R: Rng>(
+        &self,
+        obs: &[f32],
+        task: usize,
+        k: usize,
+        rng: &mut R,
+    ) -> anyhow::Result<Decision> {
+        anyhow::ensure!(k >= 1, "best-of-K needs K >= 1, got {k}");
+        let noise = self.draw_noise(rng, k);
+        self.decide_with_noise(obs, task, &noise)
+    }
+}
+
+impl ChunkPolicy for IdqlPolicy {
+    fn config(&self) -> &PolicyConfig {
+        &self.flow.config
+    }
+    fn method(&self) -> Method {
+        Method::Idql
+    }
+    fn decide_chunk<R: Rng>(
+        &self,
+        obs: &[f32],
+        task: usize,
+        k: usize,
+        rng: &mut R,
+    ) -> anyhow::Result<Decision> {
+        anyhow::ensure!(k >= 1, "best-of-K needs K >= 1, got {k}");
+        let noise = self.flow.draw_noise(rng, k);
+        self.decide_with_noise(obs, task, &noise, rng)
+    }
+}
+
+impl ChunkPolicy for FqlPolicy {
+    fn config(&self) -> &PolicyConfig {
+        &self.config
+    }
+    fn method(&self) -> Method {
+        Method::Fql
+    }
+    fn decide_chunk<R: Rng>(
+        &self,
+        obs: &[f32],
+        task: usize,
+        k: usize,
+        rng: &mut R,
+    ) -> anyhow::Result<Decision> {
+        self.decide(obs, task, k, rng)
+    }
+}
+
+/// Parameter counts in the paper's Table 4 sense.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ParamCounts {
+    /// The acting network without any value-related part.
+    pub policy: usize,
+    /// Value-related parameters ("critic params"): FF's potential head; IDQL's twin Q + V;
+    /// FQL's twin Q.
+    pub critic: usize,
+    /// Parameters needed only while training: target-Q copies, FQL's frozen teacher.
+    pub training_only: usize,
+}
+
+impl ParamCounts {
+    /// What is deployed: policy + critic.
+    pub fn deployed(&self) -> usize {
+        self.policy + self.critic
+    }
+}
+
+/// Any of the three policies.
+// One value per evaluation or actor; boxing would only add indirection to every match.
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone)]
+pub enum AnyPolicy {
+    ForesightFlow(Policy),
+    Idql(IdqlPolicy),
+    Fql(FqlPolicy),
+}
+
+impl AnyPolicy {
+    pub fn parameter_counts(&self) -> ParamCounts {
+        let flow = |m: &VelocityField| m.num_params() - m.potential_head.num_params();
+        match self {
+            AnyPolicy::ForesightFlow(p) => ParamCounts {
+                policy: flow(&p.model),
+                critic: p.model.potential_head.num_params(),
+                training_only: 0,
+            },
+            // The BC flow never trains its potential head; it is not counted.
+            AnyPolicy::Idql(p) => ParamCounts {
+                policy: flow(&p.flow.model),
+                critic: p.critic.num_params(),
+                training_only: p.critic.q.num_params(),
+            },
+            AnyPolicy::Fql(p) => ParamCounts {
+                policy: flow(&p.student),
+                critic: p.q.num_params(),
+                training_only: p.student.num_params() + p.q.num_params(),
+            },
+        }
+    }
+}
+
+impl ChunkPolicy for AnyPolicy {
+    fn config(&self) -> &PolicyConfig {
+        match self {
+            AnyPolicy::ForesightFlow(p) => ChunkPolicy::config(p),
+            AnyPolicy::Idql(p) => ChunkPolicy::config(p),
+            AnyPolicy::Fql(p) => ChunkPolicy::config(p),
+        }
+    }
+    fn method(&self) -> Method {
+        match self {
+            AnyPolicy::ForesightFlow(_) => Method::ForesightFlow,
+            AnyPolicy::Idql(_) => Method::Idql,
+            AnyPolicy::Fql(_) => Method::Fql,
+        }
+    }
+    fn decide_chunk<R: Rng>(
+        &self,
+        obs: &[f32],
+        task: usize,
+        k: usize,
+        rng: &mut R,
+    ) -> anyhow::Result<Decision> {
+        match self {
+            AnyPolicy::ForesightFlow(p) => p.decide_chunk(obs, task, k, rng),
+            AnyPolicy::Idql(p) => p.decide_chunk(obs, task, k, rng),
+            AnyPolicy::Fql(p) => p.decide_chunk(obs, task, k, rng),
+        }
+    }
+}
+
+const METHOD_FILE: &str = "method.json";
+const POLICY_DIR: &str = "policy";
+const CRITIC: &str = "critic.bpk";
+const STUDENT: &str = "student.bpk";
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct MethodFile {
+    method: Method,
+    idql: Option<IdqlConfig>,
+    fql: Option<FqlConfig>,
+    /// sha256 of the weight files.
+    files: Vec<(String, String)>,
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    format!("{:x}", Sha256::digest(bytes))
+}
+
+fn module_bytes<M: Module>(module: &M) -> anyhow::Result<Vec<u8>> {
+    Ok(module
+        .valid()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| anyhow::anyhow!("serializing weights: {e:?}"))?
+        .to_vec())
+}
+
+fn load_module<M: Module>(fresh: M, bytes: Vec<u8>, what: &str) -> anyhow::Result<M> {
+    let record = ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+        .map_err(|e| anyhow::anyhow!("{what}: not a valid weights record ({e:?})"))?;
+    fresh
+        .try_load_record(record)
+        .map_err(|e| anyhow::anyhow!("{what}: weights do not fit the network ({e:?})"))
+}
+
+/// Writes the method checkpoint into a fresh sibling directory, then swaps it into `dir`.
+fn write_method_dir(
+    dir: &Path,
+    flow: &Trainer,
+    file: MethodFile,
+    blobs: Vec<(&str, Vec<u8>)>,
+) -> anyhow::Result<()> {
+    let parent = dir.parent().unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let name = dir
+        .file_name()
+        .and_then(|n| n.to_str())
+        .unwrap_or("checkpoint");
+    let tmp = parent.join(format!(".{name}.method-tmp-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir_all(&tmp)?;
+    save_checkpoint(flow, &tmp.join(POLICY_DIR))?;
+    let mut file = file;
+    for (n, bytes) in &blobs {
+        std::fs::write(tmp.join(n), bytes)?;
+        file.files.push((n.to_string(), sha256_hex(bytes)));
+    }
+    std::fs::write(tmp.join(METHOD_FILE), serde_json::to_vec_pretty(&file)?)?;
+    let prev = parent.join(format!("{name}.prev"));
+    if dir.exists() {
+        let _ = std::fs::remove_dir_all(&prev);
+        std::fs::rename(dir, &prev).with_context(|| format!("moving {} aside", dir.display()))?;
+    }
+    std::fs::rename(&tmp, dir).with_context(|| format!("moving into {}", dir.display()))?;
+    let _ = std::fs::remove_dir_all(&prev);
+    Ok(())
+}
+
+/// Saves an IDQL policy: `flow` is the BC flow's trainer, `critic` the trained IQL critic.
+pub fn save_idql(
+    dir: &Path,
+    flow: &Trainer,
+    critic: &IqlCritic,
+    config: &IdqlConfig,
+) -> anyhow::Result<()> {
+    write_method_dir(
+        dir,
+        flow,
+        MethodFile {
+            method: Method::Idql,
+            idql: Some(config.clone()),
+            fql: None,
+            files: vec![],
+        },
+        vec![(CRITIC, module_bytes(critic)?)],
+    )
+}
+
+/// Saves an FQL policy: `teacher` is the BC teacher's trainer.
+pub fn save_fql(
+    dir: &Path,
+    teacher: &Trainer,
+    student: &VelocityField,
+    q: &TwinQ,
+    config: &FqlConfig,
+) -> anyhow::Result<()> {
+    write_method_dir(
+        dir,
+        teacher,
+        MethodFile {
+            method: Method::Fql,
+            idql: None,
+            fql: Some(config.clone()),
+            files: vec![],
+        },
+        vec![
+            (CRITIC, module_bytes(q)?),
+            (STUDENT, module_bytes(student)?),
+        ],
+    )
+}
+
+/// Which method a checkpoint directory holds.
+pub fn checkpoint_method(dir: &Path) -> anyhow::Result<Method> {
+    let path = dir.join(METHOD_FILE);
+    if !path.exists() {
+        return Ok(Method::ForesightFlow);
+    }
+    let file: MethodFile = serde_json::from_slice(&std::fs::read(&path)?)
+        .with_context(|| format!("corrupt {}", path.display()))?;
+    Ok(file.method)
+}
+
+/// Loads any checkpoint: a method checkpoint (IDQL, FQL) or a ForesightFlow one.
+pub fn load_any_policy(dir: &Path) -> anyhow::Result<AnyPolicy> {
+    let path = dir.join(METHOD_FILE);
+    if !path.exists() {
+        return Ok(AnyPolicy::ForesightFlow(load_policy(dir, None)?));
+    }
+    let file: MethodFile = serde_json::from_slice(&std::fs::read(&path)?)
+        .with_context(|| format!("corrupt {}", path.display()))?;
+    let read = |name: &str| -> anyhow::Result<Vec<u8>> {
+        let p = dir.join(name);
+        let bytes = std::fs::read(&p).with_context(|| format!("{} is missing", p.display()))?;
+        let want = file
+            .files
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, h)| h.as_str())
+            .with_context(|| format!("{METHOD_FILE} lists no {name}"))?;
+        if sha256_hex(&bytes) != want {
+            bail!(
+                "corrupt checkpoint: {} does not match its sha256 in {METHOD_FILE}",
+                p.display()
+            );
+        }
+        Ok(bytes)
+    };
+    let flow = load_policy(&dir.join(POLICY_DIR), None)?;
+    let device = flow.device.clone();
+    match file.method {
+        Method::ForesightFlow => bail!("{}: method checkpoints hold IDQL or FQL", path.display()),
+        Method::Idql => {
+            let config = file
+                .idql
+                .clone()
+                .with_context(|| format!("{}: no idql config", path.display()))?;
+            let fresh = IqlCritic::new(&flow.config, &config.critic, &device);
+            let critic = load_module(fresh, read(CRITIC)?, "IDQL critic")?;
+            Ok(AnyPolicy::Idql(IdqlPolicy::new(flow, critic, config)))
+        }
+        Method::Fql => {
+            let config = file
+                .fql
+                .clone()
+                .with_context(|| format!("{}: no fql config", path.display()))?;
+            let q = load_module(
+                TwinQ::new(&flow.config, &config.critic, &device),
+                read(CRITIC)?,
+                "FQL critic",
+            )?;
+            let student = load_module(
+                VelocityField::new(&flow.config, &device),
+                read(STUDENT)?,
+                "FQL student",
+            )?;
+            Ok(AnyPolicy::Fql(FqlPolicy {
+                config: flow.config.clone(),
+                fql: config,
+                normalizer: flow.normalizer.clone(),
+                student,
+                q,
+                device,
+            }))
+        }
+    }
+}

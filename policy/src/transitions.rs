@@ -1,0 +1,241 @@
+//! Chunk-level transitions for the separate critics (IDQL, FQL): (c_t, a_{t:t+H}, R_t, c_{t+H},
+//! done) cut from the same labeled episodes as the ForesightFlow chunks.
+//!
+//! Rewards come from the stage labels (Eq. 10 and appendix D.3), per step:
+//! - `+1 / num_stages` at the step where a stage with label y = 1 is left (the attempted stage
+//!   changes) or, for the stage attempted at the last step, at the last step; each stage pays
+//!   once, so a fully successful episode earns 1 in total;
+//! - `-1` on the last step of every episode that is not a success (the paper's extra label for
+//!   IDQL, appendix D.3).
+//!
+//! A chunk starting at t earns R_t = sum_{k<H} gamma^k r_{t+k}, bootstraps from c_{t+H} with
+//! gamma^H, and is terminal when it reaches the episode's last step. Unlike the policy's chunks
+//! (which need t + H <= T), every step starts a transition: a chunk that runs past the end repeats
+//! the last action, so the terminal rewards are seen directly by the critic rather than only
+//! through bootstrapped values of contexts no chunk starts from.
+
+use crate::batch::Batch;
+use crate::config::PolicyConfig;
+use crate::normalize::Normalizer;
+use foresight_common::{Episode, StageLabels};
+use rand::Rng;
+
+/// Per-step rewards from the stage labels (module docs). `success`: the episode's outcome.
+pub fn step_rewards(labels: &StageLabels, num_stages: u32, success: bool) -> Vec<f32> {
+    let n = labels.stage_of_step.len();
+    let mut r = vec![0.0f32; n];
+    let mut paid = vec![false; num_stages.max(1) as usize];
+    let per_stage = 1.0 / num_stages.max(1) as f32;
+    for (t, r_t) in r.iter_mut().enumerate() {
+        let stage = labels.stage_of_step[t] as usize;
+        let leaves = t + 1 == n || labels.stage_of_step[t + 1] as usize != stage;
+        if leaves
+            && labels.y.get(t).copied().unwrap_or(0.0) >= 0.5
+            && let Some(p) = paid.get_mut(stage)
+            && !*p
+        {
+            *p = true;
+            *r_t += per_stage;
+        }
+    }
+    if !success && n > 0 {
+        r[n - 1] -= 1.0;
+    }
+    r
+}
+
+/// (R_t, done) for the chunk starting at `t`: R_t = sum_{k<H, t+k<T} gamma^k r_{t+k}; done when
+/// the chunk reaches the last step (t + H >= T).
+pub fn chunk_return(rewards: &[f32], t: usize, horizon: usize, gamma: f64) -> (f32, bool) {
+    let end = (t + horizon).min(rewards.len());
+    let mut discount = 1.0f64;
+    let mut total = 0.0f64;
+    for &r in &rewards[t..end] {
+        total += discount * r as f64;
+        discount *= gamma;
+    }
+    (total as f32, t + horizon >= rewards.len())
+}
+
+/// A batch of transitions: the chunks (in `batch`, same layout as the policy's batches) and
+/// their rewards and successors.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TransitionBatch {
+    pub batch: Batch,
+    /// [B] discounted chunk rewards R_t.
+    pub reward: Vec<f32>,
+    /// [B, obs_dim] normalized context after the chunk (the last step's when `done`).
+    pub next_obs: Vec<f32>,
+    /// [B] 1 when the chunk ends the episode (no bootstrap).
+    pub done: Vec<f32>,
+}
+
+struct Prepared {
+    task: i64,
+    obs: Vec<f32>,
+    actions: Vec<f32>,
+    rewards: Vec<f32>,
+    y: Vec<f32>,
+    success: bool,
+}
+
+/// Every chunk start of a set of labeled episodes, with rewards.
+pub struct TransitionDataset {
+    horizon: usize,
+    obs_dim: usize,
+    action_dim: usize,
+    tasks: Vec<String>,
+    gamma: f64,
+    normalizer: Normalizer,
+    episodes: Vec<Prepared>,
+    index: Vec<(u32, u32)>,
+}
+
+impl TransitionDataset {
+    pub fn new(config: &PolicyConfig, normalizer: Normalizer, gamma: f64) -> Self {
+        Self {
+            horizon: config.horizon,
+            obs_dim: config.obs_dim,
+            action_dim: config.action_dim,
+            tasks: config.tasks.clone(),
+            gamma,
+            normalizer,
+            episodes: Vec::new(),
+            index: Vec::new(),
+        }
+    }
+
+    /// Adds a labeled episode; returns the number of transitions (its length).
+    pub fn push(&mut self, episode: &Episode) -> anyhow::Result<usize> {
+        let id = &episode.id;
+        let labels = episode.labels.as_ref().ok_or_else(|| {
+            anyhow::anyhow!("episode {id} has no stage labels; run it through the labeler first")
+        })?;
+        let t_len = episode.steps.len();
+        anyhow::ensure!(
+            labels.y.len() == t_len && labels.stage_of_step.len() == t_len,
+            "episode {id}: {} / {} labels for {t_len} steps",
+            labels.y.len(),
+            labels.stage_of_step.len()
+        );
+        let task = self
+            .tasks
+            .iter()
+            .position(|t| *t == episode.task)
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "episode {id}: task `{}` is not in the policy's tasks {:?}",
+                    episode.task,
+                    self.tasks
+                )
+            })?;
+        let mut obs = Vec::with_capacity(t_len * self.obs_dim);
+        let mut actions = Vec::with_capacity(t_len * self.action_dim);
+        for (t, step) in episode.steps.iter().enumerate() {
+            anyhow::ensure!(
+                step.obs.len() == self.obs_dim && step.action.len() == self.action_dim,
+                "episode {id} step {t}: obs/action have {}/{} values, the policy expects {}/{}",
+                step.obs.len(),
+                step.action.len(),
+                self.obs_dim,
+                self.action_dim
+            );
+            anyhow::ensure!(
+                step.obs.iter().chain(&step.action).all(|v| v.is_finite()),
+                "episode {id} step {t}: non-finite observation or action"
+            );
+            obs.extend_from_slice(&step.obs);
+            actions.extend_from_slice(&step.action);
+        }
+        for o in obs.chunks_mut(self.obs_dim) {
+            self.normalizer.normalize_obs(o);
+        }
+        self.normalizer.normalize_actions(&mut actions);
+        let success = episode.is_success();
+        let e = self.episodes.len() as u32;
+        self.index.extend((0..t_len as u32).map(|t| (e, t)));
+        self.episodes.push(Prepared {
+            task: task as i64,
+            obs,
+            actions,
+            rewards: step_rewards(labels, episode.num_stages, success),
+            y: labels.y.clone(),
+            success,
+        });
+        Ok(t_len)
+    }
+
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+
+    pub fn num_episodes(&self) -> usize {
+        self.episodes.len()
+    }
+
+    /// The transitions at `indices`.
+    pub fn batch(&self, indices: &[usize]) -> TransitionBatch {
+        let (h, da, dobs) = (self.horizon, self.action_dim, self.obs_dim);
+        let n = indices.len();
+        let mut out = TransitionBatch {
+            batch: Batch {
+                size: n,
+                obs: Vec::with_capacity(n * dobs),
+                task: Vec::with_capacity(n),
+                actions: Vec::with_capacity(n * h * da),
+                y: Vec::with_capacity(n),
+                success: Vec::with_capacity(n),
+            },
+            reward: Vec::with_capacity(n),
+            next_obs: Vec::with_capacity(n * dobs),
+            done: Vec::with_capacity(n),
+        };
+        for &i in indices {
+            let (e, t) = self.index[i];
+            let ep = &self.episodes[e as usize];
+            let (t, t_len) = (t as usize, ep.rewards.len());
+            let b = &mut out.batch;
+            b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
+            b.task.push(ep.task);
+            for k in 0..h {
+                let s = (t + k).min(t_len - 1);
+                b.actions
+                    .extend_from_slice(&ep.actions[s * da..(s + 1) * da]);
+            }
+            b.y.push(ep.y[t]);
+            b.success.push(if ep.success { 1.0 } else { 0.0 });
+            let (r, done) = chunk_return(&ep.rewards, t, h, self.gamma);
+            let next = if done { t_len - 1 } else { t + h };
+            out.reward.push(r);
+            out.done.push(if done { 1.0 } else { 0.0 });
+            out.next_obs
+                .extend_from_slice(&ep.obs[next * dobs..(next + 1) * dobs]);
+        }
+        out
+    }
+
+    /// `size` transitions drawn uniformly with replacement.
+    pub fn sample(&self, rng: &mut impl Rng, size: usize) -> TransitionBatch {
+        let idx: Vec<usize> = (0..size).map(|_| rng.random_range(0..self.len())).collect();
+        self.batch(&idx)
+    }
+}
+
+impl TransitionBatch {
+    /// The context after each chunk, on `device`.
+    pub fn next_context(&self, device: &burn::prelude::Device) -> crate::model::Context {
+        use burn::prelude::*;
+        let b = self.batch.size;
+        crate::model::Context {
+            obs: Tensor::from_data(
+                TensorData::new(self.next_obs.clone(), [b, self.next_obs.len() / b]),
+                device,
+            ),
+            task: Tensor::from_data(TensorData::new(self.batch.task.clone(), [b]), device),
+        }
+    }
+}
