@@ -1,9 +1,9 @@
 //! Evaluation: fixed seeds per task, best-of-K rollouts in parallel environments, the paper's
 //! per-stage 0 / 0.5 / 1 scoring (normalized stage score) and success rate.
 
-use crate::rollout::{Fixed, RolloutSettings, run_episode};
+use crate::rollout::{RolloutSettings, run_episode_with};
 use foresight_common::{Environment, Episode};
-use foresight_policy::Policy;
+use foresight_policy::ChunkPolicy;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -46,10 +46,11 @@ pub fn score(task: &str, episodes: &[Episode]) -> TaskResult {
     }
 }
 
-/// Runs `trials` episodes of each task with `policy`, over `threads` environments made by
-/// `make_env`. `progress(done, total)` is called after every episode.
-pub fn evaluate<E: Environment>(
-    policy: &Policy,
+/// Runs `trials` episodes of each task with `policy` (ForesightFlow, IDQL or FQL), over
+/// `threads` environments made by `make_env`. `progress(done, total)` is called after every
+/// episode.
+pub fn evaluate<E: Environment, P: ChunkPolicy + Clone + Send + Sync>(
+    policy: &P,
     tasks: &[String],
     trials: usize,
     settings: RolloutSettings,
@@ -69,14 +70,15 @@ pub fn evaluate<E: Environment>(
                 s.spawn(|| {
                     let mut env = make_env();
                     let mut out = Vec::new();
-                    let mut source = Fixed(policy.clone(), 0);
+                    let mut source =
+                        || -> anyhow::Result<(Arc<P>, u64)> { Ok((policy.clone(), 0)) };
                     loop {
                         let j = next.fetch_add(1, Ordering::Relaxed);
                         let Some(&(t, i)) = jobs.get(j) else { break };
                         let seed = EVAL_SEED_BASE + i as u64;
                         // The sampling noise is seeded by the trial too: a rerun is identical.
                         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (t as u64) << 32);
-                        let ep = run_episode(
+                        let ep = run_episode_with(
                             &mut env,
                             &mut source,
                             &tasks[t],

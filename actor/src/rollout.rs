@@ -4,7 +4,7 @@
 use foresight_common::{
     ChunkDecision, EPISODE_SCHEMA_VERSION, Environment, Episode, EpisodeSource, EpisodeStep,
 };
-use foresight_policy::Policy;
+use foresight_policy::{ChunkPolicy, Policy};
 use rand::Rng;
 use std::sync::Arc;
 use std::time::Instant;
@@ -45,20 +45,47 @@ pub fn run_episode(
     rng: &mut impl Rng,
     on_decision: &mut dyn FnMut(usize, f64),
 ) -> anyhow::Result<Episode> {
+    run_episode_with(
+        env,
+        &mut || source.current(),
+        task,
+        seed,
+        id,
+        actor_id,
+        settings,
+        rng,
+        on_decision,
+    )
+}
+
+/// [`run_episode`] for any kind of policy (ForesightFlow, IDQL, FQL: [`ChunkPolicy`]);
+/// `source()` gives the policy for the next chunk and its version.
+#[allow(clippy::too_many_arguments)]
+pub fn run_episode_with<P: ChunkPolicy>(
+    env: &mut dyn Environment,
+    source: &mut dyn FnMut() -> anyhow::Result<(Arc<P>, u64)>,
+    task: &str,
+    seed: u64,
+    id: String,
+    actor_id: &str,
+    settings: RolloutSettings,
+    rng: &mut impl Rng,
+    on_decision: &mut dyn FnMut(usize, f64),
+) -> anyhow::Result<Episode> {
     let spec = env.spec(task)?;
     let mut obs = env.reset(task, seed)?;
-    let (mut policy, first_version) = source.current()?;
-    let task_index = policy.config.task_index(task)?;
-    let da = policy.config.action_dim;
+    let (mut policy, first_version) = source()?;
+    let task_index = policy.config().task_index(task)?;
+    let da = policy.config().action_dim;
     anyhow::ensure!(
-        da == spec.action_dim && policy.config.obs_dim == spec.obs_dim,
+        da == spec.action_dim && policy.config().obs_dim == spec.obs_dim,
         "policy expects obs/action dims {}/{}, the environment's task `{task}` has {}/{}",
-        policy.config.obs_dim,
+        policy.config().obs_dim,
         da,
         spec.obs_dim,
         spec.action_dim
     );
-    let execute = settings.execute_steps.clamp(1, policy.config.horizon);
+    let execute = settings.execute_steps.clamp(1, policy.config().horizon);
     let mut steps = Vec::new();
     let mut events = Vec::new();
     let mut decisions = Vec::new();
@@ -67,10 +94,10 @@ pub fn run_episode(
     for t in 0..spec.max_steps {
         if cursor >= execute {
             if t > 0 {
-                policy = source.current()?.0;
+                policy = source()?.0;
             }
             let start = Instant::now();
-            let d = policy.decide(&obs.state, task_index, settings.k, rng)?;
+            let d = policy.decide_chunk(&obs.state, task_index, settings.k, rng)?;
             on_decision(settings.k, start.elapsed().as_secs_f64());
             decisions.push(ChunkDecision {
                 step: t as u32,

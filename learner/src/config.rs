@@ -2,7 +2,8 @@
 
 use foresight_common::config::{MetricsConfig, ServiceConfig, ZenohConfig};
 use foresight_common::protocol::validate_key_chunk;
-use foresight_policy::LossMode;
+use crate::baselines::BaselineSettings;
+use foresight_policy::{LossMode, Method};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -67,6 +68,11 @@ pub struct LearnerConfig {
     /// Period of the status message, in seconds.
     pub status_period_s: f64,
     pub model: ModelSettings,
+    /// Which system to train: `foresightflow` (online), or the offline separate-critic
+    /// baselines `idql` / `fql` (see `baselines.rs`).
+    pub method: Method,
+    /// Settings of the IDQL / FQL critics.
+    pub baselines: BaselineSettings,
     pub zenoh: ZenohConfig,
     pub metrics: MetricsConfig,
 }
@@ -87,6 +93,8 @@ impl Default for LearnerConfig {
             keep_versions: 8,
             status_period_s: 2.0,
             model: ModelSettings::default(),
+            method: Method::ForesightFlow,
+            baselines: BaselineSettings::default(),
             zenoh: ZenohConfig::default(),
             metrics: MetricsConfig {
                 listen: "0.0.0.0:9104".into(),

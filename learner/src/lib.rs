@@ -2,6 +2,7 @@
 //! episodes ([`replay`]), online ingest with acks ([`ingest`]) and the weights publisher
 //! ([`weights`]).
 
+pub mod baselines;
 pub mod config;
 pub mod ingest;
 pub mod offline;

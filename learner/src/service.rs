@@ -203,6 +203,15 @@ pub fn run(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
     use zenoh::Wait;
+    if cfg.method != foresight_policy::Method::ForesightFlow {
+        // The separate-critic baselines are offline references: train, save, stop.
+        crate::baselines::run_offline(&cfg, &tasks)?;
+        tracing::info!(
+            "method {}: offline baseline done; online training runs foresightflow only",
+            cfg.method
+        );
+        return Ok(());
+    }
     let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
     let metrics = LearnerMetrics::new(&base);
     let (mut trainer, offline) = prepare(&cfg, &tasks, Some(&metrics), &mut |_| {})?;

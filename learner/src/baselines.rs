@@ -1,0 +1,328 @@
+//! The separate-critic baselines in the learner's offline phase (appendix B.4, B.5): the same
+//! dataset, normalizer, backbone and chunking as the ForesightFlow run, then
+//! - IDQL: the BC flow (`LossMode::Bc`) and an IQL critic, trained one after the other (the
+//!   paper's sequential critic pretraining; they do not depend on each other);
+//! - FQL: the BC teacher, then the one-step student and twin Q on the frozen teacher.
+//!
+//! [`train_method`] is the entry point for programs (`foresight reproduce`); [`run_offline`] is
+//! what `foresight learner` does when `method` is not `foresightflow`. Online training (actors
+//! streaming episodes back) runs ForesightFlow only: the baselines are offline references.
+
+use crate::config::LearnerConfig;
+use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, pretrain};
+use foresight_common::Episode;
+use foresight_policy::critic::CriticConfig;
+use foresight_policy::fql::{FqlConfig, FqlTrainer};
+use foresight_policy::idql::{IdqlConfig, IdqlPolicy, IqlTrainer, Selection};
+use foresight_policy::method::{save_fql, save_idql};
+use foresight_policy::transitions::TransitionDataset;
+use foresight_policy::{
+    AnyPolicy, Backbone, LossMode, Method, Normalizer, ParamCounts, PolicyConfig, Trainer,
+    save_checkpoint,
+};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use std::time::Instant;
+
+/// Settings of the separate critics, `[baselines]` in the learner config. Defaults: the critic
+/// has the policy's default width and depth; the constants are the paper's (Tables 12, 13).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BaselineSettings {
+    /// Critic width and depth (0: the policy's).
+    pub critic_d_model: usize,
+    pub critic_depth: usize,
+    /// Gradient steps of the critic (IDQL) or of the student + critic (FQL); 0: `offline_steps`.
+    pub critic_steps: u64,
+    pub critic_learning_rate: f64,
+    pub expectile: f64,
+    pub gamma: f64,
+    pub target_ema: f64,
+    /// IDQL's candidate selection: `{ kind = "max_q" }` or `{ kind = "resample", beta = 1.0 }`.
+    pub selection: Selection,
+    pub alpha_distill: f64,
+    pub alpha_bc: f64,
+    pub alpha_q: f64,
+    pub teacher_nfe: usize,
+    pub student_learning_rate: f64,
+}
+
+impl Default for BaselineSettings {
+    fn default() -> Self {
+        let c = CriticConfig::new();
+        let f = FqlConfig::new(CriticConfig::new());
+        BaselineSettings {
+            critic_d_model: 0,
+            critic_depth: 0,
+            critic_steps: 0,
+            critic_learning_rate: c.learning_rate,
+            expectile: c.expectile,
+            gamma: c.gamma,
+            target_ema: c.target_ema,
+            selection: Selection::MaxQ,
+            alpha_distill: f.alpha_distill,
+            alpha_bc: f.alpha_bc,
+            alpha_q: f.alpha_q,
+            teacher_nfe: f.teacher_nfe,
+            student_learning_rate: f.student_learning_rate,
+        }
+    }
+}
+
+impl BaselineSettings {
+    /// The critic for a policy of `policy`'s backbone.
+    pub fn critic_config(&self, policy: &PolicyConfig) -> CriticConfig {
+        let pick = |v: usize, default: usize| if v == 0 { default } else { v };
+        CriticConfig::new()
+            .with_backbone(policy.backbone)
+            .with_d_model(pick(self.critic_d_model, policy.d_model))
+            .with_depth(pick(self.critic_depth, policy.depth))
+            .with_heads(if policy.backbone == Backbone::Transformer {
+                policy.heads
+            } else {
+                1
+            })
+            .with_mlp_ratio(policy.mlp_ratio)
+            .with_learning_rate(self.critic_learning_rate)
+            .with_expectile(self.expectile)
+            .with_gamma(self.gamma)
+            .with_target_ema(self.target_ema)
+    }
+
+    pub fn idql_config(&self, policy: &PolicyConfig) -> IdqlConfig {
+        IdqlConfig::new(self.critic_config(policy)).with_selection(self.selection)
+    }
+
+    pub fn fql_config(&self, policy: &PolicyConfig) -> FqlConfig {
+        FqlConfig::new(self.critic_config(policy))
+            .with_alpha_distill(self.alpha_distill)
+            .with_alpha_bc(self.alpha_bc)
+            .with_alpha_q(self.alpha_q)
+            .with_teacher_nfe(self.teacher_nfe)
+            .with_student_learning_rate(self.student_learning_rate)
+    }
+}
+
+/// One training stage and its cost.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Phase {
+    /// `foresightflow`, `bc_flow`, `iql_critic`, `bc_teacher`, `fql_student_critic`.
+    pub name: String,
+    pub steps: u64,
+    pub seconds: f64,
+    /// The last step's main loss.
+    pub final_loss: f32,
+}
+
+/// What a method's training cost: parameters (critic separately) and compute per stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrainReport {
+    pub method: Method,
+    pub params: ParamCounts,
+    pub phases: Vec<Phase>,
+    pub batch_size: usize,
+}
+
+impl TrainReport {
+    pub fn total_seconds(&self) -> f64 {
+        self.phases.iter().map(|p| p.seconds).sum()
+    }
+}
+
+/// The trained state of a method: the inference policy, and what its checkpoint needs.
+pub struct TrainedMethod {
+    pub policy: AnyPolicy,
+    pub report: TrainReport,
+    /// The flow's trainer: ForesightFlow itself, IDQL's BC flow, FQL's teacher.
+    pub flow: Trainer,
+}
+
+impl TrainedMethod {
+    /// Writes the checkpoint (`load_any_policy` reads it back).
+    pub fn save(&self, dir: &Path) -> anyhow::Result<()> {
+        match &self.policy {
+            AnyPolicy::ForesightFlow(_) => save_checkpoint(&self.flow, dir).map(|_| ()),
+            AnyPolicy::Idql(p) => save_idql(dir, &self.flow, &p.critic, &p.config),
+            AnyPolicy::Fql(p) => save_fql(dir, &self.flow, &p.student, &p.q, &p.fql),
+        }
+    }
+}
+
+/// What a training stage reports as it goes: (phase, step, loss).
+pub type Progress<'a> = &'a mut dyn FnMut(&str, u64, f32);
+
+/// Trains `method` on `episodes` from scratch: `config` is the ForesightFlow policy config of
+/// the run (its loss mode is used for ForesightFlow; the baselines' flows use BC), `steps` the
+/// flow's gradient steps, `critic_steps` the critic's (IDQL) or student + critic's (FQL).
+#[allow(clippy::too_many_arguments)]
+pub fn train_method(
+    method: Method,
+    config: &PolicyConfig,
+    normalizer: &Normalizer,
+    episodes: &[Episode],
+    settings: &BaselineSettings,
+    steps: u64,
+    critic_steps: u64,
+    batch_size: usize,
+    progress: Progress,
+) -> anyhow::Result<TrainedMethod> {
+    anyhow::ensure!(batch_size > 0, "batch_size must be >= 1");
+    let flow_config = match method {
+        Method::ForesightFlow => config.clone(),
+        Method::Idql | Method::Fql => config.clone().with_loss_mode(LossMode::Bc),
+    };
+    let data = chunk_dataset(&flow_config, normalizer, episodes)?;
+    let mut flow = Trainer::new(flow_config.clone(), normalizer.clone())?;
+    let flow_phase = match method {
+        Method::ForesightFlow => "foresightflow",
+        Method::Idql => "bc_flow",
+        Method::Fql => "bc_teacher",
+    };
+    let t0 = Instant::now();
+    let mut last = f32::NAN;
+    pretrain(&mut flow, &data, steps, batch_size, &mut |s| {
+        last = s.loss;
+        progress(flow_phase, s.step, s.loss);
+    })?;
+    let mut phases = vec![Phase {
+        name: flow_phase.into(),
+        steps,
+        seconds: t0.elapsed().as_secs_f64(),
+        final_loss: last,
+    }];
+
+    let transitions = || -> anyhow::Result<TransitionDataset> {
+        let mut t = TransitionDataset::new(&flow_config, normalizer.clone(), settings.gamma);
+        for ep in episodes {
+            t.push(ep)?;
+        }
+        anyhow::ensure!(!t.is_empty(), "no transitions for the critic");
+        Ok(t)
+    };
+    let policy = match method {
+        Method::ForesightFlow => AnyPolicy::ForesightFlow(flow.policy()),
+        Method::Idql => {
+            let data = transitions()?;
+            let idql_config = settings.idql_config(&flow_config);
+            let mut iql = IqlTrainer::new(&flow_config, idql_config.critic.clone())?;
+            let t0 = Instant::now();
+            let mut last = f32::NAN;
+            for _ in 0..critic_steps {
+                let batch = data.sample(&mut flow.rng, batch_size);
+                let s = iql.train_step(&batch)?;
+                last = s.q_loss;
+                progress("iql_critic", s.step, s.q_loss);
+            }
+            phases.push(Phase {
+                name: "iql_critic".into(),
+                steps: critic_steps,
+                seconds: t0.elapsed().as_secs_f64(),
+                final_loss: last,
+            });
+            AnyPolicy::Idql(IdqlPolicy::new(flow.policy(), iql.critic(), idql_config))
+        }
+        Method::Fql => {
+            let data = transitions()?;
+            let mut fql = FqlTrainer::new(&flow.policy(), settings.fql_config(&flow_config))?;
+            let t0 = Instant::now();
+            let mut last = f32::NAN;
+            for _ in 0..critic_steps {
+                let batch = data.sample(&mut flow.rng, batch_size);
+                let s = fql.train_step(&batch)?;
+                last = s.actor_loss;
+                progress("fql_student_critic", s.step, s.actor_loss);
+            }
+            phases.push(Phase {
+                name: "fql_student_critic".into(),
+                steps: critic_steps,
+                seconds: t0.elapsed().as_secs_f64(),
+                final_loss: last,
+            });
+            AnyPolicy::Fql(fql.policy())
+        }
+    };
+    Ok(TrainedMethod {
+        report: TrainReport {
+            method,
+            params: policy.parameter_counts(),
+            phases,
+            batch_size,
+        },
+        policy,
+        flow,
+    })
+}
+
+/// `foresight learner` with `method = "idql" | "fql"`: trains the baseline offline on the
+/// dataset and writes its checkpoint to the usual place and its report beside it.
+pub fn run_offline(cfg: &LearnerConfig, tasks: &[String]) -> anyhow::Result<TrainReport> {
+    let ckpt = cfg.checkpoint_dir();
+    anyhow::ensure!(
+        cfg.dataset_dir.exists(),
+        "method {}: no dataset at {}: generate one with `foresight dataset generate`",
+        cfg.method,
+        cfg.dataset_dir.display()
+    );
+    let (episodes, unlabeled) = load_labeled_dataset(&cfg.dataset_dir, &|_, _| {})?;
+    anyhow::ensure!(
+        !episodes.is_empty(),
+        "dataset {} has no labeled episodes",
+        cfg.dataset_dir.display()
+    );
+    tracing::info!(
+        "method {}: offline dataset {}: {} episodes ({unlabeled} without labels, skipped)",
+        cfg.method,
+        cfg.dataset_dir.display(),
+        episodes.len()
+    );
+    let first = &episodes[0].steps[0];
+    let config =
+        crate::service::policy_config(cfg, first.obs.len(), first.action.len(), tasks.to_vec());
+    let normalizer = fit_normalizer(&episodes, config.normalization)?;
+    let critic_steps = if cfg.baselines.critic_steps == 0 {
+        cfg.offline_steps
+    } else {
+        cfg.baselines.critic_steps
+    };
+    let t0 = Instant::now();
+    let trained = train_method(
+        cfg.method,
+        &config,
+        &normalizer,
+        &episodes,
+        &cfg.baselines,
+        cfg.offline_steps,
+        critic_steps,
+        cfg.batch_size,
+        &mut |phase, step, loss| {
+            if step % 500 == 0 {
+                tracing::info!(
+                    "{phase} step {step} loss {loss:.4} ({:.0} s)",
+                    t0.elapsed().as_secs_f64()
+                );
+            }
+        },
+    )?;
+    trained.save(&ckpt)?;
+    let report_path = cfg.run_dir.join("method_report.json");
+    std::fs::create_dir_all(&cfg.run_dir)?;
+    std::fs::write(&report_path, serde_json::to_vec_pretty(&trained.report)?)?;
+    let p = trained.report.params;
+    tracing::info!(
+        "method {}: policy {} params, critic {} params ({} training-only); {:.1} s over {:?}; checkpoint {}, report {}",
+        cfg.method,
+        p.policy,
+        p.critic,
+        p.training_only,
+        trained.report.total_seconds(),
+        trained
+            .report
+            .phases
+            .iter()
+            .map(|ph| format!("{} {} steps {:.1} s", ph.name, ph.steps, ph.seconds))
+            .collect::<Vec<_>>(),
+        ckpt.display(),
+        report_path.display()
+    );
+    Ok(trained.report)
+}

@@ -1,0 +1,152 @@
+//! The learner's method selector end to end on a tiny labeled dataset: each of ForesightFlow,
+//! IDQL and FQL trains, reports its stages and parameter counts, saves a checkpoint that loads
+//! back as the same kind of policy, and decides at K = 1 and K = 3.
+
+use foresight_common::{Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind};
+use foresight_learner::baselines::{BaselineSettings, train_method};
+use foresight_learner::config::LearnerConfig;
+use foresight_learner::offline::fit_normalizer;
+use foresight_policy::{ChunkPolicy, Method, NormalizationMode, PolicyConfig, load_any_policy};
+use rand::rngs::StdRng;
+use rand::{Rng, SeedableRng};
+
+/// `n` episodes of 30 steps with two stages; every other one completes both.
+fn episodes(n: usize) -> Vec<Episode> {
+    let mut rng = StdRng::seed_from_u64(4);
+    (0..n)
+        .map(|i| {
+            let success = i % 2 == 0;
+            let mut events = vec![
+                StageEvent {
+                    step: 0,
+                    stage: 0,
+                    kind: StageEventKind::Entered,
+                },
+                StageEvent {
+                    step: 12,
+                    stage: 0,
+                    kind: StageEventKind::Completed,
+                },
+            ];
+            if success {
+                events.push(StageEvent {
+                    step: 29,
+                    stage: 1,
+                    kind: StageEventKind::Completed,
+                });
+            }
+            let mut ep = Episode {
+                schema_version: foresight_common::EPISODE_SCHEMA_VERSION,
+                id: format!("ep{i}"),
+                task: "t".into(),
+                instruction: String::new(),
+                seed: i as u64,
+                source: EpisodeSource::Expert,
+                control_hz: 10.0,
+                num_stages: 2,
+                steps: (0..30)
+                    .map(|_| EpisodeStep {
+                        obs: (0..3).map(|_| rng.random::<f32>()).collect(),
+                        action: (0..2).map(|_| rng.random::<f32>() * 2.0 - 1.0).collect(),
+                        privileged: vec![],
+                    })
+                    .collect(),
+                stage_events: events,
+                decisions: vec![],
+                labels: None,
+            };
+            foresight_labeler::label_in_place(&mut ep, None).unwrap();
+            assert!(ep.labels.is_some());
+            ep
+        })
+        .collect()
+}
+
+#[test]
+fn every_method_trains_saves_loads_and_decides() {
+    let eps = episodes(6);
+    let config = PolicyConfig::new(2, 3, vec!["t".into()])
+        .with_horizon(4)
+        .with_d_model(16)
+        .with_depth(1)
+        .with_heads(2)
+        .with_nfe(2)
+        .with_normalization(NormalizationMode::Quantile);
+    let normalizer = fit_normalizer(&eps, config.normalization).unwrap();
+    let settings = BaselineSettings {
+        teacher_nfe: 2,
+        ..BaselineSettings::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let mut critic_params = vec![];
+    for method in Method::ALL {
+        let mut seen = vec![];
+        let trained = train_method(
+            method,
+            &config,
+            &normalizer,
+            &eps,
+            &settings,
+            3,
+            2,
+            8,
+            &mut |phase, step, loss| {
+                assert!(loss.is_finite(), "{phase} step {step}: loss {loss}");
+                seen.push(phase.to_string());
+            },
+        )
+        .unwrap();
+        let report = &trained.report;
+        let want: &[&str] = match method {
+            Method::ForesightFlow => &["foresightflow"],
+            Method::Idql => &["bc_flow", "iql_critic"],
+            Method::Fql => &["bc_teacher", "fql_student_critic"],
+        };
+        let names: Vec<&str> = report.phases.iter().map(|p| p.name.as_str()).collect();
+        assert_eq!(names, want);
+        assert_eq!(
+            seen.len() as u64,
+            report.phases.iter().map(|p| p.steps).sum::<u64>()
+        );
+        assert!(report.phases.iter().all(|p| p.seconds > 0.0));
+        critic_params.push(report.params.critic);
+
+        let path = dir.path().join(method.as_str());
+        trained.save(&path).unwrap();
+        let loaded = load_any_policy(&path).unwrap();
+        assert_eq!(loaded.method(), method);
+        assert_eq!(loaded.parameter_counts(), report.params);
+        let mut rng = StdRng::seed_from_u64(1);
+        let obs = [0.2, 0.4, 0.6];
+        for k in [1usize, 3] {
+            let d = loaded.decide_chunk(&obs, 0, k, &mut rng).unwrap();
+            assert_eq!(d.chunk.len(), 4 * 2);
+            assert!(d.chosen < k && d.chunk.iter().all(|a| a.is_finite()));
+        }
+    }
+    // ForesightFlow's "critic" is the potential head (d_model + 1); the separate critics are
+    // whole networks.
+    assert_eq!(critic_params[0], 16 + 1);
+    assert!(critic_params[1] > 100 * critic_params[0]);
+    assert!(critic_params[2] > 100 * critic_params[0]);
+}
+
+#[test]
+fn the_learner_config_selects_the_method() {
+    let cfg: LearnerConfig = serde_json::from_str(
+        r#"{"method": "idql", "baselines": {"selection": {"kind": "resample", "beta": 2.0}}}"#,
+    )
+    .unwrap();
+    assert_eq!(cfg.method, Method::Idql);
+    let policy = PolicyConfig::new(2, 3, vec!["t".into()]);
+    let idql = cfg.baselines.idql_config(&policy);
+    assert_eq!(
+        idql.selection,
+        foresight_policy::idql::Selection::Resample { beta: 2.0 }
+    );
+    // The critic follows the policy's backbone unless set.
+    assert_eq!(idql.critic.d_model, policy.d_model);
+    assert_eq!(LearnerConfig::default().method, Method::ForesightFlow);
+    assert!(serde_json::from_str::<LearnerConfig>(r#"{"method": "sac"}"#).is_err());
+    assert_eq!("FQL".parse::<Method>().unwrap(), Method::Fql);
+}
