@@ -1,8 +1,8 @@
 //! `foresight learner` configuration (TOML, `FORESIGHT_LEARNER__*`, flags; see common::config).
 
+use crate::baselines::BaselineSettings;
 use foresight_common::config::{MetricsConfig, ServiceConfig, ZenohConfig};
 use foresight_common::protocol::validate_key_chunk;
-use crate::baselines::BaselineSettings;
 use foresight_policy::{LossMode, Method};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
