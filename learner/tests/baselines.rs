@@ -150,3 +150,40 @@ fn the_learner_config_selects_the_method() {
     assert!(serde_json::from_str::<LearnerConfig>(r#"{"method": "sac"}"#).is_err());
     assert_eq!("FQL".parse::<Method>().unwrap(), Method::Fql);
 }
+
+#[test]
+fn the_method_loads_from_toml_and_the_environment_and_renders() {
+    use foresight_common::config::{ServiceArgs, load_from, to_toml};
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("learner.toml");
+    std::fs::write(
+        &file,
+        "method = \"fql\"\n[baselines]\nalpha_bc = 2.5\ncritic_depth = 1\n",
+    )
+    .unwrap();
+    let args = ServiceArgs {
+        config: Some(file),
+        ..ServiceArgs::default()
+    };
+    let cfg: LearnerConfig = load_from(&args, &[]).unwrap();
+    assert_eq!(cfg.method, Method::Fql);
+    assert_eq!(cfg.baselines.alpha_bc, 2.5);
+    assert_eq!(cfg.baselines.critic_depth, 1);
+    let env = vec![("FORESIGHT_LEARNER__METHOD".to_string(), "idql".to_string())];
+    let cfg: LearnerConfig = load_from(&args, &env).unwrap();
+    assert_eq!(cfg.method, Method::Idql);
+    // `--print-config` renders it, and the rendering loads back to the same config.
+    let text = to_toml(&cfg);
+    assert!(!text.starts_with("# cannot render"), "{text}");
+    let back = dir.path().join("back.toml");
+    std::fs::write(&back, &text).unwrap();
+    let again: LearnerConfig = load_from(
+        &ServiceArgs {
+            config: Some(back),
+            ..ServiceArgs::default()
+        },
+        &[],
+    )
+    .unwrap();
+    assert_eq!(again, cfg);
+}
