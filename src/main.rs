@@ -22,6 +22,9 @@ enum Command {
     Up(cmd::up::UpArgs),
     /// Evaluate a checkpoint: success rate and stage score per task, best-of-K.
     Eval(cmd::eval::EvalArgs),
+    /// Reproduce the paper's tables and figures on the embedded suite: train BC, filtered BC and
+    /// ForesightFlow (coupled, decoupled), evaluate, analyse, write reports/<name>/report.md.
+    Reproduce(cmd::reproduce::ReproduceArgs),
     /// Generate or inspect episode datasets (MCAP).
     #[command(subcommand)]
     Dataset(cmd::dataset::DatasetCommand),
@@ -40,6 +43,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Up(a) => cmd::up::run(a),
         Command::Eval(a) => cmd::eval::run(a),
+        Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Dataset(c) => cmd::dataset::run(c),
         Command::Router(a) => cmd::router::run(a),
         Command::Labeler(a) => cmd::labeler::run(a),

@@ -28,6 +28,9 @@ pub struct EvalArgs {
     /// Write the results as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Write the markdown table here too.
+    #[arg(long)]
+    pub markdown: Option<PathBuf>,
 }
 
 /// Evaluates `policy` with a progress bar; shared by `eval` and `up`.
@@ -71,7 +74,14 @@ pub fn all_tasks() -> Vec<String> {
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    let policy = foresight_policy::load_policy(&args.checkpoint, None)?;
+    let policy = foresight_policy::load_policy(&args.checkpoint, None).map_err(|e| {
+        anyhow::anyhow!(
+            "cannot load checkpoint {}: {e:#}\npass a checkpoint directory written by the learner \
+             (runs/<run>/learner/checkpoints/latest) or by `foresight reproduce` \
+             (reports/<name>/checkpoints/<method>)",
+            args.checkpoint.display()
+        )
+    })?;
     let tasks = if args.tasks.is_empty() {
         all_tasks()
     } else {
@@ -95,7 +105,20 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         args.k,
         args.trials
     );
-    print!("{}", markdown(&results));
+    let table = markdown(&results);
+    print!("{table}");
+    if let Some(path) = args.markdown {
+        std::fs::write(
+            &path,
+            format!(
+                "{} (K = {}, {} trials per task)\n\n{table}",
+                args.checkpoint.display(),
+                args.k,
+                args.trials
+            ),
+        )?;
+        println!("\nwrote {}", path.display());
+    }
     if let Some(path) = args.json {
         std::fs::write(&path, serde_json::to_vec_pretty(&results)?)?;
         println!("\nwrote {}", path.display());

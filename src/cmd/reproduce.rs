@@ -1,0 +1,199 @@
+//! `foresight reproduce [--quick]`: the paper's tables and figures regenerated on the embedded
+//! suite (report/ has the pipeline); writes `reports/<name>/report.md`.
+
+use foresight_report::{Hooks, Method, Provenance, ReproduceConfig};
+use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::sync::Mutex;
+
+#[derive(clap::Args)]
+pub struct ReproduceArgs {
+    /// The reduced run: fewer steps, trials and analysed observations (under 20 min on 2 cores).
+    #[arg(long)]
+    pub quick: bool,
+    /// Dataset directory (generated with the default composition if absent).
+    #[arg(long, default_value = "data/dataset")]
+    pub dataset: PathBuf,
+    /// Report name: output goes to `reports/<name>/` (default: `quick` or `full`).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Gradient steps per method (default: 1500 quick, 5000 full).
+    #[arg(long)]
+    pub steps: Option<u64>,
+    /// Evaluation trials per task and setting (default: 10 quick, 100 full).
+    #[arg(long)]
+    pub trials: Option<usize>,
+    /// Candidates of the self-guided protocol.
+    #[arg(long, default_value_t = 5)]
+    pub k: usize,
+    /// Tasks to evaluate (repeatable; default: all five).
+    #[arg(long = "task")]
+    pub tasks: Vec<String>,
+    /// Methods (repeatable: bc, filtered_bc, coupled, decoupled; default: all).
+    #[arg(long = "method")]
+    pub methods: Vec<Method>,
+    /// Task of the stage-wise ablation (default: the first evaluated task).
+    #[arg(long)]
+    pub stage_task: Option<String>,
+    /// Trunk width of the backbone (default: the learner's).
+    #[arg(long)]
+    pub d_model: Option<usize>,
+    /// Transformer blocks of the backbone (default: the learner's).
+    #[arg(long)]
+    pub depth: Option<usize>,
+    /// Held-out observations per task for the ranking fidelity.
+    #[arg(long)]
+    pub ranking_observations: Option<usize>,
+    /// Worker threads (default: one per core).
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+fn git(args: &[&str]) -> Option<String> {
+    let out = std::process::Command::new("git").args(args).output().ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
+}
+
+fn commit() -> String {
+    match git(&["rev-parse", "HEAD"]) {
+        Some(head) => {
+            let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|s| !s.is_empty());
+            if dirty {
+                format!("{head} (with uncommitted changes)")
+            } else {
+                head
+            }
+        }
+        None => "unknown (not a git checkout)".into(),
+    }
+}
+
+pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
+    let mut cfg = if args.quick {
+        ReproduceConfig::quick(args.dataset.clone())
+    } else {
+        ReproduceConfig::full(args.dataset.clone())
+    };
+    if let Some(n) = &args.name {
+        anyhow::ensure!(
+            !n.is_empty() && !n.contains(['/', '\\']) && n != "." && n != "..",
+            "--name `{n}` must be a plain directory name"
+        );
+        cfg.name = n.clone();
+    }
+    cfg.out_dir = PathBuf::from("reports").join(&cfg.name);
+    if let Some(v) = args.steps {
+        cfg.steps = v;
+    }
+    if let Some(v) = args.trials {
+        cfg.trials = v;
+    }
+    cfg.k = args.k;
+    if !args.tasks.is_empty() {
+        cfg.eval_tasks = args.tasks.clone();
+        cfg.stage_task = args.tasks[0].clone();
+    }
+    if let Some(t) = &args.stage_task {
+        cfg.stage_task = t.clone();
+    }
+    if !args.methods.is_empty() {
+        cfg.methods = args.methods.clone();
+    }
+    if let Some(v) = args.d_model {
+        cfg.model.d_model = v;
+    }
+    if let Some(v) = args.depth {
+        cfg.model.depth = v;
+    }
+    if let Some(v) = args.ranking_observations {
+        cfg.ranking_observations = v;
+    }
+    if let Some(v) = args.threads {
+        cfg.threads = v.max(1);
+    }
+    cfg.validate()?;
+
+    if !cfg.dataset.exists() {
+        println!(
+            "dataset {} absent: generating the default composition",
+            cfg.dataset.display()
+        );
+        super::dataset::generate_default(&cfg.dataset)?;
+    }
+
+    println!(
+        "foresight reproduce{}: {} methods ({}) x {} steps, batch {}; eval {} trials x {} tasks \
+         (FF at K = {} and K = 1, baselines at K = 1); stage ablation on {}; calibration on {} \
+         held-out frames; ranking {} obs/task, K = {}, NFE 1 vs {}; timing {} steps per variant; \
+         output {}",
+        if cfg.quick { " --quick" } else { "" },
+        cfg.methods.len(),
+        cfg.methods
+            .iter()
+            .map(|m| m.slug())
+            .collect::<Vec<_>>()
+            .join(", "),
+        cfg.steps,
+        cfg.batch_size,
+        cfg.trials,
+        cfg.eval_tasks.len(),
+        cfg.k,
+        cfg.stage_task,
+        cfg.calibration_frames,
+        cfg.ranking_observations,
+        cfg.ranking_k,
+        cfg.ranking_reference_nfe,
+        cfg.timing_steps,
+        cfg.out_dir.display()
+    );
+
+    let multi = MultiProgress::new();
+    let bars: Mutex<HashMap<String, ProgressBar>> = Mutex::new(HashMap::new());
+    let style =
+        ProgressStyle::with_template("{msg:>28} [{bar:36}] {pos}/{len} ({elapsed}, eta {eta})")
+            .expect("valid template")
+            .progress_chars("=> ");
+    let progress = |label: &str, done: u64, total: u64| {
+        let mut bars = bars.lock().unwrap();
+        let bar = bars.entry(label.to_string()).or_insert_with(|| {
+            let b = multi.add(ProgressBar::new(total).with_style(style.clone()));
+            b.set_message(label.to_string());
+            b
+        });
+        bar.set_length(total);
+        bar.set_position(done);
+        if done >= total {
+            bar.finish();
+        }
+    };
+    let log = |msg: &str| {
+        let _ = multi.println(msg);
+    };
+    let hooks = Hooks {
+        progress: &progress,
+        log: &log,
+    };
+    let provenance = Provenance {
+        command: std::env::args()
+            .enumerate()
+            .map(|(i, a)| if i == 0 { "foresight".to_string() } else { a })
+            .collect::<Vec<_>>()
+            .join(" "),
+        commit: commit(),
+    };
+    let results = foresight_report::run(&cfg, provenance, &hooks)?;
+    for b in bars.lock().unwrap().values() {
+        b.finish();
+    }
+    let path = foresight_report::write_report(&results, &cfg.out_dir)?;
+    println!(
+        "\nwall time {:.1} min; wrote {} (figures and results.json beside it)",
+        results.wall_s / 60.0,
+        path.display()
+    );
+    Ok(())
+}
