@@ -8,10 +8,9 @@
 use foresight_policy::critic::CriticConfig;
 use foresight_policy::fql::{FqlConfig, FqlTrainer};
 use foresight_policy::idql::{IdqlConfig, IdqlPolicy, IqlTrainer, Selection};
+use foresight_policy::method::latency_side_by_side;
 use foresight_policy::transitions::TransitionBatch;
-use foresight_policy::{
-    AnyPolicy, Batch, ChunkPolicy, LossMode, Normalizer, PolicyConfig, Trainer,
-};
+use foresight_policy::{AnyPolicy, Batch, LossMode, Normalizer, PolicyConfig, Trainer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
@@ -62,11 +61,6 @@ fn transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Tran
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
-}
-
-fn p90(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[(v.len() * 9 / 10).min(v.len() - 1)]
 }
 
 fn timed(f: impl FnOnce()) -> f64 {
@@ -167,20 +161,8 @@ fn main() {
         ("FQL", AnyPolicy::Fql(fql.policy())),
     ];
     let obs: Vec<f32> = (0..OBS_DIM).map(|i| (i as f32 * 0.1).sin()).collect();
-    let ks = [1usize, 5];
-    let mut lat: Vec<Vec<Vec<f64>>> = vec![vec![vec![]; ks.len()]; policies.len()];
-    for i in 0..(decisions + 3) {
-        for (p, (_, policy)) in policies.iter().enumerate() {
-            for (j, &k) in ks.iter().enumerate() {
-                let t = timed(|| {
-                    policy.decide_chunk(&obs, 0, k, &mut rng).unwrap();
-                });
-                if i >= 3 {
-                    lat[p][j].push(t * 1e3);
-                }
-            }
-        }
-    }
+    let refs: Vec<&AnyPolicy> = policies.iter().map(|(_, p)| p).collect();
+    let lat = latency_side_by_side(&refs, &obs, 0, &[1, 5], 3, decisions, &mut rng).unwrap();
     println!(
         "\n| method | policy params | critic params | training-only params | train ms/step (stages) | latency K=1 ms (p90) | latency K=5 ms (p90) |\n|---|---|---|---|---|---|---|"
     );
@@ -196,10 +178,10 @@ fn main() {
             c.policy,
             c.critic,
             c.training_only,
-            median(l[0].clone()),
-            p90(l[0].clone()),
-            median(l[1].clone()),
-            p90(l[1].clone()),
+            l[0].median_ms,
+            l[0].p90_ms,
+            l[1].median_ms,
+            l[1].p90_ms,
         );
     }
     println!(

@@ -206,6 +206,70 @@ impl AnyPolicy {
     }
 }
 
+impl AnyPolicy {
+    /// The ForesightFlow policy, for the analyses that read its potential.
+    pub fn as_foresight(&self) -> Option<&Policy> {
+        match self {
+            AnyPolicy::ForesightFlow(p) => Some(p),
+            _ => None,
+        }
+    }
+}
+
+/// Decision latency of one policy at one K.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LatencyStats {
+    pub k: usize,
+    pub median_ms: f64,
+    pub p90_ms: f64,
+    pub samples: usize,
+}
+
+/// Decision latency of several policies measured side by side (the Table 4 protocol): in every
+/// round each policy decides once at each K in turn, so machine noise hits all of them alike;
+/// the first `warmup` rounds are not counted. Returns, per policy, one entry per K.
+pub fn latency_side_by_side<R: Rng>(
+    policies: &[&AnyPolicy],
+    obs: &[f32],
+    task: usize,
+    ks: &[usize],
+    warmup: usize,
+    rounds: usize,
+    rng: &mut R,
+) -> anyhow::Result<Vec<Vec<LatencyStats>>> {
+    anyhow::ensure!(rounds > 0, "latency needs at least one counted round");
+    let mut samples = vec![vec![Vec::with_capacity(rounds); ks.len()]; policies.len()];
+    for round in 0..warmup + rounds {
+        for (p, policy) in policies.iter().enumerate() {
+            for (j, &k) in ks.iter().enumerate() {
+                let start = std::time::Instant::now();
+                policy.decide_chunk(obs, task, k, rng)?;
+                if round >= warmup {
+                    samples[p][j].push(start.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+        }
+    }
+    Ok(samples
+        .into_iter()
+        .map(|per_k| {
+            per_k
+                .into_iter()
+                .zip(ks)
+                .map(|(mut v, &k)| {
+                    v.sort_by(f64::total_cmp);
+                    LatencyStats {
+                        k,
+                        median_ms: v[v.len() / 2],
+                        p90_ms: v[(v.len() * 9 / 10).min(v.len() - 1)],
+                        samples: v.len(),
+                    }
+                })
+                .collect()
+        })
+        .collect())
+}
+
 impl ChunkPolicy for AnyPolicy {
     fn config(&self) -> &PolicyConfig {
         match self {

@@ -7,7 +7,7 @@ mod synthetic;
 use burn::prelude::*;
 use foresight_policy::critic::{CriticConfig, parameters_of};
 use foresight_policy::fql::{FqlConfig, FqlPolicy, FqlTrainer, teacher_actions};
-use foresight_policy::method::{ChunkPolicy, save_fql};
+use foresight_policy::method::{ChunkPolicy, latency_side_by_side, save_fql};
 use foresight_policy::model::Context;
 use foresight_policy::sampler::select_best;
 use foresight_policy::trainer::cpu_device;
@@ -299,6 +299,21 @@ fn fql_executes_the_max_q_candidate_and_round_trips() {
     for (x, y) in a.chunk.iter().zip(&b.chunk) {
         assert!((x - y).abs() < 1e-6);
     }
-    let counts = AnyPolicy::Fql(loaded).parameter_counts();
+    let fql_any = AnyPolicy::Fql(loaded);
+    let counts = fql_any.parameter_counts();
     assert!(counts.critic > 0 && counts.policy > 0 && counts.training_only > counts.critic);
+    assert!(fql_any.as_foresight().is_none());
+
+    // Side-by-side latency: one entry per policy and K, every round counted once.
+    let ff = AnyPolicy::ForesightFlow(bc.policy());
+    assert!(ff.as_foresight().is_some());
+    let lat = latency_side_by_side(&[&ff, &fql_any], &obs, 0, &[1, 3], 1, 4, &mut rng).unwrap();
+    assert_eq!(lat.len(), 2);
+    for per_k in &lat {
+        assert_eq!(per_k.iter().map(|l| l.k).collect::<Vec<_>>(), vec![1, 3]);
+        for l in per_k {
+            assert_eq!(l.samples, 4);
+            assert!(l.median_ms > 0.0 && l.p90_ms >= l.median_ms);
+        }
+    }
 }
