@@ -1,0 +1,110 @@
+//! The offline learning curve of one task: train on its scripted demonstrations (and, with
+//! `AUTO`, autonomous rollouts), evaluate the policy every `EVERY` steps in the simulator.
+//! How many offline steps a backbone needs before it completes stages is what `foresight up`'s
+//! budget has to be weighed against (docs/benchmarks.md).
+//!
+//! ```sh
+//! TASK=set_paper_roll MLP=1 D_MODEL=256 LR=1e-3 STEPS=20000 EVERY=4000 TRIALS=20 \
+//!     cargo run --release --example learning_curve
+//! ```
+//! Variables (defaults): TASK (cube_stack), STEPS (3000), BATCH (64), EVERY (1000), TRIALS (10),
+//! K (1), EXPERT (200), AUTO (0), LOSS (bc | decoupled | filtered_bc | cfm), EXEC (8),
+//! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP backbone).
+use foresight_actor::eval::evaluate;
+use foresight_actor::rollout::RolloutSettings;
+use foresight_common::Episode;
+use foresight_policy::{LossMode, PolicyConfig, Trainer};
+use std::time::Instant;
+
+fn env<T: std::str::FromStr>(k: &str, d: T) -> T {
+    std::env::var(k)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(d)
+}
+
+fn main() -> anyhow::Result<()> {
+    let task: String = env("TASK", "cube_stack".to_string());
+    let steps: u64 = env("STEPS", 3000);
+    let batch: usize = env("BATCH", 64);
+    let every: u64 = env("EVERY", 1000);
+    let trials: usize = env("TRIALS", 10);
+    let k: usize = env("K", 1);
+    let n_exp: u64 = env("EXPERT", 200);
+    let n_auto: u64 = env("AUTO", 0);
+    let loss: String = env("LOSS", "bc".to_string());
+    let exec: usize = env("EXEC", 8);
+    let t0 = Instant::now();
+    let mut eps: Vec<Episode> = (0..n_exp)
+        .map(|s| foresight_sim::expert_episode(&task, s))
+        .chain((0..n_auto).map(|s| foresight_sim::autonomous_episode(&task, 1_000_000 + s)))
+        .collect();
+    for e in &mut eps {
+        foresight_labeler::label_in_place(e, None)?;
+    }
+    println!(
+        "{} episodes in {:.1}s",
+        eps.len(),
+        t0.elapsed().as_secs_f64()
+    );
+    let od = eps[0].steps[0].obs.len();
+    let tasks: Vec<String> = foresight_sim::TASKS.iter().map(|s| s.to_string()).collect();
+    let loss_mode = match loss.as_str() {
+        "bc" => LossMode::Bc,
+        "decoupled" => LossMode::Decoupled,
+        "filtered_bc" => LossMode::FilteredBc,
+        "cfm" => LossMode::Cfm,
+        other => anyhow::bail!("LOSS={other}: use bc, decoupled, filtered_bc or cfm"),
+    };
+    let cfg = PolicyConfig::new(10, od, tasks)
+        .with_d_model(env("D_MODEL", 64))
+        .with_depth(env("DEPTH", 2))
+        .with_learning_rate(env("LR", 3e-4))
+        .with_loss_mode(loss_mode)
+        .with_backbone(if env("MLP", 0) == 1 {
+            foresight_policy::Backbone::Mlp
+        } else {
+            foresight_policy::Backbone::Transformer
+        });
+    let norm = foresight_learner::offline::fit_normalizer(&eps, cfg.normalization)?;
+    let data = foresight_learner::offline::chunk_dataset(&cfg, &norm, &eps)?;
+    println!("{} chunks", data.len());
+    let mut trainer = Trainer::new(cfg, norm)?;
+    let t1 = Instant::now();
+    let mut acc = 0.0;
+    let mut n = 0;
+    while trainer.step < steps {
+        let b = data.sample(&mut trainer.rng, batch);
+        let s = trainer.train_step(&b)?;
+        acc += s.loss as f64;
+        n += 1;
+        if trainer.step % every == 0 {
+            let train_s = t1.elapsed().as_secs_f64();
+            let p = trainer.policy();
+            let r = evaluate(
+                &p,
+                std::slice::from_ref(&task),
+                trials,
+                RolloutSettings {
+                    k,
+                    execute_steps: exec,
+                },
+                2,
+                &foresight_sim::Sim::new,
+                &|_, _| {},
+            )?;
+            println!(
+                "step {} loss {:.4} train {:.0}s | SR {:.2} score {:.3} stages {:?}",
+                trainer.step,
+                acc / n as f64,
+                train_s,
+                r[0].success_rate,
+                r[0].stage_score,
+                r[0].stage_completion
+            );
+            acc = 0.0;
+            n = 0;
+        }
+    }
+    Ok(())
+}
