@@ -11,6 +11,8 @@ pub fn paper_table1(m: Method) -> Option<(f64, f64)> {
         Method::Bc => Some((0.35, 31.0)),
         Method::FilteredBc => Some((0.38, 31.6)),
         Method::Decoupled => Some((0.46, 39.6)),
+        Method::Idql => Some((0.44, 39.0)),
+        Method::Fql => Some((0.39, 34.4)),
         Method::Coupled => None,
     }
 }
@@ -18,13 +20,97 @@ pub fn paper_table1(m: Method) -> Option<(f64, f64)> {
 /// Table 7, ForesightFlow averages: K = 1 and K = 5 (score, SR %).
 pub const PAPER_TABLE7: [(usize, f64, f64); 2] = [(1, 0.43, 34.6), (5, 0.46, 39.6)];
 
+/// Table 7, IDQL averages: K = 1 and K = 5 (score, SR %).
+pub const PAPER_TABLE7_IDQL: [(usize, f64, f64); 2] = [(1, 0.44, 39.0), (5, 0.43, 38.4)];
+
+/// Table 4: (method, training GPU hours, critic params, total params, latency ms K = 1, K = 5).
+pub const PAPER_TABLE4: [(Method, &str, &str, &str, f64, f64); 2] = [
+    (Method::Idql, "287", "~500 M", "~2.84 B", 119.0, 183.0),
+    (Method::Decoupled, "178", "~1 K", "2.35 B", 127.0, 155.0),
+];
+
+/// The Table 4 analogue and IDQL's K = 1 vs K rows, when a separate-critic baseline ran.
+fn separate_critics(s: &mut String, r: &Results) {
+    let c = &r.config;
+    if let (Some(k1), Some(kk)) = (r.eval(Method::Idql, 1), r.eval(Method::Idql, c.k))
+        && c.k != 1
+    {
+        let _ = writeln!(
+            s,
+            "## Table 7 analogue, IDQL rows: K = 1 vs K = {}\n\nSame IDQL weights; K = {} \
+             executes the flow candidate with the highest min(Q1, Q2) of the separate critic.\n",
+            c.k, c.k
+        );
+        let _ = writeln!(
+            s,
+            "| IDQL | avg score | avg SR | paper avg (score / SR) |\n|---|---|---|---|"
+        );
+        for (k, e) in [(1, k1), (c.k, kk)] {
+            let paper = PAPER_TABLE7_IDQL
+                .iter()
+                .find(|p| p.0 == k)
+                .map_or("-".into(), |p| format!("{:.2} / {:.1}", p.1, p.2));
+            let _ = writeln!(
+                s,
+                "| K = {k} | {:.3} | {:.1}% | {paper} |",
+                e.mean_score(),
+                e.mean_success() * 100.0
+            );
+        }
+    }
+    if r.efficiency.is_empty() {
+        return;
+    }
+    let ks: Vec<usize> = r.efficiency[0].latency.iter().map(|l| l.0).collect();
+    let _ = writeln!(
+        s,
+        "\n## Table 4 analogue: ForesightFlow vs separate critics\n\nSame backbone and data. \
+         *Critic params* counts only value-related parameters (ForesightFlow's potential head; \
+         IDQL's twin Q + V; FQL's twin Q); *training-only* parameters are never deployed (target \
+         Q copies, FQL's frozen teacher). Training time is the wall time of all of a method's \
+         stages while the methods trained concurrently. Decision latency: median (p90) over \
+         decisions made side by side, in turn, after training.\n"
+    );
+    let mut head = String::from(
+        "| method | policy params | critic params | training-only params | train wall |",
+    );
+    let mut rule = String::from("|---|---|---|---|---|");
+    for k in &ks {
+        let _ = write!(head, " latency K={k} |");
+        rule += "---|";
+    }
+    head += " paper (GPU h, critic, latency K=1 / K=5) |";
+    rule += "---|";
+    let _ = writeln!(s, "{head}\n{rule}");
+    for e in &r.efficiency {
+        let mut row = format!(
+            "| {} | {} | {} | {} | {:.0} s |",
+            e.method.name(),
+            e.params.policy,
+            e.params.critic,
+            e.params.training_only,
+            e.train_s
+        );
+        for (_, median, p90) in &e.latency {
+            let _ = write!(row, " {median:.2} ms ({p90:.2}) |");
+        }
+        let paper = PAPER_TABLE4
+            .iter()
+            .find(|p| p.0 == e.method)
+            .map_or("-".into(), |p| {
+                format!("{} h, {}, {:.0} / {:.0} ms", p.1, p.2, p.4, p.5)
+            });
+        let _ = writeln!(s, "{row} {paper} |");
+    }
+}
+
 /// Table 5 (Turning on Radio), stage completion %.
 pub fn paper_table5(m: Method) -> Option<[f64; 3]> {
     match m {
         Method::Bc => Some([88.0, 59.0, 44.0]),
         Method::Coupled => Some([92.0, 62.0, 42.0]),
         Method::Decoupled => Some([97.0, 60.0, 51.0]),
-        Method::FilteredBc => None,
+        Method::FilteredBc | Method::Idql | Method::Fql => None,
     }
 }
 
@@ -210,6 +296,8 @@ pub fn render(r: &Results, written: &[&str]) -> String {
         );
         image(&mut s, written, figures::K_ABLATION, "K = 1 vs K = 5");
     }
+
+    separate_critics(&mut s, r);
 
     // Table 5.
     let task = &c.stage_task;

@@ -14,7 +14,7 @@ use foresight_common::{Environment, Episode, Outcome, StageEventKind};
 use foresight_learner::config::{LearnerConfig, ModelSettings};
 use foresight_learner::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, pretrain};
 use foresight_learner::service::policy_config;
-use foresight_policy::{ChunkDataset, LossMode, Policy, PolicyConfig, Trainer};
+use foresight_policy::{AnyPolicy, ChunkDataset, LossMode, Policy, PolicyConfig, Trainer};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -36,6 +36,12 @@ pub enum Method {
     Coupled,
     /// ForesightFlow, decoupled AWR (Eq. 16).
     Decoupled,
+    /// IDQL (appendix B.4): the BC flow and a separate IQL critic (twin Q + V) that picks the
+    /// max-Q candidate (`foresight_learner::baselines`).
+    Idql,
+    /// FQL (appendix B.5): a frozen BC teacher distilled into a one-step student with Q
+    /// maximization and a BC anchor, twin Q.
+    Fql,
 }
 
 impl Method {
@@ -46,12 +52,27 @@ impl Method {
         Method::Decoupled,
     ];
 
+    /// The separate-critic baselines; selectable with `--method`, not in the default set
+    /// [`Method::ALL`] (FQL's training costs about 10x ForesightFlow's, docs/benchmarks.md).
+    pub const SEPARATE_CRITIC: [Method; 2] = [Method::Idql, Method::Fql];
+
     pub fn name(self) -> &'static str {
         match self {
             Method::Bc => "BC",
             Method::FilteredBc => "Filtered BC",
             Method::Coupled => "FF-coupled",
             Method::Decoupled => "FF-decoupled",
+            Method::Idql => "IDQL",
+            Method::Fql => "FQL",
+        }
+    }
+
+    /// The learner's method for the separate-critic baselines; `None` for the flow-only ones.
+    pub fn separate_critic(self) -> Option<foresight_policy::Method> {
+        match self {
+            Method::Idql => Some(foresight_policy::Method::Idql),
+            Method::Fql => Some(foresight_policy::Method::Fql),
+            _ => None,
         }
     }
 
@@ -61,6 +82,8 @@ impl Method {
             Method::FilteredBc => "filtered_bc",
             Method::Coupled => "coupled",
             Method::Decoupled => "decoupled",
+            Method::Idql => "idql",
+            Method::Fql => "fql",
         }
     }
 
@@ -71,6 +94,8 @@ impl Method {
             Method::FilteredBc => LossMode::FilteredBc,
             Method::Coupled => LossMode::Coupled,
             Method::Decoupled => LossMode::Decoupled,
+            // Their flows are BC flows; the critics train separately.
+            Method::Idql | Method::Fql => LossMode::Bc,
         }
     }
 
@@ -92,6 +117,8 @@ impl Method {
             Method::FilteredBc => 1,
             Method::Coupled => 3,
             Method::Decoupled => 2,
+            Method::Idql => 5,
+            Method::Fql => 6,
         }
     }
 }
@@ -101,10 +128,12 @@ impl std::str::FromStr for Method {
     fn from_str(s: &str) -> anyhow::Result<Self> {
         Method::ALL
             .into_iter()
+            .chain(Method::SEPARATE_CRITIC)
             .find(|m| m.slug() == s)
             .ok_or_else(|| {
                 anyhow::anyhow!(
-                    "unknown method `{s}`; expected one of bc, filtered_bc, coupled, decoupled"
+                    "unknown method `{s}`; expected one of bc, filtered_bc, coupled, decoupled, \
+                     idql, fql"
                 )
             })
     }
@@ -402,6 +431,21 @@ pub struct Results {
     /// (phase, seconds).
     pub phases: Vec<(String, f64)>,
     pub wall_s: f64,
+    /// The Table 4 analogue, when a separate-critic baseline ran.
+    #[serde(default)]
+    pub efficiency: Vec<Efficiency>,
+}
+
+/// One row of the Table 4 analogue: size, training compute and decision latency of a method.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Efficiency {
+    pub method: Method,
+    /// Policy, critic (value-related only) and training-only parameters.
+    pub params: foresight_policy::ParamCounts,
+    /// Training wall time of all its stages (methods train concurrently).
+    pub train_s: f64,
+    /// (K, median ms, p90 ms), measured side by side with the other rows.
+    pub latency: Vec<(usize, f64, f64)>,
 }
 
 impl Results {
@@ -461,9 +505,21 @@ fn train_method(
     base: &PolicyConfig,
     normalizer: &foresight_policy::Normalizer,
     data: &ChunkDataset,
+    episodes: &[Episode],
     cfg: &ReproduceConfig,
     hooks: &Hooks,
-) -> anyhow::Result<(Policy, TrainRun)> {
+) -> anyhow::Result<(AnyPolicy, TrainRun)> {
+    if let Some(learner_method) = method.separate_critic() {
+        return train_separate_critic(
+            method,
+            learner_method,
+            base,
+            normalizer,
+            episodes,
+            cfg,
+            hooks,
+        );
+    }
     let config = base.clone().with_loss_mode(method.loss_mode());
     let mut trainer = new_trainer(config, normalizer)?;
     let label = format!("train {}", method.slug());
@@ -496,7 +552,64 @@ fn train_method(
         final_loss: tail_loss.iter().sum::<f64>() / tail_loss.len().max(1) as f64,
         checkpoint: dir,
     };
-    Ok((trainer.policy(), run))
+    Ok((AnyPolicy::ForesightFlow(trainer.policy()), run))
+}
+
+/// IDQL and FQL through the learner's `baselines::train_method` on the same data and backbone:
+/// the BC flow for `cfg.steps`, then the critic (IDQL) or the student and critic (FQL) for as
+/// many steps. Their constructions seed the backend's RNG outside [`INIT`], so their initial
+/// weights may interleave with a concurrent construction's.
+fn train_separate_critic(
+    method: Method,
+    learner_method: foresight_policy::Method,
+    base: &PolicyConfig,
+    normalizer: &foresight_policy::Normalizer,
+    episodes: &[Episode],
+    cfg: &ReproduceConfig,
+    hooks: &Hooks,
+) -> anyhow::Result<(AnyPolicy, TrainRun)> {
+    let label = format!("train {}", method.slug());
+    let total = 2 * cfg.steps;
+    let mut done = 0u64;
+    let trained = foresight_learner::baselines::train_method(
+        learner_method,
+        base,
+        normalizer,
+        episodes,
+        &foresight_learner::baselines::BaselineSettings::default(),
+        cfg.steps,
+        cfg.steps,
+        cfg.batch_size,
+        &mut |_, _, _| {
+            done += 1;
+            if done.is_multiple_of(10) || done == total {
+                (hooks.progress)(&label, done, total);
+            }
+        },
+    )
+    .with_context(|| format!("training {}", method.name()))?;
+    let dir = cfg.out_dir.join("checkpoints").join(method.slug());
+    trained.save(&dir).with_context(|| {
+        format!(
+            "saving the {} checkpoint to {}",
+            method.name(),
+            dir.display()
+        )
+    })?;
+    let wall_s = trained.report.total_seconds();
+    let run = TrainRun {
+        method,
+        steps: cfg.steps,
+        wall_s,
+        steps_per_s: cfg.steps as f64 / wall_s.max(1e-9),
+        final_loss: trained
+            .report
+            .phases
+            .last()
+            .map_or(f64::NAN, |p| p.final_loss as f64),
+        checkpoint: dir,
+    };
+    Ok((trained.policy, run))
 }
 
 /// Every (episode, step) of `episodes`.
@@ -877,7 +990,7 @@ pub fn run(
         cfg.threads.max(1)
     ));
     let next = AtomicUsize::new(0);
-    let trained: Mutex<Vec<(Policy, TrainRun)>> = Mutex::new(Vec::new());
+    let trained: Mutex<Vec<(AnyPolicy, TrainRun)>> = Mutex::new(Vec::new());
     let errors: Mutex<Vec<anyhow::Error>> = Mutex::new(Vec::new());
     std::thread::scope(|s| {
         for _ in 0..cfg.threads.clamp(1, cfg.methods.len()) {
@@ -885,7 +998,7 @@ pub fn run(
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(&m) = cfg.methods.get(i) else { break };
-                    match train_method(m, &base, &normalizer, &data, cfg, hooks) {
+                    match train_method(m, &base, &normalizer, &data, &train, cfg, hooks) {
                         Ok(r) => trained.lock().unwrap().push(r),
                         Err(e) => errors.lock().unwrap().push(e),
                     }
@@ -899,8 +1012,60 @@ pub fn run(
     let mut trained = trained.into_inner().unwrap();
     trained.sort_by_key(|(_, r)| cfg.methods.iter().position(|m| *m == r.method));
     let policy_of = |m: Method| trained.iter().find(|(_, r)| r.method == m).map(|(p, _)| p);
-    let (parameters, head) = foresight_policy::parameter_counts(&trained[0].0.model);
+    let flow_of = |m: Method| policy_of(m).and_then(AnyPolicy::as_foresight);
+    let (parameters, head) = match trained.iter().find_map(|(p, _)| p.as_foresight()) {
+        Some(p) => foresight_policy::parameter_counts(&p.model),
+        None => {
+            let c = trained[0].0.parameter_counts();
+            (c.deployed(), c.critic)
+        }
+    };
     mark("train", &mut phases);
+
+    // 2b. Table 4 analogue: size, training compute and decision latency of ForesightFlow and
+    //     the separate critics, the latencies measured side by side.
+    let mut efficiency = Vec::new();
+    let rows: Vec<Method> = [Method::Decoupled, Method::Idql, Method::Fql]
+        .into_iter()
+        .filter(|m| cfg.methods.contains(m))
+        .collect();
+    if rows.iter().any(|m| m.separate_critic().is_some()) {
+        let policies: Vec<&AnyPolicy> = rows
+            .iter()
+            .map(|m| policy_of(*m).expect("trained"))
+            .collect();
+        let mut ks = vec![1];
+        if cfg.k != 1 {
+            ks.push(cfg.k);
+        }
+        let frame = &train[0];
+        let task = base.task_index(&frame.task)?;
+        let rounds = if cfg.quick { 20 } else { 60 };
+        let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7ab4);
+        let latency = foresight_policy::method::latency_side_by_side(
+            &policies,
+            &frame.steps[0].obs,
+            task,
+            &ks,
+            3,
+            rounds,
+            &mut rng,
+        )?;
+        for ((m, p), l) in rows.iter().zip(&policies).zip(latency) {
+            let run = trained
+                .iter()
+                .find(|(_, r)| r.method == *m)
+                .map(|(_, r)| r)
+                .expect("trained");
+            efficiency.push(Efficiency {
+                method: *m,
+                params: p.parameter_counts(),
+                train_s: run.wall_s,
+                latency: l.iter().map(|x| (x.k, x.median_ms, x.p90_ms)).collect(),
+            });
+        }
+        mark("efficiency", &mut phases);
+    }
 
     // 3. Evaluation: each method at its deployed K (Table 1/2), ForesightFlow also at K = 1
     //    (Table 7).
@@ -911,6 +1076,10 @@ pub fn run(
         .collect();
     if cfg.methods.contains(&Method::Decoupled) && cfg.k != 1 {
         plan.push((Method::Decoupled, 1));
+    }
+    // IDQL at K as well (Table 7's IDQL rows).
+    if cfg.methods.contains(&Method::Idql) && cfg.k != 1 {
+        plan.push((Method::Idql, cfg.k));
     }
     let mut evaluation = Vec::new();
     for (m, k) in plan {
@@ -947,7 +1116,7 @@ pub fn run(
     } else {
         let frames = sample_frames(&held_frames, cfg.calibration_frames, &mut rng);
         for m in cfg.methods.iter().filter(|m| m.is_foresight()) {
-            let policy = policy_of(*m).expect("trained");
+            let policy = flow_of(*m).expect("trained");
             let mut nfes = vec![1];
             if policy.config.nfe != 1 {
                 nfes.push(policy.config.nfe);
@@ -960,7 +1129,7 @@ pub fn run(
     mark("calibration", &mut phases);
 
     // 5. Ranking fidelity of the final ForesightFlow model (Table 6, Figures 7-9).
-    let ranking = match policy_of(Method::Decoupled) {
+    let ranking = match flow_of(Method::Decoupled) {
         Some(p) if !held_frames.is_empty() => Some(rank(Method::Decoupled, p, &held, cfg, hooks)?),
         _ => {
             notes.push("ranking fidelity needs the decoupled method and held-out frames".into());
@@ -975,7 +1144,7 @@ pub fn run(
 
     // 7. Potential over time on one held-out success and one failure per task (appendix E).
     let mut curves = Vec::new();
-    if let Some(p) = policy_of(Method::Decoupled) {
+    if let Some(p) = flow_of(Method::Decoupled) {
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xe);
         for task in &cfg.eval_tasks {
             let of_task: Vec<&Episode> = held.iter().filter(|e| &e.task == task).collect();
@@ -1024,5 +1193,6 @@ pub fn run(
         notes,
         phases,
         wall_s: start.elapsed().as_secs_f64(),
+        efficiency,
     })
 }

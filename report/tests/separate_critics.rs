@@ -1,0 +1,125 @@
+//! `reproduce` with the separate-critic baselines at a tiny size: FF-decoupled, IDQL and FQL
+//! train on one dataset and backbone, are evaluated under their protocols (IDQL at K = 1 and K),
+//! get Table 4 rows with side-by-side latencies, and their checkpoints load back.
+
+use foresight_policy::{ChunkPolicy, load_any_policy};
+use foresight_report::{Hooks, Method, Provenance, ReproduceConfig};
+use foresight_sim::{DatasetConfig, generate_dataset};
+
+#[test]
+fn idql_and_fql_join_the_reproduction() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let task = "set_paper_roll";
+    generate_dataset(
+        &data,
+        &DatasetConfig {
+            expert: 2,
+            autonomous: 2,
+            tasks: vec![task.into()],
+            threads: 2,
+            resume: false,
+        },
+        |_, _| {},
+    )
+    .unwrap();
+
+    let mut cfg = ReproduceConfig::quick(data);
+    cfg.name = "critics".into();
+    cfg.out_dir = tmp.path().join("reports/critics");
+    cfg.methods = vec![Method::Decoupled, Method::Idql, Method::Fql];
+    cfg.steps = 3;
+    cfg.batch_size = 8;
+    cfg.model.d_model = 16;
+    cfg.model.depth = 1;
+    cfg.model.heads = 2;
+    cfg.model.nfe = 3;
+    cfg.eval_tasks = vec![task.into()];
+    cfg.stage_task = task.into();
+    cfg.trials = 1;
+    cfg.holdout_every = 2;
+    cfg.calibration_frames = 8;
+    cfg.potential_samples = 1;
+    cfg.ranking_observations = 2;
+    cfg.ranking_reference_nfe = 4;
+    cfg.timing_steps = 4;
+    cfg.timing_baseline_nfe = 3;
+    cfg.curve_stride = 80;
+    cfg.threads = 2;
+    assert_eq!("idql".parse::<Method>().unwrap(), Method::Idql);
+    assert_eq!("fql".parse::<Method>().unwrap(), Method::Fql);
+    assert!(
+        !Method::ALL.contains(&Method::Fql),
+        "not in the default set"
+    );
+
+    let results = foresight_report::run(
+        &cfg,
+        Provenance {
+            command: "test".into(),
+            commit: "test".into(),
+        },
+        &Hooks::quiet(),
+    )
+    .unwrap();
+    let trained: Vec<Method> = results.training.iter().map(|t| t.method).collect();
+    assert_eq!(trained, cfg.methods);
+    let plan: Vec<(Method, usize)> = results.evaluation.iter().map(|e| (e.method, e.k)).collect();
+    assert_eq!(
+        plan,
+        vec![
+            (Method::Decoupled, 5),
+            (Method::Idql, 1),
+            (Method::Fql, 1),
+            (Method::Decoupled, 1),
+            (Method::Idql, 5),
+        ]
+    );
+    // Table 4 rows: the potential head against whole critics, latencies at K = 1 and K = 5.
+    let rows: Vec<Method> = results.efficiency.iter().map(|e| e.method).collect();
+    assert_eq!(rows, cfg.methods);
+    let ff = &results.efficiency[0];
+    assert_eq!(ff.params.critic, 16 + 1);
+    for e in &results.efficiency[1..] {
+        assert!(e.params.critic > 50 * ff.params.critic, "{e:?}");
+        assert!(e.params.training_only > 0);
+    }
+    for e in &results.efficiency {
+        assert!(e.train_s > 0.0);
+        let ks: Vec<usize> = e.latency.iter().map(|l| l.0).collect();
+        assert_eq!(ks, vec![1, 5]);
+        assert!(e.latency.iter().all(|l| l.1 > 0.0 && l.2 >= l.1));
+    }
+
+    let report = foresight_report::write_report(&results, &cfg.out_dir).unwrap();
+    let md = std::fs::read_to_string(&report).unwrap();
+    for heading in [
+        "Table 4 analogue",
+        "Table 7 analogue, IDQL rows",
+        "| IDQL | 1 |",
+        "| FQL | 1 |",
+    ] {
+        assert!(md.contains(heading), "report lacks `{heading}`");
+    }
+    // Each checkpoint loads back as its own kind of policy and decides.
+    let obs = vec![0.0f32; obs_dim(&results)];
+    for t in &results.training {
+        let policy = load_any_policy(&t.checkpoint).unwrap();
+        let want = t
+            .method
+            .separate_critic()
+            .unwrap_or(foresight_policy::Method::ForesightFlow);
+        assert_eq!(policy.method(), want);
+        let mut rng = rand::rng();
+        let d = policy.decide_chunk(&obs, 0, 2, &mut rng).unwrap();
+        assert!(d.chunk.iter().all(|a| a.is_finite()));
+    }
+}
+
+fn obs_dim(results: &foresight_report::Results) -> usize {
+    let ckpt = &results.training[0].checkpoint;
+    foresight_policy::load_policy(ckpt, None)
+        .unwrap()
+        .config
+        .obs_dim
+}
