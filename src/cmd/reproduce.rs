@@ -157,6 +157,8 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
         ProgressStyle::with_template("{msg:>28} [{bar:36}] {pos}/{len} ({elapsed}, eta {eta})")
             .expect("valid template")
             .progress_chars("=> ");
+    // Without a terminal the bars are hidden: each phase then prints one line when it ends.
+    let hidden = multi.is_hidden();
     let progress = |label: &str, done: u64, total: u64| {
         let mut bars = bars.lock().unwrap();
         let bar = bars.entry(label.to_string()).or_insert_with(|| {
@@ -166,12 +168,22 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
         });
         bar.set_length(total);
         bar.set_position(done);
-        if done >= total {
+        if done >= total && !bar.is_finished() {
             bar.finish();
+            if hidden {
+                println!(
+                    "{label}: {done}/{total} in {:.0} s",
+                    bar.elapsed().as_secs_f64()
+                );
+            }
         }
     };
     let log = |msg: &str| {
-        let _ = multi.println(msg);
+        if hidden {
+            println!("{msg}");
+        } else {
+            let _ = multi.println(msg);
+        }
     };
     let hooks = Hooks {
         progress: &progress,
