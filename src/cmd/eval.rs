@@ -34,8 +34,8 @@ pub struct EvalArgs {
 }
 
 /// Evaluates `policy` with a progress bar; shared by `eval` and `up`.
-pub fn run_eval(
-    policy: &foresight_policy::Policy,
+pub fn run_eval<P: foresight_policy::ChunkPolicy + Clone + Send + Sync>(
+    policy: &P,
     tasks: &[String],
     trials: usize,
     settings: RolloutSettings,
@@ -74,7 +74,8 @@ pub fn all_tasks() -> Vec<String> {
 }
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
-    let policy = foresight_policy::load_policy(&args.checkpoint, None).map_err(|e| {
+    // ForesightFlow, IDQL or FQL: a method checkpoint says which.
+    let policy = foresight_policy::load_any_policy(&args.checkpoint).map_err(|e| {
         anyhow::anyhow!(
             "cannot load checkpoint {}: {e:#}\npass a checkpoint directory written by the learner \
              (runs/<run>/learner/checkpoints/latest) or by `foresight reproduce` \
