@@ -30,7 +30,8 @@ pub struct ReproduceArgs {
     /// Tasks to evaluate (repeatable; default: all five).
     #[arg(long = "task")]
     pub tasks: Vec<String>,
-    /// Methods (repeatable: bc, filtered_bc, coupled, decoupled; default: all).
+    /// Methods (repeatable: bc, filtered_bc, coupled, decoupled, idql, fql; default: the first
+    /// four; the separate-critic baselines idql and fql on request).
     #[arg(long = "method")]
     pub methods: Vec<Method>,
     /// Task of the stage-wise ablation (default: the first evaluated task).
