@@ -68,44 +68,18 @@ impl ChunkDataset {
             "episode {id}: {} labels for {t_len} steps",
             labels.y.len()
         );
-        let task = self
-            .tasks
-            .iter()
-            .position(|t| *t == episode.task)
-            .ok_or_else(|| {
-                anyhow::anyhow!(
-                    "episode {id}: task `{}` is not in the policy's tasks {:?}",
-                    episode.task,
-                    self.tasks
-                )
-            })?;
-        let mut obs = Vec::with_capacity(t_len * self.obs_dim);
-        let mut actions = Vec::with_capacity(t_len * self.action_dim);
-        for (t, step) in episode.steps.iter().enumerate() {
-            anyhow::ensure!(
-                step.obs.len() == self.obs_dim && step.action.len() == self.action_dim,
-                "episode {id} step {t}: obs/action have {}/{} values, the policy expects {}/{}",
-                step.obs.len(),
-                step.action.len(),
-                self.obs_dim,
-                self.action_dim
-            );
-            anyhow::ensure!(
-                step.obs.iter().chain(&step.action).all(|v| v.is_finite()),
-                "episode {id} step {t}: non-finite observation or action"
-            );
-            obs.extend_from_slice(&step.obs);
-            actions.extend_from_slice(&step.action);
-        }
-        for o in obs.chunks_mut(self.obs_dim) {
-            self.normalizer.normalize_obs(o);
-        }
-        self.normalizer.normalize_actions(&mut actions);
+        let (task, obs, actions) = normalized_arrays(
+            episode,
+            &self.tasks,
+            self.obs_dim,
+            self.action_dim,
+            &self.normalizer,
+        )?;
         let e = self.episodes.len() as u32;
         let chunks = (t_len + 1).saturating_sub(self.horizon);
         self.index.extend((0..chunks as u32).map(|t| (e, t)));
         self.episodes.push(PreparedEpisode {
-            task: task as i64,
+            task,
             obs,
             actions,
             y: labels.y.clone(),
@@ -157,6 +131,49 @@ impl ChunkDataset {
         let idx: Vec<usize> = (0..size).map(|_| rng.random_range(0..self.len())).collect();
         self.batch(&idx)
     }
+}
+
+/// An episode's task index and its observations and actions, flat, checked (dimensions,
+/// finiteness) and normalized; errors name the episode and the step.
+pub(crate) fn normalized_arrays(
+    episode: &Episode,
+    tasks: &[String],
+    obs_dim: usize,
+    action_dim: usize,
+    normalizer: &Normalizer,
+) -> anyhow::Result<(i64, Vec<f32>, Vec<f32>)> {
+    let id = &episode.id;
+    let task = tasks
+        .iter()
+        .position(|t| *t == episode.task)
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "episode {id}: task `{}` is not in the policy's tasks {tasks:?}",
+                episode.task
+            )
+        })?;
+    let t_len = episode.steps.len();
+    let mut obs = Vec::with_capacity(t_len * obs_dim);
+    let mut actions = Vec::with_capacity(t_len * action_dim);
+    for (t, step) in episode.steps.iter().enumerate() {
+        anyhow::ensure!(
+            step.obs.len() == obs_dim && step.action.len() == action_dim,
+            "episode {id} step {t}: obs/action have {}/{} values, the policy expects {obs_dim}/{action_dim}",
+            step.obs.len(),
+            step.action.len()
+        );
+        anyhow::ensure!(
+            step.obs.iter().chain(&step.action).all(|v| v.is_finite()),
+            "episode {id} step {t}: non-finite observation or action"
+        );
+        obs.extend_from_slice(&step.obs);
+        actions.extend_from_slice(&step.action);
+    }
+    for o in obs.chunks_mut(obs_dim) {
+        normalizer.normalize_obs(o);
+    }
+    normalizer.normalize_actions(&mut actions);
+    Ok((task as i64, obs, actions))
 }
 
 impl Batch {

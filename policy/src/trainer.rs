@@ -9,7 +9,6 @@ use crate::loss::{awr_weight, clip_fraction, loss_for_mode, velocity_errors};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use crate::sampler::Policy;
-use burn::module::{ModuleMapper, ModuleVisitor, Param};
 use burn::optim::grad_clipping::GradientClippingConfig;
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
@@ -260,45 +259,8 @@ pub fn context_tensors(batch: &Batch, device: &Device) -> Context {
     }
 }
 
-/// Collects every float parameter as host values, in visiting order.
-struct Collect(Vec<Vec<f32>>);
-
-impl ModuleVisitor for Collect {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        self.0.push(
-            param
-                .val()
-                .into_data()
-                .try_into_vec::<f32>()
-                .expect("f32 parameters"),
-        );
-    }
-}
-
-/// theta_old <- decay theta_old + (1 - decay) theta, parameter by parameter.
-struct EmaBlend {
-    source: std::vec::IntoIter<Vec<f32>>,
-    decay: f32,
-}
-
-impl ModuleMapper for EmaBlend {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let src = self
-            .source
-            .next()
-            .expect("EMA copy has the model's structure");
-        param.map(|old| {
-            let new = Tensor::<D>::from_data(TensorData::new(src, old.shape()), &old.device());
-            old * self.decay + new * (1.0 - self.decay)
-        })
-    }
-}
-
+/// theta_old <- decay theta_old + (1 - decay) theta: the critic's target-network update with
+/// rate 1 - decay.
 pub fn ema_update(ema: VelocityField, current: &VelocityField, decay: f32) -> VelocityField {
-    let mut collect = Collect(Vec::new());
-    current.visit(&mut collect);
-    ema.map(&mut EmaBlend {
-        source: collect.0.into_iter(),
-        decay,
-    })
+    crate::critic::soft_update(ema, current, 1.0 - decay)
 }

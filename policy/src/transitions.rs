@@ -118,44 +118,18 @@ impl TransitionDataset {
             labels.y.len(),
             labels.stage_of_step.len()
         );
-        let task = self
-            .tasks
-            .iter()
-            .position(|t| *t == episode.task)
-            .ok_or_else(|| {
-                anyhow::anyhow!(
-                    "episode {id}: task `{}` is not in the policy's tasks {:?}",
-                    episode.task,
-                    self.tasks
-                )
-            })?;
-        let mut obs = Vec::with_capacity(t_len * self.obs_dim);
-        let mut actions = Vec::with_capacity(t_len * self.action_dim);
-        for (t, step) in episode.steps.iter().enumerate() {
-            anyhow::ensure!(
-                step.obs.len() == self.obs_dim && step.action.len() == self.action_dim,
-                "episode {id} step {t}: obs/action have {}/{} values, the policy expects {}/{}",
-                step.obs.len(),
-                step.action.len(),
-                self.obs_dim,
-                self.action_dim
-            );
-            anyhow::ensure!(
-                step.obs.iter().chain(&step.action).all(|v| v.is_finite()),
-                "episode {id} step {t}: non-finite observation or action"
-            );
-            obs.extend_from_slice(&step.obs);
-            actions.extend_from_slice(&step.action);
-        }
-        for o in obs.chunks_mut(self.obs_dim) {
-            self.normalizer.normalize_obs(o);
-        }
-        self.normalizer.normalize_actions(&mut actions);
+        let (task, obs, actions) = crate::batch::normalized_arrays(
+            episode,
+            &self.tasks,
+            self.obs_dim,
+            self.action_dim,
+            &self.normalizer,
+        )?;
         let success = episode.is_success();
         let e = self.episodes.len() as u32;
         self.index.extend((0..t_len as u32).map(|t| (e, t)));
         self.episodes.push(Prepared {
-            task: task as i64,
+            task,
             obs,
             actions,
             rewards: step_rewards(labels, episode.num_stages, success),
