@@ -14,7 +14,7 @@ use crate::flow::euler_integrate;
 use crate::idql::{check_batch, critic_optimizer, host, mean};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
-use crate::sampler::{Decision, Policy, select_best};
+use crate::sampler::{Decision, Policy, select_best, standard_noise};
 use crate::trainer::{context_tensors, cpu_device, optimizer_for};
 use crate::transitions::TransitionBatch;
 use burn::config::Config;
@@ -24,7 +24,6 @@ use burn::prelude::*;
 use burn::store::ModuleRecord;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 #[derive(Config, Debug, PartialEq)]
@@ -154,9 +153,7 @@ impl FqlTrainer {
     }
 
     fn noise(&mut self, n: usize) -> Vec<f32> {
-        (0..n)
-            .map(|_| self.rng.sample::<f32, _>(StandardNormal))
-            .collect()
+        standard_noise(&mut self.rng, n)
     }
 
     /// One FQL step: the critic's TD update towards R + gamma^H (1 - done) min target-Q(c',
@@ -326,7 +323,7 @@ impl FqlPolicy {
         noise: &[f32],
     ) -> anyhow::Result<Decision> {
         let chunks = self.candidates(obs, task, noise)?;
-        let [k, h, da] = chunks.dims();
+        let k = chunks.dims()[0];
         let (scores, chosen) = if k == 1 {
             (Vec::new(), 0)
         } else {
@@ -335,18 +332,7 @@ impl FqlPolicy {
             let chosen = select_best(&q);
             (q, chosen)
         };
-        let mut chunk = chunks
-            .narrow(0, chosen, 1)
-            .reshape([h * da])
-            .into_data()
-            .try_into_vec::<f32>()?;
-        self.normalizer.denormalize_actions(&mut chunk);
-        Ok(Decision {
-            chunk,
-            potential: Vec::new(),
-            scores,
-            chosen,
-        })
+        Decision::from_candidates(chunks, chosen, scores, &self.normalizer)
     }
 
     pub fn decide(
@@ -357,9 +343,7 @@ impl FqlPolicy {
         rng: &mut impl Rng,
     ) -> anyhow::Result<Decision> {
         anyhow::ensure!(k >= 1, "best-of-K needs K >= 1, got {k}");
-        let noise: Vec<f32> = (0..k * self.endpoint_len())
-            .map(|_| rng.sample::<f32, _>(StandardNormal))
-            .collect();
+        let noise = standard_noise(rng, k * self.endpoint_len());
         self.decide_with_noise(obs, task, &noise)
     }
 }

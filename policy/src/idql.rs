@@ -295,7 +295,7 @@ impl IdqlPolicy {
         rng: &mut impl Rng,
     ) -> anyhow::Result<Decision> {
         let chunks = self.candidates(obs, task, noise)?;
-        let [k, h, da] = chunks.dims();
+        let k = chunks.dims()[0];
         let (scores, chosen) = if k == 1 {
             (Vec::new(), 0)
         } else {
@@ -306,18 +306,7 @@ impl IdqlPolicy {
             };
             (q, chosen)
         };
-        let mut chunk = chunks
-            .narrow(0, chosen, 1)
-            .reshape([h * da])
-            .into_data()
-            .try_into_vec::<f32>()?;
-        self.flow.normalizer.denormalize_actions(&mut chunk);
-        Ok(Decision {
-            chunk,
-            potential: Vec::new(),
-            scores,
-            chosen,
-        })
+        Decision::from_candidates(chunks, chosen, scores, &self.flow.normalizer)
     }
 
     pub fn decide(

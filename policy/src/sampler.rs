@@ -25,6 +25,13 @@ pub fn select_best(scores: &[f32]) -> usize {
     best
 }
 
+/// `n` standard normal floats (the flow's x0).
+pub fn standard_noise(rng: &mut impl Rng, n: usize) -> Vec<f32> {
+    (0..n)
+        .map(|_| rng.sample::<f32, _>(StandardNormal))
+        .collect()
+}
+
 /// One best-of-K decision.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
@@ -36,6 +43,31 @@ pub struct Decision {
     pub scores: Vec<f32>,
     /// Index of the chosen candidate (Eq. 17).
     pub chosen: usize,
+}
+
+impl Decision {
+    /// Candidate `chosen` of `chunks` ([K, H, d_a], normalized actions) in environment units,
+    /// for the policies that score candidates with a separate critic (no potential).
+    pub fn from_candidates(
+        chunks: Tensor<3>,
+        chosen: usize,
+        scores: Vec<f32>,
+        normalizer: &Normalizer,
+    ) -> anyhow::Result<Self> {
+        let [_, h, da] = chunks.dims();
+        let mut chunk = chunks
+            .narrow(0, chosen, 1)
+            .reshape([h * da])
+            .into_data()
+            .try_into_vec::<f32>()?;
+        normalizer.denormalize_actions(&mut chunk);
+        Ok(Decision {
+            chunk,
+            potential: Vec::new(),
+            scores,
+            chosen,
+        })
+    }
 }
 
 /// A trained velocity field with its normalization, ready to act.
@@ -69,9 +101,7 @@ impl Policy {
 
     /// Standard normal noise for `k` candidates.
     pub fn draw_noise(&self, rng: &mut impl Rng, k: usize) -> Vec<f32> {
-        (0..k * self.endpoint_len())
-            .map(|_| rng.sample::<f32, _>(StandardNormal))
-            .collect()
+        standard_noise(rng, k * self.endpoint_len())
     }
 
     fn encode(&self, obs: &[f32], task: usize, k: usize) -> anyhow::Result<Tensor<2>> {
