@@ -109,9 +109,7 @@ impl ChunkPolicy for Policy {
         k: usize,
         rng: &mut R,
     ) -> anyhow::Result<Decision> {
-        anyhow::ensure!(k >= 1, "best-of-K needs K >= 1, got {k}");
-        let noise = self.draw_noise(rng, k);
-        self.decide_with_noise(obs, task, &noise)
+        self.decide(obs, task, k, rng)
     }
 }
 
@@ -129,9 +127,7 @@ impl ChunkPolicy for IdqlPolicy {
         k: usize,
         rng: &mut R,
     ) -> anyhow::Result<Decision> {
-        anyhow::ensure!(k >= 1, "best-of-K needs K >= 1, got {k}");
-        let noise = self.flow.draw_noise(rng, k);
-        self.decide_with_noise(obs, task, &noise, rng)
+        self.decide(obs, task, k, rng)
     }
 }
 

@@ -1,48 +1,14 @@
 //! `reproduce` end to end at a tiny size: a 4-episode dataset, a few steps per method, one trial,
 //! every analysis, the report and its PNGs written.
 
+mod support;
+
 use foresight_report::{Hooks, Method, Provenance, ReproduceConfig};
-use foresight_sim::{DatasetConfig, generate_dataset};
 
 #[test]
 fn tiny_reproduction_writes_the_report() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    let task = "set_paper_roll";
-    generate_dataset(
-        &data,
-        &DatasetConfig {
-            expert: 2,
-            autonomous: 2,
-            tasks: vec![task.into()],
-            threads: 2,
-            resume: false,
-        },
-        |_, _| {},
-    )
-    .unwrap();
-
-    let mut cfg = ReproduceConfig::quick(data);
-    cfg.name = "tiny".into();
-    cfg.out_dir = tmp.path().join("reports/tiny");
-    cfg.steps = 3;
-    cfg.batch_size = 8;
-    cfg.model.d_model = 16;
-    cfg.model.depth = 1;
-    cfg.model.heads = 2;
-    cfg.model.nfe = 3;
-    cfg.eval_tasks = vec![task.into()];
-    cfg.stage_task = task.into();
-    cfg.trials = 1;
-    cfg.holdout_every = 2;
-    cfg.calibration_frames = 24;
-    cfg.potential_samples = 2;
-    cfg.ranking_observations = 3;
-    cfg.ranking_reference_nfe = 6;
-    cfg.timing_steps = 4;
-    cfg.timing_baseline_nfe = 3;
-    cfg.curve_stride = 40;
-    cfg.threads = 2;
+    let cfg = support::tiny_config(tmp.path(), "tiny");
 
     let results = foresight_report::run(
         &cfg,

@@ -3,49 +3,15 @@
 //! get Table 4 rows with side-by-side latencies, and their checkpoints load back.
 
 use foresight_policy::{ChunkPolicy, load_any_policy};
-use foresight_report::{Hooks, Method, Provenance, ReproduceConfig};
-use foresight_sim::{DatasetConfig, generate_dataset};
+mod support;
+
+use foresight_report::{Hooks, Method, Provenance};
 
 #[test]
 fn idql_and_fql_join_the_reproduction() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    let task = "set_paper_roll";
-    generate_dataset(
-        &data,
-        &DatasetConfig {
-            expert: 2,
-            autonomous: 2,
-            tasks: vec![task.into()],
-            threads: 2,
-            resume: false,
-        },
-        |_, _| {},
-    )
-    .unwrap();
-
-    let mut cfg = ReproduceConfig::quick(data);
-    cfg.name = "critics".into();
-    cfg.out_dir = tmp.path().join("reports/critics");
+    let mut cfg = support::tiny_config(tmp.path(), "critics");
     cfg.methods = vec![Method::Decoupled, Method::Idql, Method::Fql];
-    cfg.steps = 3;
-    cfg.batch_size = 8;
-    cfg.model.d_model = 16;
-    cfg.model.depth = 1;
-    cfg.model.heads = 2;
-    cfg.model.nfe = 3;
-    cfg.eval_tasks = vec![task.into()];
-    cfg.stage_task = task.into();
-    cfg.trials = 1;
-    cfg.holdout_every = 2;
-    cfg.calibration_frames = 8;
-    cfg.potential_samples = 1;
-    cfg.ranking_observations = 2;
-    cfg.ranking_reference_nfe = 4;
-    cfg.timing_steps = 4;
-    cfg.timing_baseline_nfe = 3;
-    cfg.curve_stride = 80;
-    cfg.threads = 2;
     assert_eq!("idql".parse::<Method>().unwrap(), Method::Idql);
     assert_eq!("fql".parse::<Method>().unwrap(), Method::Fql);
     assert!(

@@ -1,0 +1,47 @@
+//! The tiny reproduction the pipeline tests run: a 4-episode dataset of one task and the
+//! smallest settings that still exercise every analysis.
+
+use foresight_report::ReproduceConfig;
+use foresight_sim::{DatasetConfig, generate_dataset};
+use std::path::Path;
+
+/// Generates the dataset under `root` and returns the config writing to `root/reports/<name>`.
+pub fn tiny_config(root: &Path, name: &str) -> ReproduceConfig {
+    let data = root.join("data");
+    let task = "set_paper_roll";
+    generate_dataset(
+        &data,
+        &DatasetConfig {
+            expert: 2,
+            autonomous: 2,
+            tasks: vec![task.into()],
+            threads: 2,
+            resume: false,
+        },
+        |_, _| {},
+    )
+    .unwrap();
+
+    let mut cfg = ReproduceConfig::quick(data);
+    cfg.name = name.into();
+    cfg.out_dir = root.join("reports").join(name);
+    cfg.steps = 3;
+    cfg.batch_size = 8;
+    cfg.model.d_model = 16;
+    cfg.model.depth = 1;
+    cfg.model.heads = 2;
+    cfg.model.nfe = 3;
+    cfg.eval_tasks = vec![task.into()];
+    cfg.stage_task = task.into();
+    cfg.trials = 1;
+    cfg.holdout_every = 2;
+    cfg.calibration_frames = 24;
+    cfg.potential_samples = 2;
+    cfg.ranking_observations = 3;
+    cfg.ranking_reference_nfe = 6;
+    cfg.timing_steps = 4;
+    cfg.timing_baseline_nfe = 3;
+    cfg.curve_stride = 40;
+    cfg.threads = 2;
+    cfg
+}
