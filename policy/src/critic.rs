@@ -291,36 +291,3 @@ pub(crate) fn scalar(t: Tensor<1>) -> anyhow::Result<f32> {
         .copied()
         .unwrap_or(f32::NAN))
 }
-
-/// The normalized context of one observation repeated `k` times (for scoring K candidates).
-pub(crate) fn repeated_context(
-    normalizer: &crate::Normalizer,
-    config: &PolicyConfig,
-    obs: &[f32],
-    task: usize,
-    k: usize,
-    device: &Device,
-) -> anyhow::Result<Context> {
-    anyhow::ensure!(
-        obs.len() == config.obs_dim,
-        "observation has {} values, the policy expects obs_dim = {}",
-        obs.len(),
-        config.obs_dim
-    );
-    anyhow::ensure!(
-        obs.iter().all(|v| v.is_finite()),
-        "observation holds a non-finite value"
-    );
-    anyhow::ensure!(
-        task < config.tasks.len(),
-        "task index {task} out of range ({} tasks)",
-        config.tasks.len()
-    );
-    let mut o = obs.to_vec();
-    normalizer.normalize_obs(&mut o);
-    let obs: Vec<f32> = (0..k).flat_map(|_| o.iter().copied()).collect();
-    Ok(Context {
-        obs: Tensor::from_data(TensorData::new(obs, [k, config.obs_dim]), device),
-        task: Tensor::from_data(TensorData::new(vec![task as i64; k], [k]), device),
-    })
-}

@@ -9,12 +9,12 @@
 //! scale does not depend on the reward scale; the learning rates are scaled to our model size.
 
 use crate::config::PolicyConfig;
-use crate::critic::{CriticConfig, TwinQ, mse, repeated_context, scalar, soft_update, td_target};
+use crate::critic::{CriticConfig, TwinQ, mse, scalar, soft_update, td_target};
 use crate::flow::euler_integrate;
 use crate::idql::{check_batch, critic_optimizer, host, mean};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
-use crate::sampler::{Decision, Policy, select_best, standard_noise};
+use crate::sampler::{Decision, Policy, observation_context, select_best, standard_noise};
 use crate::trainer::{context_tensors, cpu_device, optimizer_for};
 use crate::transitions::TransitionBatch;
 use burn::config::Config;
@@ -303,7 +303,7 @@ impl FqlPolicy {
             noise.len()
         );
         let k = noise.len() / n;
-        let ctx = repeated_context(&self.normalizer, &self.config, obs, task, k, &self.device)?;
+        let ctx = observation_context(&self.normalizer, &self.config, obs, task, k, &self.device)?;
         let z = Tensor::<3>::from_data(
             TensorData::new(
                 noise.to_vec(),
@@ -327,7 +327,8 @@ impl FqlPolicy {
         let (scores, chosen) = if k == 1 {
             (Vec::new(), 0)
         } else {
-            let ctx = repeated_context(&self.normalizer, &self.config, obs, task, k, &self.device)?;
+            let ctx =
+                observation_context(&self.normalizer, &self.config, obs, task, k, &self.device)?;
             let q = host(self.q.min(chunks.clone(), &ctx))?;
             let chosen = select_best(&q);
             (q, chosen)

@@ -6,10 +6,9 @@
 
 use crate::config::PolicyConfig;
 use crate::critic::{
-    CriticConfig, TwinQ, ValueNetwork, expectile_loss, mse, repeated_context, scalar, soft_update,
-    td_target,
+    CriticConfig, TwinQ, ValueNetwork, expectile_loss, mse, scalar, soft_update, td_target,
 };
-use crate::sampler::{Decision, Policy, select_best};
+use crate::sampler::{Decision, Policy, observation_context, select_best};
 use crate::trainer::{context_tensors, cpu_device};
 use crate::transitions::TransitionBatch;
 use burn::config::Config;
@@ -273,7 +272,7 @@ impl IdqlPolicy {
         chunks: Tensor<3>,
     ) -> anyhow::Result<Vec<f32>> {
         let k = chunks.dims()[0];
-        let ctx = repeated_context(
+        let ctx = observation_context(
             &self.flow.normalizer,
             &self.flow.config,
             obs,

@@ -32,6 +32,37 @@ pub fn standard_noise(rng: &mut impl Rng, n: usize) -> Vec<f32> {
         .collect()
 }
 
+/// The normalized context of one observation, checked (length, finiteness, task index) and
+/// repeated `k` times; errors say what is wrong.
+pub fn observation_context(
+    normalizer: &Normalizer,
+    config: &PolicyConfig,
+    obs: &[f32],
+    task: usize,
+    k: usize,
+    device: &Device,
+) -> anyhow::Result<Context> {
+    anyhow::ensure!(
+        obs.len() == config.obs_dim,
+        "observation has {} values, the policy expects obs_dim = {}",
+        obs.len(),
+        config.obs_dim
+    );
+    anyhow::ensure!(
+        obs.iter().all(|v| v.is_finite()),
+        "observation holds a non-finite value"
+    );
+    anyhow::ensure!(
+        task < config.tasks.len(),
+        "task index {task} out of range ({} tasks)",
+        config.tasks.len()
+    );
+    let mut o = obs.to_vec();
+    normalizer.normalize_obs(&mut o);
+    let rows = if k == 1 { o } else { o.repeat(k) };
+    Ok(Context::from_host(rows, vec![task as i64; k], device))
+}
+
 /// One best-of-K decision.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
@@ -105,27 +136,8 @@ impl Policy {
     }
 
     fn encode(&self, obs: &[f32], task: usize, k: usize) -> anyhow::Result<Tensor<2>> {
-        anyhow::ensure!(
-            obs.len() == self.config.obs_dim,
-            "observation has {} values, the policy expects obs_dim = {}",
-            obs.len(),
-            self.config.obs_dim
-        );
-        anyhow::ensure!(
-            obs.iter().all(|v| v.is_finite()),
-            "observation holds a non-finite value"
-        );
-        anyhow::ensure!(
-            task < self.config.tasks.len(),
-            "task index {task} out of range ({} tasks)",
-            self.config.tasks.len()
-        );
-        let mut o = obs.to_vec();
-        self.normalizer.normalize_obs(&mut o);
-        let context = Context {
-            obs: Tensor::from_data(TensorData::new(o, [1, obs.len()]), &self.device),
-            task: Tensor::from_data(TensorData::new(vec![task as i64], [1]), &self.device),
-        };
+        let context =
+            observation_context(&self.normalizer, &self.config, obs, task, 1, &self.device)?;
         // The context is encoded once and shared by all K candidates and all Euler steps.
         Ok(self.model.encode(&context).repeat_dim(0, k))
     }

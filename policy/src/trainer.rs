@@ -249,14 +249,7 @@ impl ScalarF32 for Tensor<1> {
 }
 
 pub fn context_tensors(batch: &Batch, device: &Device) -> Context {
-    let b = batch.size;
-    Context {
-        obs: Tensor::from_data(
-            TensorData::new(batch.obs.clone(), [b, batch.obs.len() / b]),
-            device,
-        ),
-        task: Tensor::from_data(TensorData::new(batch.task.clone(), [b]), device),
-    }
+    Context::from_host(batch.obs.clone(), batch.task.clone(), device)
 }
 
 /// theta_old <- decay theta_old + (1 - decay) theta: the critic's target-network update with

@@ -202,14 +202,6 @@ impl TransitionDataset {
 impl TransitionBatch {
     /// The context after each chunk, on `device`.
     pub fn next_context(&self, device: &burn::prelude::Device) -> crate::model::Context {
-        use burn::prelude::*;
-        let b = self.batch.size;
-        crate::model::Context {
-            obs: Tensor::from_data(
-                TensorData::new(self.next_obs.clone(), [b, self.next_obs.len() / b]),
-                device,
-            ),
-            task: Tensor::from_data(TensorData::new(self.batch.task.clone(), [b]), device),
-        }
+        crate::model::Context::from_host(self.next_obs.clone(), self.batch.task.clone(), device)
     }
 }

@@ -90,10 +90,7 @@ pub fn potential_paths(
         }
     }
     let device = &policy.device;
-    let context = Context {
-        obs: Tensor::from_data(TensorData::new(obs, [rows, cfg.obs_dim]), device),
-        task: Tensor::from_data(TensorData::new(task, [rows]), device),
-    };
+    let context = Context::from_host(obs, task, device);
     let cond = policy.model.encode(&context);
     let mut x = Tensor::<3>::from_data(TensorData::new(noise.to_vec(), [rows, h, t]), device);
     let mut path: Option<Vec<Vec<Vec<f32>>>> =

@@ -23,6 +23,18 @@ pub struct Context {
 }
 
 impl Context {
+    /// From host rows: `obs` is [B, obs_dim] flat (already normalized), `task` is [B].
+    pub fn from_host(obs: Vec<f32>, task: Vec<i64>, device: &Device) -> Self {
+        let b = task.len();
+        let obs_dim = obs.len() / b.max(1);
+        Context {
+            obs: Tensor::from_data(TensorData::new(obs, [b, obs_dim]), device),
+            task: Tensor::from_data(TensorData::new(task, [b]), device),
+        }
+    }
+}
+
+impl Context {
     pub fn batch_size(&self) -> usize {
         self.obs.dims()[0]
     }
