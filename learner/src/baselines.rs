@@ -151,6 +151,29 @@ impl TrainedMethod {
 /// What a training stage reports as it goes: (phase, step, loss).
 pub type Progress<'a> = &'a mut dyn FnMut(&str, u64, f32);
 
+/// `steps` calls of `step` (which returns the trainer's step and its main loss), timed and
+/// reported to `progress` as phase `name`.
+fn timed_phase(
+    name: &str,
+    steps: u64,
+    progress: Progress,
+    mut step: impl FnMut() -> anyhow::Result<(u64, f32)>,
+) -> anyhow::Result<Phase> {
+    let t0 = Instant::now();
+    let mut last = f32::NAN;
+    for _ in 0..steps {
+        let (n, loss) = step()?;
+        last = loss;
+        progress(name, n, loss);
+    }
+    Ok(Phase {
+        name: name.into(),
+        steps,
+        seconds: t0.elapsed().as_secs_f64(),
+        final_loss: last,
+    })
+}
+
 /// Trains `method` on `episodes` from scratch: `config` is the ForesightFlow policy config of
 /// the run (its loss mode is used for ForesightFlow; the baselines' flows use BC), `steps` the
 /// flow's gradient steps, `critic_steps` the critic's (IDQL) or student + critic's (FQL).
@@ -205,39 +228,24 @@ pub fn train_method(
             let data = transitions()?;
             let idql_config = settings.idql_config(&flow_config);
             let mut iql = IqlTrainer::new(&flow_config, idql_config.critic.clone())?;
-            let t0 = Instant::now();
-            let mut last = f32::NAN;
-            for _ in 0..critic_steps {
-                let batch = data.sample(&mut flow.rng, batch_size);
-                let s = iql.train_step(&batch)?;
-                last = s.q_loss;
-                progress("iql_critic", s.step, s.q_loss);
-            }
-            phases.push(Phase {
-                name: "iql_critic".into(),
-                steps: critic_steps,
-                seconds: t0.elapsed().as_secs_f64(),
-                final_loss: last,
-            });
+            phases.push(timed_phase("iql_critic", critic_steps, progress, || {
+                let s = iql.train_step(&data.sample(&mut flow.rng, batch_size))?;
+                Ok((s.step, s.q_loss))
+            })?);
             AnyPolicy::Idql(IdqlPolicy::new(flow.policy(), iql.critic(), idql_config))
         }
         Method::Fql => {
             let data = transitions()?;
             let mut fql = FqlTrainer::new(&flow.policy(), settings.fql_config(&flow_config))?;
-            let t0 = Instant::now();
-            let mut last = f32::NAN;
-            for _ in 0..critic_steps {
-                let batch = data.sample(&mut flow.rng, batch_size);
-                let s = fql.train_step(&batch)?;
-                last = s.actor_loss;
-                progress("fql_student_critic", s.step, s.actor_loss);
-            }
-            phases.push(Phase {
-                name: "fql_student_critic".into(),
-                steps: critic_steps,
-                seconds: t0.elapsed().as_secs_f64(),
-                final_loss: last,
-            });
+            phases.push(timed_phase(
+                "fql_student_critic",
+                critic_steps,
+                progress,
+                || {
+                    let s = fql.train_step(&data.sample(&mut flow.rng, batch_size))?;
+                    Ok((s.step, s.actor_loss))
+                },
+            )?);
             AnyPolicy::Fql(fql.policy())
         }
     };

@@ -14,29 +14,11 @@ use foresight_policy::{AnyPolicy, Batch, LossMode, Normalizer, PolicyConfig, Tra
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
+use support::{ACTION_DIM, OBS_DIM, bench_config, env};
 
-const OBS_DIM: usize = 64;
-const ACTION_DIM: usize = 10;
+mod support;
+
 const BATCH: usize = 128;
-
-fn env(k: &str) -> Option<usize> {
-    std::env::var(k).ok().and_then(|v| v.parse().ok())
-}
-
-fn policy_config() -> PolicyConfig {
-    let mut c = PolicyConfig::new(
-        ACTION_DIM,
-        OBS_DIM,
-        (0..5).map(|i| format!("task{i}")).collect(),
-    );
-    if let Some(d) = env("FORESIGHT_BENCH_D_MODEL") {
-        c.d_model = d;
-    }
-    if let Some(d) = env("FORESIGHT_BENCH_DEPTH") {
-        c.depth = d;
-    }
-    c
-}
 
 fn transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> TransitionBatch {
     let h = config.horizon;
@@ -75,7 +57,7 @@ fn main() {
     let threads = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
-    let config = policy_config();
+    let config = bench_config();
     let critic = CriticConfig::new()
         .with_backbone(config.backbone)
         .with_d_model(env("FORESIGHT_BENCH_CRITIC_D_MODEL").unwrap_or(config.d_model))

@@ -6,26 +6,9 @@ use foresight_policy::{Batch, LossMode, Normalizer, PolicyConfig, Trainer, param
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
+use support::{ACTION_DIM, OBS_DIM, bench_config};
 
-const OBS_DIM: usize = 64;
-const ACTION_DIM: usize = 10;
-
-/// The default model, or another width/depth from FORESIGHT_BENCH_D_MODEL / _DEPTH.
-fn default_config() -> PolicyConfig {
-    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse().ok());
-    let mut c = PolicyConfig::new(
-        ACTION_DIM,
-        OBS_DIM,
-        (0..5).map(|i| format!("task{i}")).collect(),
-    );
-    if let Some(d) = env("FORESIGHT_BENCH_D_MODEL") {
-        c.d_model = d;
-    }
-    if let Some(d) = env("FORESIGHT_BENCH_DEPTH") {
-        c.depth = d;
-    }
-    c
-}
+mod support;
 
 fn batch(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Batch {
     Batch {
@@ -57,7 +40,7 @@ fn main() {
     let threads = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
-    let config = default_config();
+    let config = bench_config();
     let probe = Trainer::new(config.clone(), Normalizer::identity(OBS_DIM, ACTION_DIM)).unwrap();
     let (total, head) = parameter_counts(&probe.model);
     println!(
