@@ -8,7 +8,8 @@
 //!     cargo run --release --example learning_curve
 //! ```
 //! Variables (defaults): TASK (cube_stack), STEPS (3000), BATCH (64), EVERY (1000), TRIALS (10),
-//! K (1), EXPERT (200), AUTO (0), LOSS (bc | decoupled | filtered_bc | cfm), EXEC (8),
+//! K (1), EXPERT (200), AUTO (0), LOSS (bc | decoupled | filtered_bc | cfm), EXEC (8; a list
+//! such as `8,4,2` evaluates each execution horizon at every point),
 //! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP backbone).
 use foresight_actor::eval::evaluate;
 use foresight_actor::rollout::RolloutSettings;
@@ -33,7 +34,11 @@ fn main() -> anyhow::Result<()> {
     let n_exp: u64 = env("EXPERT", 200);
     let n_auto: u64 = env("AUTO", 0);
     let loss: String = env("LOSS", "bc".to_string());
-    let exec: usize = env("EXEC", 8);
+    let execs: Vec<usize> = env("EXEC", "8".to_string())
+        .split(',')
+        .map(|v| v.trim().parse())
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("EXEC: a comma-separated list of step counts ({e})"))?;
     let t0 = Instant::now();
     let mut eps: Vec<Episode> = (0..n_exp)
         .map(|s| foresight_sim::expert_episode(&task, s))
@@ -81,27 +86,29 @@ fn main() -> anyhow::Result<()> {
         if trainer.step % every == 0 {
             let train_s = t1.elapsed().as_secs_f64();
             let p = trainer.policy();
-            let r = evaluate(
-                &p,
-                std::slice::from_ref(&task),
-                trials,
-                RolloutSettings {
-                    k,
-                    execute_steps: exec,
-                },
-                2,
-                &foresight_sim::Sim::new,
-                &|_, _| {},
-            )?;
-            println!(
-                "step {} loss {:.4} train {:.0}s | SR {:.2} score {:.3} stages {:?}",
-                trainer.step,
-                acc / n as f64,
-                train_s,
-                r[0].success_rate,
-                r[0].stage_score,
-                r[0].stage_completion
-            );
+            for &exec in &execs {
+                let r = evaluate(
+                    &p,
+                    std::slice::from_ref(&task),
+                    trials,
+                    RolloutSettings {
+                        k,
+                        execute_steps: exec,
+                    },
+                    2,
+                    &foresight_sim::Sim::new,
+                    &|_, _| {},
+                )?;
+                println!(
+                    "step {} loss {:.4} train {:.0}s exec {exec} | SR {:.2} score {:.3} stages {:?}",
+                    trainer.step,
+                    acc / n as f64,
+                    train_s,
+                    r[0].success_rate,
+                    r[0].stage_score,
+                    r[0].stage_completion
+                );
+            }
             acc = 0.0;
             n = 0;
         }

@@ -5,6 +5,9 @@
 //! both. Phase 2: the labeler and then the learner are SIGKILLed mid-run and restarted; the
 //! learner resumes from its checkpoint at the checkpoint's step with the replay it had. Phase 3:
 //! the actors stop; every episode they finished is in the replay store exactly once.
+//!
+//! The same services also run as Zenoh peers in a full mesh with no router (`foresight up`'s
+//! topology): episodes reach the learner and weight versions reach the actor.
 
 mod support;
 
@@ -34,13 +37,26 @@ struct Cluster {
     endpoint: String,
     ns: String,
     dir: TempDir,
+    /// Peers instead of router clients: the endpoints of the services started so far, each of
+    /// which a new service connects to (a full mesh).
+    mesh: Option<std::cell::RefCell<Vec<String>>>,
 }
 
 impl Cluster {
     fn common(&self, v: &mut Vec<String>) {
+        match &self.mesh {
+            None => v.extend(["--router".into(), self.endpoint.clone()]),
+            Some(mesh) => {
+                let mut earlier = mesh.borrow_mut();
+                let own = format!("tcp/127.0.0.1:{}", free_port());
+                v.extend(["--listen".into(), own.clone()]);
+                if !earlier.is_empty() {
+                    v.extend(["--peer".into(), earlier.join(",")]);
+                }
+                earlier.push(own);
+            }
+        }
         v.extend([
-            "--router".into(),
-            self.endpoint.clone(),
             "--namespace".into(),
             self.ns.clone(),
             "--metrics".into(),
@@ -109,9 +125,8 @@ impl Cluster {
     }
 }
 
-#[test]
-fn closed_loop_ingests_from_both_actors_survives_kills_and_loses_nothing() {
-    let dir = TempDir::new("loop");
+/// A dataset of a few set_paper_roll episodes in `dir/dataset`.
+fn small_dataset(dir: &TempDir) {
     let status = Command::new(env!("CARGO_BIN_EXE_foresight"))
         .args(["dataset", "generate", "--out"])
         .arg(dir.path().join("dataset"))
@@ -126,10 +141,49 @@ fn closed_loop_ingests_from_both_actors_survives_kills_and_loses_nothing() {
         .status()
         .unwrap();
     assert!(status.success());
+}
+
+#[test]
+fn peers_without_a_router_close_the_loop() {
+    let dir = TempDir::new("mesh");
+    small_dataset(&dir);
+    let c = Cluster {
+        endpoint: String::new(),
+        ns: namespace("mesh"),
+        dir,
+        mesh: Some(Default::default()),
+    };
+    let labeler = c.labeler();
+    labeler.metrics_addr();
+    let learner = c.learner();
+    learner.metrics_addr();
+    let actor = c.actor(0);
+    let m = actor.metrics_addr();
+    let long = Duration::from_secs(240);
+    let first = wait_for(long, || {
+        let v = metric(m, "foresight_actor_weights_version");
+        (v >= 1.0).then_some(v)
+    })
+    .expect("the actor receives weights from the learner peer");
+    wait_for(long, || {
+        (metric(m, "foresight_spool_acked_total") >= 1.0).then_some(())
+    })
+    .expect("the learner peer stores and acks the actor's episodes, labeled by the labeler peer");
+    wait_for(long, || {
+        (metric(m, "foresight_actor_weights_version") >= first + 2.0).then_some(())
+    })
+    .expect("at least 3 weight versions reach the actor");
+}
+
+#[test]
+fn closed_loop_ingests_from_both_actors_survives_kills_and_loses_nothing() {
+    let dir = TempDir::new("loop");
+    small_dataset(&dir);
     let c = Cluster {
         endpoint: format!("tcp/127.0.0.1:{}", free_port()),
         ns: namespace("loop"),
         dir,
+        mesh: None,
     };
     let router = Proc::foresight(
         "router",

@@ -3,12 +3,14 @@
 //! 1. the struct's defaults,
 //! 2. a TOML file (`--config PATH` or `FORESIGHT_CONFIG=PATH`),
 //! 3. `FORESIGHT_*` environment variables,
-//! 4. command-line flags (`--router`, `--listen`, `--metrics`, `--namespace`, `--set key=value`).
+//! 4. command-line flags (`--router`, `--peer`, `--listen`, `--metrics`, `--namespace`,
+//!    `--set key=value`).
 //!
 //! Environment variables: `FORESIGHT_<SERVICE>__<KEY>` sets a key of that service
 //! (`FORESIGHT_LABELER__ANNOTATION_DIR=/data/ann`), `FORESIGHT_ZENOH__<KEY>` and
 //! `FORESIGHT_METRICS__<KEY>` set the shared sections (`__` separates nesting levels), and the
 //! shortcuts `FORESIGHT_ROUTER=tcp/host:7447[,tcp/...]` (client of those routers),
+//! `FORESIGHT_PEERS=tcp/127.0.0.1:7450[,...]` (a peer connecting to those peers),
 //! `FORESIGHT_LISTEN=tcp/0.0.0.0:7447[,...]`, `FORESIGHT_NAMESPACE`, `FORESIGHT_METRICS=addr:port`.
 //! Variables of other services are ignored, so one environment can serve a whole compose file.
 //!
@@ -351,6 +353,10 @@ pub struct ServiceArgs {
     /// Be a client of these routers, e.g. `tcp/10.0.0.5:7447` (also `FORESIGHT_ROUTER`).
     #[arg(long, value_name = "ENDPOINT", value_delimiter = ',')]
     pub router: Vec<String>,
+    /// Be a peer connecting to these peers' endpoints, e.g. `tcp/127.0.0.1:7450` (the
+    /// all-in-one mode on loopback; also `FORESIGHT_PEERS`).
+    #[arg(long = "peer", value_name = "ENDPOINT", value_delimiter = ',')]
+    pub peers: Vec<String>,
     /// Listen on these Zenoh endpoints (also `FORESIGHT_LISTEN`).
     #[arg(long, value_name = "ENDPOINT", value_delimiter = ',')]
     pub listen: Vec<String>,
@@ -412,6 +418,11 @@ fn env_layers(service: &str, vars: &[(String, String)]) -> Vec<Layer> {
                 layers.push(layer(var, "zenoh.connect", list_value(value)));
                 continue;
             }
+            "FORESIGHT_PEERS" => {
+                layers.push(layer(var.clone(), "zenoh.mode", Value::from("peer")));
+                layers.push(layer(var, "zenoh.connect", list_value(value)));
+                continue;
+            }
             "FORESIGHT_LISTEN" => {
                 layers.push(layer(var, "zenoh.listen", list_value(value)));
                 continue;
@@ -460,6 +471,18 @@ fn flag_layers(args: &ServiceArgs) -> Result<Vec<Layer>, String> {
             "flag --router".into(),
             "zenoh.connect",
             Value::from(args.router.clone()),
+        ));
+    }
+    if !args.peers.is_empty() {
+        layers.push(layer(
+            "flag --peer".into(),
+            "zenoh.mode",
+            Value::from("peer"),
+        ));
+        layers.push(layer(
+            "flag --peer".into(),
+            "zenoh.connect",
+            Value::from(args.peers.clone()),
         ));
     }
     if !args.listen.is_empty() {
@@ -678,6 +701,29 @@ mod tests {
         assert_eq!(c.instance, "from-flag");
         assert_eq!(c.dedup_cache, 7);
         assert_eq!(c.zenoh.connect, vec!["tcp/127.0.0.1:9999"]);
+    }
+
+    #[test]
+    fn peers_from_flag_and_env_make_a_connecting_peer() {
+        let env = vars(&[("FORESIGHT_PEERS", "tcp/127.0.0.1:7450,tcp/127.0.0.1:7451")]);
+        let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
+        assert_eq!(c.zenoh.mode, ZenohMode::Peer);
+        assert_eq!(
+            c.zenoh.connect,
+            vec!["tcp/127.0.0.1:7450", "tcp/127.0.0.1:7451"]
+        );
+        // A flag wins over the environment, here over a router from it.
+        let env = vars(&[("FORESIGHT_ROUTER", "tcp/10.1.2.3:7447")]);
+        let args = ServiceArgs {
+            peers: vec!["tcp/127.0.0.1:7452".into()],
+            listen: vec!["tcp/127.0.0.1:7453".into()],
+            ..Default::default()
+        };
+        let c: LabelerConfig = load_from(&args, &env).unwrap();
+        assert_eq!(c.zenoh.mode, ZenohMode::Peer);
+        assert_eq!(c.zenoh.connect, vec!["tcp/127.0.0.1:7452"]);
+        assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7453"]);
+        c.zenoh.to_zenoh().unwrap();
     }
 
     #[test]

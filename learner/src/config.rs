@@ -3,7 +3,7 @@
 use crate::baselines::BaselineSettings;
 use foresight_common::config::{MetricsConfig, ServiceConfig, ZenohConfig};
 use foresight_common::protocol::validate_key_chunk;
-use foresight_policy::{LossMode, Method};
+use foresight_policy::{Backbone, LossMode, Method};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -11,6 +11,8 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelSettings {
+    /// `transformer` (the paper's action expert) or `mlp`.
+    pub backbone: Backbone,
     pub horizon: usize,
     pub d_model: usize,
     pub depth: usize,
@@ -27,6 +29,7 @@ impl Default for ModelSettings {
     fn default() -> Self {
         let p = foresight_policy::PolicyConfig::new(1, 1, vec![String::new()]);
         ModelSettings {
+            backbone: p.backbone,
             horizon: p.horizon,
             d_model: p.d_model,
             depth: p.depth,

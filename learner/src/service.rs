@@ -96,6 +96,7 @@ pub fn policy_config(
 ) -> PolicyConfig {
     let m = &cfg.model;
     PolicyConfig::new(action_dim, obs_dim, tasks)
+        .with_backbone(m.backbone)
         .with_horizon(m.horizon)
         .with_d_model(m.d_model)
         .with_depth(m.depth)

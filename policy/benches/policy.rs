@@ -29,6 +29,18 @@ fn batch(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Batch {
     }
 }
 
+/// Floating-point operations of one pass of the transformer velocity field over `rows` chunks
+/// (2 per multiply-add of every linear layer and of attention; the context is encoded once per
+/// decision, so it is left out). Turns the decision latency into GFLOP/s for the roofline.
+fn velocity_pass_flops(c: &PolicyConfig, rows: usize) -> f64 {
+    let (d, h, r) = (c.d_model as f64, c.horizon as f64, c.mlp_ratio as f64);
+    let per_token = c.token_dim() as f64 * d
+        + c.depth as f64 * (4.0 * d * d + 2.0 * r * d * d + 2.0 * h * d)
+        + d * (c.action_dim as f64 + 1.0);
+    let per_row = 2.0 * d * d + (6 * c.depth + 2) as f64 * d * d;
+    2.0 * rows as f64 * (h * per_token + per_row)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -44,8 +56,9 @@ fn main() {
     let probe = Trainer::new(config.clone(), Normalizer::identity(OBS_DIM, ACTION_DIM)).unwrap();
     let (total, head) = parameter_counts(&probe.model);
     println!(
-        "default model: {} | params {total} | potential head {head} | cores {threads}",
-        config.shape_signature()
+        "default model: {} | params {total} | potential head {head} | cores {threads} | backend {}",
+        config.shape_signature(),
+        std::env::var("FORESIGHT_BACKEND").unwrap_or_else(|_| "flex".into())
     );
 
     let mut rng = ChaCha8Rng::seed_from_u64(0);
@@ -103,7 +116,7 @@ fn main() {
     let policy = trainers.pop().unwrap().policy();
     let obs: Vec<f32> = (0..OBS_DIM).map(|i| (i as f32 * 0.1).sin()).collect();
     println!(
-        "\n| K | decision latency ms (median, NFE {}) | p90 ms | vs K=1 |\n|---|---|---|---|",
+        "\n| K | decision latency ms (median, NFE {}) | p90 ms | vs K=1 | GFLOP/s |\n|---|---|---|---|---|",
         policy.config.nfe
     );
     let mut base = 0.0;
@@ -122,6 +135,10 @@ fn main() {
         if k == 1 {
             base = m;
         }
-        println!("| {k} | {m:.2} | {p90:.2} | {:.2}x |", m / base);
+        let gflops = velocity_pass_flops(&policy.config, k) * policy.config.nfe as f64 / (m * 1e6);
+        println!(
+            "| {k} | {m:.2} | {p90:.2} | {:.2}x | {gflops:.1} |",
+            m / base
+        );
     }
 }

@@ -49,8 +49,15 @@ pub struct Trainer {
     pub extra: serde_json::Value,
 }
 
-/// The CPU device the policy runs on.
+/// The CPU device the policy runs on: burn's pure-Rust flex backend, or, in a build with the
+/// `ndarray` feature and `FORESIGHT_BACKEND=ndarray`, burn's ndarray backend (with OpenBLAS
+/// under the `openblas` feature); docs/benchmarks.md compares them.
 pub fn cpu_device() -> Device {
+    #[cfg(feature = "ndarray")]
+    if std::env::var("FORESIGHT_BACKEND").as_deref() == Ok("ndarray") {
+        #[allow(deprecated)] // burn 0.22 deprecates ndarray in favour of flex; we measure both
+        return Device::ndarray();
+    }
     Device::flex()
 }
 

@@ -1,7 +1,7 @@
 //! `foresight up`: the whole loop on one machine. Generates the default dataset if absent,
-//! pretrains, evaluates, then runs a router, a labeler, a learner and N actors as separate
-//! processes talking over real Zenoh on loopback (the deployed path), improves online for a
-//! bounded time, evaluates again and prints success rates before and after.
+//! pretrains, evaluates, then runs a labeler, a learner and N actors as separate processes,
+//! Zenoh peers on loopback (a cluster puts a router between the same services), improves
+//! online for a bounded time, evaluates again and prints success rates before and after.
 
 use super::eval::{all_tasks, default_threads, run_eval};
 use foresight_actor::eval::{TaskResult, markdown};
@@ -229,40 +229,37 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         serde_json::to_vec_pretty(&before)?,
     )?;
 
-    // 4. The services, as processes over Zenoh on loopback.
+    // 4. The services, as processes over Zenoh on loopback: peers in a full mesh, with no
+    // router. Each listens on its own port and connects to every service started before it
+    // (a peer retries in the background, so the order of start-up does not matter).
     println!(
-        "\n[4/5] online improvement: router, labeler, learner, {} actors for {} min",
+        "\n[4/5] online improvement: labeler, learner, {} actors as Zenoh peers for {} min",
         args.actors, args.minutes
     );
-    let zport = free_port()?;
-    let endpoint = format!("tcp/127.0.0.1:{zport}");
-    let router = ["--router".to_string(), endpoint.clone()];
     let s = |v: &str| v.to_string();
-    let mut services = vec![spawn(
-        "router",
-        &[s("router"), s("--listen"), endpoint.clone()],
-        &logs,
-        free_port()?,
-    )?];
-    let args_for = |role: &str, extra: Vec<String>| -> Vec<String> {
-        let mut v = vec![role.to_string()];
-        v.extend(router.iter().cloned());
+    let mut endpoints: Vec<String> = Vec::new();
+    let mut services: Vec<Service> = Vec::new();
+    let mut start_peer = |name: &str, role: &str, extra: Vec<String>| -> anyhow::Result<()> {
+        let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+        let mut v = vec![s(role), s("--listen"), endpoint.clone()];
+        if !endpoints.is_empty() {
+            v.extend([s("--peer"), endpoints.join(",")]);
+        }
         v.extend(extra);
-        v
+        services.push(spawn(name, &v, &logs, free_port()?)?);
+        endpoints.push(endpoint);
+        Ok(())
     };
-    services.push(spawn(
+    start_peer(
         "labeler",
-        &args_for(
-            "labeler",
-            vec![
-                s("--hold-dir"),
-                run_dir.join("labeler-hold").display().to_string(),
-            ],
-        ),
-        &logs,
-        free_port()?,
-    )?);
-    let learner_args = args_for(
+        "labeler",
+        vec![
+            s("--hold-dir"),
+            run_dir.join("labeler-hold").display().to_string(),
+        ],
+    )?;
+    start_peer(
+        "learner",
         "learner",
         vec![
             s("--dataset-dir"),
@@ -272,8 +269,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             s("--offline-steps"),
             args.offline_steps.to_string(),
         ],
-    );
-    services.push(spawn("learner", &learner_args, &logs, free_port()?)?);
+    )?;
     for i in 0..args.actors {
         let mut extra = vec![
             s("--instance"),
@@ -292,14 +288,9 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             let list: Vec<String> = args.tasks.iter().map(|t| super::toml_string(t)).collect();
             extra.extend([s("--set"), format!("tasks=[{}]", list.join(","))]);
         }
-        services.push(spawn(
-            &format!("actor-{i}"),
-            &args_for("actor", extra),
-            &logs,
-            free_port()?,
-        )?);
+        start_peer(&format!("actor-{i}"), "actor", extra)?;
     }
-    let learner_metrics = services[2].metrics.clone();
+    let learner_metrics = services[1].metrics.clone();
     let budget = Duration::from_secs_f64(args.minutes * 60.0);
     let bar = ProgressBar::new(budget.as_secs()).with_style(
         ProgressStyle::with_template("{msg} [{bar:30}] {elapsed}/{duration}")
