@@ -17,6 +17,10 @@ use foresight_common::Episode;
 use foresight_policy::{LossMode, PolicyConfig, Trainer};
 use std::time::Instant;
 
+
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn env<T: std::str::FromStr>(k: &str, d: T) -> T {
     std::env::var(k)
         .ok()

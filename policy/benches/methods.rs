@@ -20,6 +20,10 @@ mod support;
 
 const BATCH: usize = 128;
 
+
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> TransitionBatch {
     let h = config.horizon;
     let mut uniform =

@@ -10,6 +10,9 @@ use support::{ACTION_DIM, OBS_DIM, bench_config};
 
 mod support;
 
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 fn batch(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Batch {
     Batch {
         size,
