@@ -17,7 +17,6 @@ use foresight_common::Episode;
 use foresight_policy::{LossMode, PolicyConfig, Trainer};
 use std::time::Instant;
 
-
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

@@ -404,6 +404,14 @@ fn list_value(s: &str) -> Value {
     Value::from(items)
 }
 
+/// `zenoh.mode` and `zenoh.connect` from one source: a client of routers or a peer of peers.
+fn connect_layers(source: String, mode: ZenohMode, endpoints: Value) -> [Layer; 2] {
+    [
+        layer(source.clone(), "zenoh.mode", Value::from(mode.as_str())),
+        layer(source, "zenoh.connect", endpoints),
+    ]
+}
+
 /// The layers from environment variables `vars` (usually `std::env::vars()`) for `service`.
 fn env_layers(service: &str, vars: &[(String, String)]) -> Vec<Layer> {
     let own = format!("FORESIGHT_{}__", service.to_ascii_uppercase());
@@ -414,13 +422,11 @@ fn env_layers(service: &str, vars: &[(String, String)]) -> Vec<Layer> {
         let var = format!("environment variable {name}");
         let key = match name.as_str() {
             "FORESIGHT_ROUTER" => {
-                layers.push(layer(var.clone(), "zenoh.mode", Value::from("client")));
-                layers.push(layer(var, "zenoh.connect", list_value(value)));
+                layers.extend(connect_layers(var, ZenohMode::Client, list_value(value)));
                 continue;
             }
             "FORESIGHT_PEERS" => {
-                layers.push(layer(var.clone(), "zenoh.mode", Value::from("peer")));
-                layers.push(layer(var, "zenoh.connect", list_value(value)));
+                layers.extend(connect_layers(var, ZenohMode::Peer, list_value(value)));
                 continue;
             }
             "FORESIGHT_LISTEN" => {
@@ -462,26 +468,16 @@ fn env_layers(service: &str, vars: &[(String, String)]) -> Vec<Layer> {
 fn flag_layers(args: &ServiceArgs) -> Result<Vec<Layer>, String> {
     let mut layers = Vec::new();
     if !args.router.is_empty() {
-        layers.push(layer(
+        layers.extend(connect_layers(
             "flag --router".into(),
-            "zenoh.mode",
-            Value::from("client"),
-        ));
-        layers.push(layer(
-            "flag --router".into(),
-            "zenoh.connect",
+            ZenohMode::Client,
             Value::from(args.router.clone()),
         ));
     }
     if !args.peers.is_empty() {
-        layers.push(layer(
+        layers.extend(connect_layers(
             "flag --peer".into(),
-            "zenoh.mode",
-            Value::from("peer"),
-        ));
-        layers.push(layer(
-            "flag --peer".into(),
-            "zenoh.connect",
+            ZenohMode::Peer,
             Value::from(args.peers.clone()),
         ));
     }

@@ -20,7 +20,6 @@ mod support;
 
 const BATCH: usize = 128;
 
-
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
