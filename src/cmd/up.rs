@@ -172,12 +172,13 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     }
 
     // 2. Offline pretraining, in this process, into the learner's checkpoint.
-    let mut learner_cfg = LearnerConfig {
-        dataset_dir: args.dataset.clone(),
-        run_dir: run_dir.join("learner"),
-        offline_steps: args.offline_steps,
-        ..LearnerConfig::default()
-    };
+    // The same loader as the learner service's, so FORESIGHT_LEARNER__* variables (say,
+    // FORESIGHT_LEARNER__MODEL__BACKBONE=mlp) shape the pretrained policy and the learner alike.
+    let mut learner_cfg: LearnerConfig =
+        foresight_common::config::load(&foresight_common::config::ServiceArgs::default())?;
+    learner_cfg.dataset_dir = args.dataset.clone();
+    learner_cfg.run_dir = run_dir.join("learner");
+    learner_cfg.offline_steps = args.offline_steps;
     learner_cfg.metrics.listen = String::new();
     println!(
         "\n[2/5] offline pretraining ({} steps, batch {})",
