@@ -404,6 +404,17 @@ fn list_value(s: &str) -> Value {
     Value::from(items)
 }
 
+/// A value from a variable or `--set`: figment's parsing, except that a number in exponent
+/// form (`1e-3`, `2.5E4`), which figment leaves a string, is a float.
+fn scalar_value(text: &str) -> Value {
+    let numeric = text.starts_with(|c: char| c.is_ascii_digit() || "+-.".contains(c))
+        && text.contains(['e', 'E']);
+    match text.parse::<f64>() {
+        Ok(x) if numeric && x.is_finite() => Value::from(x),
+        _ => Value::from_str(text).expect("infallible"),
+    }
+}
+
 /// `zenoh.mode` and `zenoh.connect` from one source: a client of routers or a peer of peers.
 fn connect_layers(source: String, mode: ZenohMode, endpoints: Value) -> [Layer; 2] {
     [
@@ -456,11 +467,7 @@ fn env_layers(service: &str, vars: &[(String, String)]) -> Vec<Layer> {
         if key.is_empty() || key.split('.').any(str::is_empty) {
             continue;
         }
-        layers.push(layer(
-            var,
-            &key,
-            Value::from_str(value).expect("infallible"),
-        ));
+        layers.push(layer(var, &key, scalar_value(value)));
     }
     layers
 }
@@ -514,11 +521,7 @@ fn flag_layers(args: &ServiceArgs) -> Result<Vec<Layer>, String> {
                 "--set `{kv}`: `{k}` is not a key; write it as --set section.key=value"
             ));
         }
-        layers.push(layer(
-            format!("flag --set {k}"),
-            k,
-            Value::from_str(v.trim()).expect("infallible"),
-        ));
+        layers.push(layer(format!("flag --set {k}"), k, scalar_value(v.trim())));
     }
     Ok(layers)
 }
@@ -697,6 +700,23 @@ mod tests {
         assert_eq!(c.instance, "from-flag");
         assert_eq!(c.dedup_cache, 7);
         assert_eq!(c.zenoh.connect, vec!["tcp/127.0.0.1:9999"]);
+    }
+
+    #[test]
+    fn exponent_floats_from_env_and_set() {
+        let env = vars(&[("FORESIGHT_LABELER__RESCAN_S", "2.5e-1")]);
+        let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
+        assert_eq!(c.rescan_s, 0.25);
+        let args = ServiceArgs {
+            set: vec!["rescan_s=1E1".into(), "instance=e1".into()],
+            ..Default::default()
+        };
+        let c: LabelerConfig = load_from(&args, &[]).unwrap();
+        assert_eq!(c.rescan_s, 10.0);
+        assert_eq!(
+            c.instance, "e1",
+            "a name that is not a number stays a string"
+        );
     }
 
     #[test]
