@@ -2,8 +2,9 @@
 
 For every weights version: the time from the learner's "published weights version N" log line to
 each actor's "weights version N ... in use" line (same machine, same clock), then the time until
-the version is in use on ALL actors. Also episodes/s end to end (replay store size over the
-online phase).
+the version is in use on ALL actors. Also episodes/s end to end: the episodes the learner stored
+and acked to this run's actors (their `foresight_spool_acked_total`, so a run resumed from an
+earlier run's replay store counts only its own) over the online phase.
 
     python3 bench/weights_latency.py runs/up-<time>
 """
@@ -53,14 +54,14 @@ def main(run):
     print(f"publish -> in use on all {len(actors)} actors: p50 {q(all_actors, 0.5):.1f} ms, "
           f"p99 {q(all_actors, 0.99):.1f} ms, max {max(all_actors) * 1e3:.1f} ms "
           f"({len(all_actors)} versions; {missed} superseded before reaching every actor)")
-    prom = os.path.join(run, "metrics", "learner.prom")
-    if os.path.exists(prom):
+    acked = 0.0
+    for prom in glob.glob(os.path.join(run, "metrics", "actor-*.prom")):
         for line in open(prom):
-            if line.startswith("foresight_replay_episodes "):
-                n = float(line.split()[1])
-                span = max(published.values()) - min(published.values())
-                print(f"episodes stored: {n:.0f} over {span:.0f} s online = {n / span:.2f} episodes/s")
-
+            if line.startswith("foresight_spool_acked_total "):
+                acked += float(line.split()[1])
+    if published:
+        span = max(published.values()) - min(published.values())
+        print(f"episodes stored and acked: {acked:.0f} over {span:.0f} s online = {acked / span:.2f} episodes/s")
 
 if __name__ == "__main__":
     main(sys.argv[1])
