@@ -3,7 +3,7 @@
 mod cmd;
 
 /// Tensor buffers are allocated and freed every step; mimalloc reuses them where glibc's
-/// malloc returns them to the OS (docs/benchmarks.md: 1.5x train steps/s).
+/// malloc returns them to the OS (docs/benchmarks.md: 1.44-1.49x train steps/s).
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
 

@@ -3,7 +3,7 @@
 
 use crate::config::PolicyConfig;
 use crate::normalize::Normalizer;
-use foresight_common::Episode;
+use foresight_common::{Episode, StageLabels};
 use rand::Rng;
 
 /// One batch on the host, flat and row-major.
@@ -22,27 +22,34 @@ pub struct Batch {
     pub success: Vec<f32>,
 }
 
-struct PreparedEpisode {
-    task: i64,
-    obs: Vec<f32>,
-    actions: Vec<f32>,
-    y: Vec<f32>,
-    success: bool,
+/// A labeled episode as the datasets keep it: normalized, flat, row-major.
+pub(crate) struct PreparedEpisode {
+    pub task: i64,
+    /// [T, obs_dim], normalized.
+    pub obs: Vec<f32>,
+    /// [T, d_a], normalized.
+    pub actions: Vec<f32>,
+    pub y: Vec<f32>,
+    pub success: bool,
 }
 
-/// All chunk start points of a set of labeled episodes.
-pub struct ChunkDataset {
-    horizon: usize,
-    obs_dim: usize,
-    action_dim: usize,
+impl PreparedEpisode {
+    pub fn len(&self) -> usize {
+        self.y.len()
+    }
+}
+
+/// The policy's shape and normalizer, which turn labeled episodes into [`PreparedEpisode`]s
+/// and prepared episodes into batch rows; shared by the chunk and the transition datasets.
+pub(crate) struct ChunkLayout {
+    pub horizon: usize,
+    pub obs_dim: usize,
+    pub action_dim: usize,
     tasks: Vec<String>,
     normalizer: Normalizer,
-    episodes: Vec<PreparedEpisode>,
-    /// (episode, t) for every t with t + H <= T, as Algorithm 1 (t <= T - H + 1).
-    index: Vec<(u32, u32)>,
 }
 
-impl ChunkDataset {
+impl ChunkLayout {
     pub fn new(config: &PolicyConfig, normalizer: Normalizer) -> Self {
         Self {
             horizon: config.horizon,
@@ -50,14 +57,15 @@ impl ChunkDataset {
             action_dim: config.action_dim,
             tasks: config.tasks.clone(),
             normalizer,
-            episodes: Vec::new(),
-            index: Vec::new(),
         }
     }
 
-    /// Adds a labeled episode; returns the number of chunks it contributed (0 when it is
-    /// shorter than H). Errors name the episode and what is wrong with it.
-    pub fn push(&mut self, episode: &Episode) -> anyhow::Result<usize> {
+    /// The episode's labels and its checked, normalized arrays. Errors name the episode and
+    /// what is wrong with it (no labels, label count, task, dimensions, non-finite values).
+    pub fn prepare<'e>(
+        &self,
+        episode: &'e Episode,
+    ) -> anyhow::Result<(&'e StageLabels, PreparedEpisode)> {
         let id = &episode.id;
         let labels = episode.labels.as_ref().ok_or_else(|| {
             anyhow::anyhow!("episode {id} has no stage labels; run it through the labeler first")
@@ -75,16 +83,75 @@ impl ChunkDataset {
             self.action_dim,
             &self.normalizer,
         )?;
-        let e = self.episodes.len() as u32;
-        let chunks = (t_len + 1).saturating_sub(self.horizon);
-        self.index.extend((0..chunks as u32).map(|t| (e, t)));
-        self.episodes.push(PreparedEpisode {
+        let prepared = PreparedEpisode {
             task,
             obs,
             actions,
             y: labels.y.clone(),
             success: episode.is_success(),
-        });
+        };
+        Ok((labels, prepared))
+    }
+
+    /// An empty batch with room for `n` chunks.
+    pub fn batch_with_capacity(&self, n: usize) -> Batch {
+        Batch {
+            size: 0,
+            obs: Vec::with_capacity(n * self.obs_dim),
+            task: Vec::with_capacity(n),
+            actions: Vec::with_capacity(n * self.horizon * self.action_dim),
+            y: Vec::with_capacity(n),
+            success: Vec::with_capacity(n),
+        }
+    }
+
+    /// Appends the chunk of `ep` that starts at step `t`; steps past the episode's end repeat
+    /// its last action.
+    pub fn push_chunk(&self, b: &mut Batch, ep: &PreparedEpisode, t: usize) {
+        let (h, da, dobs) = (self.horizon, self.action_dim, self.obs_dim);
+        b.size += 1;
+        b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
+        b.task.push(ep.task);
+        if t + h <= ep.len() {
+            b.actions
+                .extend_from_slice(&ep.actions[t * da..(t + h) * da]);
+        } else {
+            for k in 0..h {
+                let s = (t + k).min(ep.len() - 1);
+                b.actions
+                    .extend_from_slice(&ep.actions[s * da..(s + 1) * da]);
+            }
+        }
+        b.y.push(ep.y[t]);
+        b.success.push(if ep.success { 1.0 } else { 0.0 });
+    }
+}
+
+/// All chunk start points of a set of labeled episodes.
+pub struct ChunkDataset {
+    layout: ChunkLayout,
+    episodes: Vec<PreparedEpisode>,
+    /// (episode, t) for every t with t + H <= T, as Algorithm 1 (t <= T - H + 1).
+    index: Vec<(u32, u32)>,
+}
+
+impl ChunkDataset {
+    pub fn new(config: &PolicyConfig, normalizer: Normalizer) -> Self {
+        Self {
+            layout: ChunkLayout::new(config, normalizer),
+            episodes: Vec::new(),
+            index: Vec::new(),
+        }
+    }
+
+    /// Adds a labeled episode; returns the number of chunks it contributed (0 when it is
+    /// shorter than H). Errors name the episode and what is wrong with it.
+    pub fn push(&mut self, episode: &Episode) -> anyhow::Result<usize> {
+        let (_, prepared) = self.layout.prepare(episode)?;
+        let e = self.episodes.len() as u32;
+        let chunks = (prepared.len() + 1).saturating_sub(self.layout.horizon);
+        self.index.extend((0..chunks as u32).map(|t| (e, t)));
+        self.episodes.push(prepared);
         Ok(chunks)
     }
 
@@ -103,25 +170,11 @@ impl ChunkDataset {
 
     /// A batch of the chunks at `indices`.
     pub fn batch(&self, indices: &[usize]) -> Batch {
-        let (h, da, dobs) = (self.horizon, self.action_dim, self.obs_dim);
-        let mut b = Batch {
-            size: indices.len(),
-            obs: Vec::with_capacity(indices.len() * dobs),
-            task: Vec::with_capacity(indices.len()),
-            actions: Vec::with_capacity(indices.len() * h * da),
-            y: Vec::with_capacity(indices.len()),
-            success: Vec::with_capacity(indices.len()),
-        };
+        let mut b = self.layout.batch_with_capacity(indices.len());
         for &i in indices {
             let (e, t) = self.index[i];
-            let ep = &self.episodes[e as usize];
-            let t = t as usize;
-            b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
-            b.task.push(ep.task);
-            b.actions
-                .extend_from_slice(&ep.actions[t * da..(t + h) * da]);
-            b.y.push(ep.y[t]);
-            b.success.push(if ep.success { 1.0 } else { 0.0 });
+            self.layout
+                .push_chunk(&mut b, &self.episodes[e as usize], t as usize);
         }
         b
     }
@@ -135,7 +188,7 @@ impl ChunkDataset {
 
 /// An episode's task index and its observations and actions, flat, checked (dimensions,
 /// finiteness) and normalized; errors name the episode and the step.
-pub(crate) fn normalized_arrays(
+fn normalized_arrays(
     episode: &Episode,
     tasks: &[String],
     obs_dim: usize,

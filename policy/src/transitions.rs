@@ -14,7 +14,7 @@
 //! the last action, so the terminal rewards are seen directly by the critic rather than only
 //! through bootstrapped values of contexts no chunk starts from.
 
-use crate::batch::Batch;
+use crate::batch::{Batch, ChunkLayout, PreparedEpisode};
 use crate::config::PolicyConfig;
 use crate::normalize::Normalizer;
 use foresight_common::{Episode, StageLabels};
@@ -71,22 +71,14 @@ pub struct TransitionBatch {
 }
 
 struct Prepared {
-    task: i64,
-    obs: Vec<f32>,
-    actions: Vec<f32>,
+    chunks: PreparedEpisode,
     rewards: Vec<f32>,
-    y: Vec<f32>,
-    success: bool,
 }
 
 /// Every chunk start of a set of labeled episodes, with rewards.
 pub struct TransitionDataset {
-    horizon: usize,
-    obs_dim: usize,
-    action_dim: usize,
-    tasks: Vec<String>,
+    layout: ChunkLayout,
     gamma: f64,
-    normalizer: Normalizer,
     episodes: Vec<Prepared>,
     index: Vec<(u32, u32)>,
 }
@@ -94,12 +86,8 @@ pub struct TransitionDataset {
 impl TransitionDataset {
     pub fn new(config: &PolicyConfig, normalizer: Normalizer, gamma: f64) -> Self {
         Self {
-            horizon: config.horizon,
-            obs_dim: config.obs_dim,
-            action_dim: config.action_dim,
-            tasks: config.tasks.clone(),
+            layout: ChunkLayout::new(config, normalizer),
             gamma,
-            normalizer,
             episodes: Vec::new(),
             index: Vec::new(),
         }
@@ -107,35 +95,18 @@ impl TransitionDataset {
 
     /// Adds a labeled episode; returns the number of transitions (its length).
     pub fn push(&mut self, episode: &Episode) -> anyhow::Result<usize> {
-        let id = &episode.id;
-        let labels = episode.labels.as_ref().ok_or_else(|| {
-            anyhow::anyhow!("episode {id} has no stage labels; run it through the labeler first")
-        })?;
-        let t_len = episode.steps.len();
+        let (labels, chunks) = self.layout.prepare(episode)?;
+        let t_len = chunks.len();
         anyhow::ensure!(
-            labels.y.len() == t_len && labels.stage_of_step.len() == t_len,
-            "episode {id}: {} / {} labels for {t_len} steps",
-            labels.y.len(),
+            labels.stage_of_step.len() == t_len,
+            "episode {}: {} stage labels for {t_len} steps",
+            episode.id,
             labels.stage_of_step.len()
         );
-        let (task, obs, actions) = crate::batch::normalized_arrays(
-            episode,
-            &self.tasks,
-            self.obs_dim,
-            self.action_dim,
-            &self.normalizer,
-        )?;
-        let success = episode.is_success();
+        let rewards = step_rewards(labels, episode.num_stages, chunks.success);
         let e = self.episodes.len() as u32;
         self.index.extend((0..t_len as u32).map(|t| (e, t)));
-        self.episodes.push(Prepared {
-            task,
-            obs,
-            actions,
-            rewards: step_rewards(labels, episode.num_stages, success),
-            y: labels.y.clone(),
-            success,
-        });
+        self.episodes.push(Prepared { chunks, rewards });
         Ok(t_len)
     }
 
@@ -153,17 +124,10 @@ impl TransitionDataset {
 
     /// The transitions at `indices`.
     pub fn batch(&self, indices: &[usize]) -> TransitionBatch {
-        let (h, da, dobs) = (self.horizon, self.action_dim, self.obs_dim);
+        let (h, dobs) = (self.layout.horizon, self.layout.obs_dim);
         let n = indices.len();
         let mut out = TransitionBatch {
-            batch: Batch {
-                size: n,
-                obs: Vec::with_capacity(n * dobs),
-                task: Vec::with_capacity(n),
-                actions: Vec::with_capacity(n * h * da),
-                y: Vec::with_capacity(n),
-                success: Vec::with_capacity(n),
-            },
+            batch: self.layout.batch_with_capacity(n),
             reward: Vec::with_capacity(n),
             next_obs: Vec::with_capacity(n * dobs),
             done: Vec::with_capacity(n),
@@ -171,23 +135,14 @@ impl TransitionDataset {
         for &i in indices {
             let (e, t) = self.index[i];
             let ep = &self.episodes[e as usize];
-            let (t, t_len) = (t as usize, ep.rewards.len());
-            let b = &mut out.batch;
-            b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
-            b.task.push(ep.task);
-            for k in 0..h {
-                let s = (t + k).min(t_len - 1);
-                b.actions
-                    .extend_from_slice(&ep.actions[s * da..(s + 1) * da]);
-            }
-            b.y.push(ep.y[t]);
-            b.success.push(if ep.success { 1.0 } else { 0.0 });
+            let t = t as usize;
+            self.layout.push_chunk(&mut out.batch, &ep.chunks, t);
             let (r, done) = chunk_return(&ep.rewards, t, h, self.gamma);
-            let next = if done { t_len - 1 } else { t + h };
+            let next = if done { ep.rewards.len() - 1 } else { t + h };
             out.reward.push(r);
             out.done.push(if done { 1.0 } else { 0.0 });
             out.next_obs
-                .extend_from_slice(&ep.obs[next * dobs..(next + 1) * dobs]);
+                .extend_from_slice(&ep.chunks.obs[next * dobs..(next + 1) * dobs]);
         }
         out
     }

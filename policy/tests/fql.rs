@@ -12,7 +12,7 @@ use foresight_policy::model::Context;
 use foresight_policy::sampler::select_best;
 use foresight_policy::trainer::cpu_device;
 use foresight_policy::transitions::TransitionBatch;
-use foresight_policy::{AnyPolicy, Backbone, Batch, LossMode, Trainer, load_any_policy};
+use foresight_policy::{AnyPolicy, Backbone, LossMode, Trainer, load_any_policy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -35,33 +35,7 @@ fn transitions(
     level: impl Fn(f32, &mut ChaCha8Rng) -> f32,
     reward: impl Fn(f32) -> f32,
 ) -> TransitionBatch {
-    let mut batch = Batch {
-        size,
-        obs: vec![],
-        task: vec![],
-        actions: vec![],
-        y: vec![],
-        success: vec![],
-    };
-    let mut rewards = vec![];
-    for _ in 0..size {
-        let c: f32 = rng.random();
-        let a = level(c, rng);
-        batch.obs.push(c);
-        batch.task.push(0);
-        for _ in 0..horizon {
-            batch.actions.push(a + 0.05 * (rng.random::<f32>() - 0.5));
-        }
-        batch.y.push(0.0);
-        batch.success.push(0.0);
-        rewards.push(reward(a));
-    }
-    TransitionBatch {
-        next_obs: batch.obs.clone(),
-        done: vec![1.0; size],
-        reward: rewards,
-        batch,
-    }
+    terminal_transitions(rng, size, horizon, |c, rng| (level(c, rng), 0.0), reward)
 }
 
 fn bimodal(c: f32, rng: &mut ChaCha8Rng) -> f32 {

@@ -206,35 +206,13 @@ fn target_ema_moves_by_the_rate() {
 /// Bandit transitions for the tiny config: context c ~ U[0, 1], a chunk near +1 or -1, reward 1
 /// for +1 and 0 for -1, every chunk terminal.
 fn bandit(rng: &mut ChaCha8Rng, size: usize, horizon: usize) -> TransitionBatch {
-    let mut batch = Batch {
-        size,
-        obs: vec![],
-        task: vec![],
-        actions: vec![],
-        y: vec![],
-        success: vec![],
+    let draw = |_: f32, rng: &mut ChaCha8Rng| {
+        let good = rng.random_bool(0.5) as i32 as f32;
+        (2.0 * good - 1.0, good)
     };
-    let mut reward = vec![];
-    for _ in 0..size {
-        let good = rng.random_bool(0.5);
-        let level = if good { 1.0 } else { -1.0 };
-        batch.obs.push(rng.random());
-        batch.task.push(0);
-        for _ in 0..horizon {
-            batch
-                .actions
-                .push(level + 0.05 * (rng.random::<f32>() - 0.5));
-        }
-        batch.y.push(good as i32 as f32);
-        batch.success.push(good as i32 as f32);
-        reward.push(good as i32 as f32);
-    }
-    TransitionBatch {
-        next_obs: batch.obs.clone(),
-        done: vec![1.0; size],
-        reward,
-        batch,
-    }
+    synthetic::terminal_transitions(rng, size, horizon, draw, |level| {
+        (level > 0.0) as i32 as f32
+    })
 }
 
 fn tiny_critic(expectile: f64) -> CriticConfig {

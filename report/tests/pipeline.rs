@@ -10,15 +10,7 @@ fn tiny_reproduction_writes_the_report() {
     let tmp = tempfile::tempdir().unwrap();
     let cfg = support::tiny_config(tmp.path(), "tiny");
 
-    let results = foresight_report::run(
-        &cfg,
-        Provenance {
-            command: "test".into(),
-            commit: "test".into(),
-        },
-        &Hooks::quiet(),
-    )
-    .unwrap();
+    let results = support::run(&cfg);
     assert_eq!(results.dataset.episodes, 4);
     assert_eq!(results.dataset.heldout_episodes, 2);
     assert_eq!(results.training.len(), 4);

@@ -5,7 +5,7 @@
 use foresight_policy::{ChunkPolicy, load_any_policy};
 mod support;
 
-use foresight_report::{Hooks, Method, Provenance};
+use foresight_report::Method;
 
 #[test]
 fn idql_and_fql_join_the_reproduction() {
@@ -19,15 +19,7 @@ fn idql_and_fql_join_the_reproduction() {
         "not in the default set"
     );
 
-    let results = foresight_report::run(
-        &cfg,
-        Provenance {
-            command: "test".into(),
-            commit: "test".into(),
-        },
-        &Hooks::quiet(),
-    )
-    .unwrap();
+    let results = support::run(&cfg);
     let trained: Vec<Method> = results.training.iter().map(|t| t.method).collect();
     assert_eq!(trained, cfg.methods);
     let plan: Vec<(Method, usize)> = results.evaluation.iter().map(|e| (e.method, e.k)).collect();

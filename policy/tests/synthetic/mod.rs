@@ -1,6 +1,7 @@
 //! Synthetic conditional distributions with known answers, shared by the method tests.
 #![allow(dead_code)]
 
+use foresight_policy::transitions::TransitionBatch;
 use foresight_policy::{Backbone, Batch, LossMode, NormalizationMode, Normalizer, PolicyConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
@@ -50,6 +51,29 @@ fn batch_of(
         b.success.push(y);
     }
     b
+}
+
+/// Bandit transitions for the critic tests: the chunks of [`batch_of`], every one terminal,
+/// with reward `reward(level)`.
+pub fn terminal_transitions(
+    rng: &mut ChaCha8Rng,
+    size: usize,
+    horizon: usize,
+    mut draw: impl FnMut(f32, &mut ChaCha8Rng) -> (f32, f32),
+    reward: impl Fn(f32) -> f32,
+) -> TransitionBatch {
+    let mut rewards = Vec::with_capacity(size);
+    let batch = batch_of(rng, size, horizon, |c, rng| {
+        let (level, y) = draw(c, rng);
+        rewards.push(reward(level));
+        (level, y)
+    });
+    TransitionBatch {
+        next_obs: batch.obs.clone(),
+        done: vec![1.0; size],
+        reward: rewards,
+        batch,
+    }
 }
 
 fn bernoulli(rng: &mut ChaCha8Rng, p: f32) -> f32 {

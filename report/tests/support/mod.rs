@@ -1,7 +1,7 @@
 //! The tiny reproduction the pipeline tests run: a 4-episode dataset of one task and the
 //! smallest settings that still exercise every analysis.
 
-use foresight_report::ReproduceConfig;
+use foresight_report::{Hooks, Provenance, ReproduceConfig, Results};
 use foresight_sim::{DatasetConfig, generate_dataset};
 use std::path::Path;
 
@@ -44,4 +44,13 @@ pub fn tiny_config(root: &Path, name: &str) -> ReproduceConfig {
     cfg.curve_stride = 40;
     cfg.threads = 2;
     cfg
+}
+
+/// Runs the reproduction quietly, with a test provenance.
+pub fn run(cfg: &ReproduceConfig) -> Results {
+    let provenance = Provenance {
+        command: "test".into(),
+        commit: "test".into(),
+    };
+    foresight_report::run(cfg, provenance, &Hooks::quiet()).unwrap()
 }
