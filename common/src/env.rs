@@ -23,6 +23,12 @@ pub struct EnvSpec {
     pub max_steps: usize,
     /// Human-readable stage names, in order.
     pub stage_names: Vec<String>,
+    /// `[action index, observation index]` pairs: those action dimensions are absolute targets
+    /// of the observed quantity (a TCP coordinate, a joint angle), which the policy learns and
+    /// predicts relative to its value at the start of the chunk (openpi's delta actions).
+    /// Empty: every action dimension is learned as it is.
+    #[serde(default)]
+    pub action_anchors: Vec<[usize; 2]>,
 }
 
 /// What the policy sees, plus the privileged state that only the labeler may use.

@@ -1,7 +1,7 @@
 //! Dataset generation: per task, expert and autonomous episodes written as MCAP files, in
 //! parallel, with the composition (the paper's figure 4 as a table).
 
-use crate::{TASKS, autonomous_episode, expert_episode};
+use crate::{SUITE_VERSION, TASKS, autonomous_episode, expert_episode};
 use foresight_common::mcap_episode::{read_episode, write_episode};
 use foresight_common::{Episode, EpisodeSource, Outcome};
 use std::path::{Path, PathBuf};
@@ -210,6 +210,40 @@ enum Job {
     Auto(usize, u64),
 }
 
+/// The file in a dataset directory that names the suite version its episodes come from.
+pub const SUITE_FILE: &str = "suite.json";
+
+/// The suite version of the dataset in `dir`: `None` when the directory holds no episodes and
+/// no suite file yet, 1 for a directory of episodes without one (suite v1 wrote none).
+pub fn dataset_suite_version(dir: &Path) -> anyhow::Result<Option<u32>> {
+    let file = dir.join(SUITE_FILE);
+    if file.exists() {
+        let text = std::fs::read_to_string(&file)
+            .map_err(|e| anyhow::anyhow!("reading {}: {e}", file.display()))?;
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{} is not JSON: {e}", file.display()))?;
+        let version = v["suite_version"]
+            .as_u64()
+            .ok_or_else(|| anyhow::anyhow!("{} has no numeric `suite_version`", file.display()))?;
+        return Ok(Some(version as u32));
+    }
+    let has_episodes = TASKS.iter().any(|t| dir.join(t).is_dir());
+    Ok(has_episodes.then_some(1))
+}
+
+/// Errors unless the dataset in `dir` comes from this build's suite version (or is new).
+pub fn check_suite_version(dir: &Path) -> anyhow::Result<()> {
+    match dataset_suite_version(dir)? {
+        Some(v) if v != SUITE_VERSION => anyhow::bail!(
+            "{} holds a suite v{v} dataset, but this build's embedded suite is v{SUITE_VERSION} \
+             (other actions, observations and experts); delete the directory or pass another \
+             --out/--dataset to generate a v{SUITE_VERSION} one",
+            dir.display()
+        ),
+        _ => Ok(()),
+    }
+}
+
 /// Generate the dataset into `dir`; `progress(done, total)` is called after each episode.
 pub fn generate_dataset(
     dir: &Path,
@@ -222,6 +256,13 @@ pub fn generate_dataset(
             "unknown task `{t}` (tasks: {TASKS:?})"
         );
     }
+    check_suite_version(dir)?;
+    std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
+    std::fs::write(
+        dir.join(SUITE_FILE),
+        format!("{{\"suite_version\": {SUITE_VERSION}}}\n"),
+    )
+    .map_err(|e| anyhow::anyhow!("writing {}: {e}", dir.join(SUITE_FILE).display()))?;
     let mut jobs = Vec::new();
     for (ti, _) in cfg.tasks.iter().enumerate() {
         jobs.extend((0..cfg.expert as u64).map(|s| Job::Expert(ti, s)));

@@ -2,22 +2,36 @@
 //! multi-stage real-world tasks (appendix D.2), scripted experts, an autonomous-rollout
 //! generator with realistic failure modes (appendix D.3), and MCAP dataset generation.
 //!
-//! # Action (10 floats, each clamped to [-1, 1])
-//! `[left: vx, vy, vz, wrist, grip, right: vx, vy, vz, wrist, grip]`
-//! - `vx, vy, vz`: TCP velocity in the robot base frame (+x forward, +y left, +z up), scaled by
-//!   [`world::VMAX`] = 0.4 m/s (2 cm per control step at 1.0).
-//! - `wrist`: wrist roll rate about the base x axis, scaled by [`world::WRIST_RATE`] = 2 rad/s;
-//!   the angle is limited to ±2.3 rad (used for pouring).
-//! - `grip`: > 0 closes, <= 0 opens; the grip state moves by 0.34 per step (3 steps to close).
-//!   A gripper that finishes closing with an object's surface within 1.5 cm of its TCP holds it.
+//! Suite version [`SUITE_VERSION`] (2): position-target actions, a debounced gripper,
+//! observations with the active object and its destination, experts with one fixed style.
 //!
+//! # Action (10 floats)
+//! `[left: x, y, z, wrist, grip, right: x, y, z, wrist, grip]`
+//! - `x, y, z`: the TCP's position target in the robot base frame (+x forward, +y left, +z up,
+//!   m), clamped to the workspace. The TCP tracks it at up to [`world::VMAX`] = 0.4 m/s per axis
+//!   (2 cm per control step), so a target within reach is met exactly on the next step.
+//! - `wrist`: the wrist roll angle target (rad, about the base x axis, limited to ±2.3 rad),
+//!   tracked at up to [`world::WRIST_RATE`] = 2 rad/s (used for pouring).
+//! - `grip`: > 0 closes, <= 0 opens; the grip state moves by 0.34 per step (3 steps to close).
+//!   Opening starts only after [`world::RELEASE_DEBOUNCE`] consecutive open commands, so a release
+//!   takes three open steps and a single stray one does nothing. A gripper that finishes closing
+//!   with an object's surface within 1.5 cm of its TCP holds it.
+//! - A non-finite coordinate holds its current value.
+//!
+//! The TCP and wrist targets are anchored to observation entries 0-3 and 6-9
+//! ([`ACTION_ANCHORS`]): a policy learns them relative to the chunk's first observation.
 //! Control runs at 20 Hz with [`world::SUBSTEPS`] physics sub-steps per control step.
 //!
-//! # Observation ([`OBS_DIM`] = 57 floats, base frame)
+//! # Observation ([`OBS_DIM`] = 130 floats, base frame)
 //! - `0..12`: per gripper (left, right): TCP x, y, z, wrist angle, grip state, holding flag.
 //! - `12..17`: one-hot task index (order of [`TASKS`]).
 //! - `17..57`: [`MAX_SLOTS`] = 10 object slots of 4 floats: x, y, z in the base frame and one
 //!   task-specific scalar (see docs/episode-format.md); unused slots are zero.
+//! - `57..117`: per gripper, the vector from its TCP to each slot's position (10 × 3; zero for
+//!   unused slots).
+//! - `117..123`: the active object of the current stage relative to each gripper's TCP.
+//! - `123..126`: the active object's destination relative to the active object.
+//! - `126..130`: per stage, 1 when it is completed (the task's stage credit after the last step).
 
 pub mod dataset;
 pub mod script;
@@ -47,7 +61,24 @@ pub const TASKS: [&str; 5] = [
 ];
 pub const ACTION_DIM: usize = 10;
 pub const MAX_SLOTS: usize = 10;
-pub const OBS_DIM: usize = 12 + TASKS.len() + 4 * MAX_SLOTS;
+/// Stages of the longest task (the observation's done flags).
+pub const MAX_STAGES: usize = 4;
+pub const OBS_DIM: usize = 12 + TASKS.len() + 4 * MAX_SLOTS + 2 * 3 * MAX_SLOTS + 9 + MAX_STAGES;
+/// The version of the embedded task suite: its action and observation interface, the experts
+/// and the tolerances. Recorded in dataset metadata and every report.
+pub const SUITE_VERSION: u32 = 2;
+/// `[action, observation]` index pairs: the TCP position and wrist targets of each arm and the
+/// observed TCP position and wrist angle they are absolute values of.
+pub const ACTION_ANCHORS: [[usize; 2]; 8] = [
+    [0, 0],
+    [1, 1],
+    [2, 2],
+    [3, 3],
+    [5, 6],
+    [6, 7],
+    [7, 8],
+    [8, 9],
+];
 /// Privileged objects recorded (pose + velocity each).
 pub const MAX_OBJS: usize = 12;
 /// 12 objects × (pos 3, quat 4, linvel 3) + grippers 2 × 6 + base 3 + stage points 4 + task 4.
@@ -143,6 +174,7 @@ pub fn spec(task: &str) -> anyhow::Result<EnvSpec> {
         control_hz: world::CONTROL_HZ,
         max_steps: t.max_steps(),
         stage_names: t.stage_names().iter().map(|s| s.to_string()).collect(),
+        action_anchors: ACTION_ANCHORS.to_vec(),
     })
 }
 
@@ -201,11 +233,36 @@ impl Sim {
         for i in 0..TASKS.len() {
             state.push((i == self.task_idx) as u8 as f32);
         }
-        for (p, extra) in t.slots(w).into_iter().take(MAX_SLOTS) {
+        let slots: Vec<_> = t.slots(w).into_iter().take(MAX_SLOTS).collect();
+        for &(p, extra) in &slots {
             let b = w.to_base(p);
             state.extend([b.x, b.y, b.z, extra]);
         }
-        state.resize(OBS_DIM, 0.0);
+        state.resize(12 + TASKS.len() + 4 * MAX_SLOTS, 0.0);
+        let rel = |from: rapier3d::prelude::Vector, to: rapier3d::prelude::Vector| {
+            let d = w.vec_to_base(to - from);
+            [d.x, d.y, d.z]
+        };
+        for g in &w.grippers {
+            for i in 0..MAX_SLOTS {
+                state.extend(slots.get(i).map_or([0.0; 3], |&(p, _)| rel(g.pos, p)));
+            }
+        }
+        let focus = t.focus(w);
+        for g in &w.grippers {
+            state.extend(rel(g.pos, focus.active));
+        }
+        state.extend(rel(focus.active, focus.destination));
+        let done = self
+            .last_eval
+            .as_ref()
+            .map(|e| e.status.as_slice())
+            .unwrap_or(&[]);
+        for s in 0..MAX_STAGES {
+            let d = done.get(s).is_some_and(|s| *s == Status::Done);
+            state.push(d as u8 as f32);
+        }
+        debug_assert_eq!(state.len(), OBS_DIM);
         let mut pr = Vec::with_capacity(PRIVILEGED_DIM);
         for o in w.objs.iter().take(MAX_OBJS) {
             let b = &w.pw.bodies[o.body];
@@ -305,8 +362,7 @@ fn rollout(
     let mut obs = sim.reset(task, seed).expect("known task");
     let w = sim.world().expect("reset");
     let t = sim.task().expect("reset");
-    let mut style_rng = scene_rng(idx, seed, 1);
-    let style = Style::draw(&mut style_rng);
+    let style = Style::fixed();
     let mut blocks = t.plan(w, &style);
     let mut prng = scene_rng(idx, seed, 2);
     let noise = perturb(&mut blocks, w, t, &style, &mut prng).unwrap_or(0.0);
@@ -315,7 +371,6 @@ fn rollout(
     let mut steps = Vec::new();
     let mut events = Vec::new();
     let mut idle = 0;
-    let mut last = [0.0f32; ACTION_DIM];
     loop {
         let w = sim.world().expect("reset");
         let action = match runner.act(w) {
@@ -325,13 +380,9 @@ fn rollout(
                 if idle > 15 {
                     break;
                 }
-                let mut a = [0.0f32; ACTION_DIM];
-                a[4] = last[4];
-                a[9] = last[9];
-                a
+                w.hold_action()
             }
         };
-        last = action;
         let r = sim.step(&action).expect("valid action");
         steps.push(EpisodeStep {
             obs: std::mem::take(&mut obs.state),

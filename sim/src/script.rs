@@ -58,7 +58,11 @@ pub enum Kind {
         angle: f32,
         hold: Option<Tgt>,
     },
-    Wait(u32),
+    /// Hold still until a condition on the world holds (at most `max` steps).
+    WaitUntil {
+        until: Rc<dyn Fn(&World) -> bool>,
+        max: u32,
+    },
     /// Hover in place, doing nothing useful, until the episode times out.
     Stall,
 }
@@ -122,8 +126,14 @@ impl Skill {
     pub fn wrist(arm: usize, angle: f32, hold: Option<Tgt>) -> Self {
         Self::new(arm, Kind::Wrist { angle, hold })
     }
-    pub fn wait(n: u32) -> Self {
-        Self::new(0, Kind::Wait(n))
+    pub fn wait_until(until: impl Fn(&World) -> bool + 'static, max: u32) -> Self {
+        Self::new(
+            0,
+            Kind::WaitUntil {
+                until: Rc::new(until),
+                max,
+            },
+        )
     }
     pub fn stall() -> Self {
         Self::new(0, Kind::Stall)
@@ -230,6 +240,8 @@ impl Runner {
         if self.finished() && guard == 1 {
             return None;
         }
+        // The skills compute base-frame velocities in [-1, 1] (a P-controller on the live
+        // target); the action is where that velocity takes the TCP and wrist this step.
         for arm in 0..2 {
             a[arm * 5 + 4] = self.grip_cmd[arm];
             if self.noise > 0.0 {
@@ -238,6 +250,13 @@ impl Runner {
                     a[arm * 5 + k] = (a[arm * 5 + k] + e * self.noise).clamp(-1.0, 1.0);
                 }
             }
+            let g = &w.grippers[arm];
+            let p = w.to_base(g.pos);
+            let step = VMAX * CONTROL_DT;
+            a[arm * 5] = p.x + a[arm * 5] * step;
+            a[arm * 5 + 1] = p.y + a[arm * 5 + 1] * step;
+            a[arm * 5 + 2] = p.z + a[arm * 5 + 2] * step;
+            a[arm * 5 + 3] = g.wrist + a[arm * 5 + 3] * WRIST_RATE * CONTROL_DT;
         }
         Some(a)
     }
@@ -251,8 +270,8 @@ impl Runner {
         self.n += 1;
         let timed_out = self.n > PHASE_TIMEOUT;
         match &skill.kind {
-            Kind::Wait(k) => {
-                if self.n > *k {
+            Kind::WaitUntil { until, max } => {
+                if until(w) || self.n > *max {
                     self.next();
                     return false;
                 }

@@ -38,6 +38,13 @@ pub struct Eval {
 /// One object slot of the observation: position (world) plus one task-specific scalar.
 pub type Slot = (Vector, f32);
 
+/// The active object of the current stage and its destination (world points).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Focus {
+    pub active: Vector,
+    pub destination: Vector,
+}
+
 pub trait Task: Send {
     fn name(&self) -> &'static str;
     fn instruction(&self) -> &'static str;
@@ -47,6 +54,9 @@ pub trait Task: Send {
     fn eval(&mut self, w: &World) -> Eval;
     /// Object slots for the observation (at most [`crate::MAX_SLOTS`]).
     fn slots(&self, w: &World) -> Vec<Slot>;
+    /// The object the current stage works on and where it must go (world points), from the
+    /// task's observable progress: what the expert's next move depends on, in the observation.
+    fn focus(&self, w: &World) -> Focus;
     /// Task memory for the privileged state (at most 4 values).
     fn scalars(&self, w: &World) -> Vec<f32>;
     /// The expert's plan, one block per stage, given a style drawn per seed.
@@ -62,28 +72,32 @@ pub trait Task: Send {
     }
 }
 
-/// Per-seed variation of the scripted expert.
+/// How the scripted expert moves. Suite v2 uses one fixed style for every seed, so that the
+/// expert's next action is a function of what the policy observes (v1 drew a hidden gain,
+/// approach height and target offsets per episode, which no policy could infer).
 #[derive(Clone, Debug)]
 pub struct Style {
+    /// Fraction of the remaining error the P-controller closes per step.
     pub gain: f32,
+    /// Approach height above a grasp point (m).
     pub approach: f32,
-    pub jitter: f32,
-    pub rng_offsets: Vec<f32>,
 }
 
 impl Style {
-    pub fn draw(rng: &mut ChaCha8Rng) -> Self {
+    pub fn fixed() -> Self {
         Style {
-            gain: rng.random_range(0.45..0.85),
-            approach: rng.random_range(0.05..0.09),
-            jitter: rng.random_range(0.0..0.003),
-            rng_offsets: (0..32).map(|_| rng.random_range(-1.0..1.0)).collect(),
+            gain: 0.6,
+            approach: 0.07,
         }
     }
-    /// A deterministic pseudo-random value in [-1, 1] for slot `i`.
-    pub fn off(&self, i: usize) -> f32 {
-        self.rng_offsets[i % self.rng_offsets.len()]
-    }
+}
+
+/// Fixed drop points for the `i`-th of several objects put into one container (x, y in the
+/// container frame, m): spread so that they do not land on each other.
+fn spread(i: usize, r: f32) -> (f32, f32) {
+    const PATTERN: [(f32, f32); 4] = [(-0.7, -0.7), (0.7, 0.7), (0.7, -0.7), (-0.7, 0.7)];
+    let (x, y) = PATTERN[i % PATTERN.len()];
+    (x * r, y * r)
 }
 
 fn u(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
@@ -180,6 +194,16 @@ pub fn build(task: &str, rng: &mut ChaCha8Rng) -> Option<(World, Box<dyn Task>)>
     Some((w, t))
 }
 
+/// Where the left gripper holds the whiteboard's cover plate while the board is wiped (world).
+fn cover_aside(w: &World) -> Vector {
+    w.base_pos + w.base_rot * Vector::new(0.35, 0.3, 0.12)
+}
+
+/// Where the right gripper holds the paper roll up for the handover (world).
+fn handover_point(w: &World) -> Vector {
+    w.base_pos + w.base_rot * Vector::new(0.5, 0.0, 0.2)
+}
+
 /// A Move to a point in the base frame expressed as a world point (gripper home).
 fn home_tgt(w: &World, arm: usize) -> Vector {
     let h = if arm == LEFT {
@@ -261,21 +285,14 @@ impl CubeStack {
             } else {
                 None
             };
-            let (ox, oy) = (st.off(c) * 0.012, st.off(c + 3) * 0.012);
             let target = tgt(move |w: &World| match below {
-                None => w.pos(plate) + Vector::new(ox, oy, PLATE_H[2] + CUBE_H + 0.001),
+                None => w.pos(plate) + Vector::new(0.0, 0.0, PLATE_H[2] + CUBE_H + 0.001),
                 Some(b) => w.pos(b) + Vector::new(0.0, 0.0, 2.0 * CUBE_H + 0.001),
             });
-            let g = (st.off(c + 6) * 0.003, st.off(c + 9) * 0.003);
             blocks.push(Block {
                 stage: k,
                 skills: vec![
-                    Skill::pick(
-                        arm,
-                        cube,
-                        tgt(move |w: &World| w.pos(cube) + Vector::new(g.0, g.1, 0.0)),
-                        st.approach,
-                    ),
+                    Skill::pick(arm, cube, tgt(move |w: &World| w.pos(cube)), st.approach),
                     Skill::place(arm, target, 0.004, 0.08),
                     Skill::go(arm, tgt(move |w: &World| home_tgt(w, arm))),
                 ],
@@ -345,6 +362,18 @@ impl Task for CubeStack {
             s.push((w.pos(c), flatness(&w.pose(c))));
         }
         s
+    }
+    fn focus(&self, w: &World) -> Focus {
+        let c = (0..3).find(|&c| !self.placed(w, c)).unwrap_or(2);
+        let destination = if c == 0 {
+            w.pos(self.plate) + Vector::new(0.0, 0.0, PLATE_H[2] + CUBE_H)
+        } else {
+            w.pos(self.cubes[c - 1]) + Vector::new(0.0, 0.0, 2.0 * CUBE_H)
+        };
+        Focus {
+            active: w.pos(self.cubes[c]),
+            destination,
+        }
     }
     fn scalars(&self, _w: &World) -> Vec<f32> {
         self.grasped.iter().map(|&g| g as u8 as f32).collect()
@@ -471,8 +500,12 @@ impl Task for PickTrash {
     fn eval(&mut self, w: &World) -> Eval {
         let lid = Self::lid(w);
         for ev in &w.events {
-            if let GripEvent::Closed { arm, .. } = *ev
-                && (w.grippers[arm].pos - lid.handle()).length() < 0.05
+            // an attempt is a close that grasps the handle (v1 counted any close within
+            // 5 cm, so one chattering close cost the stage)
+            if let GripEvent::Closed {
+                grasped: Some(o), ..
+            } = *ev
+                && o == lid.obj
             {
                 if self.opened {
                     self.close_attempts += 1;
@@ -535,6 +568,31 @@ impl Task for PickTrash {
             ),
         ]
     }
+    fn focus(&self, w: &World) -> Focus {
+        let lid = Self::lid(w);
+        let loose = (0..2).find(|&i| !self.ball_in_bin(w, self.balls[i]));
+        match (self.opened, loose) {
+            (false, _) => Focus {
+                active: lid.handle(),
+                destination: lid.handle_at(1.8),
+            },
+            (true, Some(i)) => {
+                let (ox, oy) = spread(i, 0.025);
+                Focus {
+                    active: w.pos(self.balls[i]),
+                    destination: w.pose(self.bin).transform_point(Vector::new(
+                        ox,
+                        oy,
+                        BIN_WALL + 0.05,
+                    )),
+                }
+            }
+            (true, None) => Focus {
+                active: lid.handle(),
+                destination: lid.handle_at(0.0),
+            },
+        }
+    }
     fn scalars(&self, w: &World) -> Vec<f32> {
         vec![
             Self::lid(w).theta,
@@ -564,7 +622,7 @@ impl Task for PickTrash {
             Skill::go(LEFT, handle.clone()),
             Skill::grip(LEFT, true),
         ];
-        open.extend(arc(0.0, 1.8 + 0.05 * st.off(0), 8));
+        open.extend(arc(0.0, 1.8, 8));
         open.push(Skill::grip(LEFT, false));
         open.push(Skill::go(
             LEFT,
@@ -573,7 +631,7 @@ impl Task for PickTrash {
         let bin = self.bin;
         let mut balls = Vec::new();
         for (i, &b) in self.balls.iter().enumerate() {
-            let (ox, oy) = (st.off(i + 1) * 0.02, st.off(i + 4) * 0.02);
+            let (ox, oy) = spread(i, 0.025);
             balls.push(Skill::pick(
                 RIGHT,
                 b,
@@ -600,7 +658,6 @@ impl Task for PickTrash {
         close.extend(arc(Lid::OPEN_MAX, 0.9, 6));
         close.push(Skill::grip(LEFT, false));
         close.push(Skill::go(LEFT, tgt(|w: &World| home_tgt(w, LEFT))));
-        close.push(Skill::wait(6));
         vec![
             Block {
                 stage: 0,
@@ -788,6 +845,17 @@ impl Task for SetPaperRoll {
             (self.post_axis(w) + Vector::new(0.0, 0.0, POST_TOP), 0.0),
         ]
     }
+    fn focus(&self, w: &World) -> Focus {
+        let destination = if self.handed {
+            w.pos(self.holder) + Vector::new(0.0, 0.0, HOLDER_BASE + ROLL_HH + 0.004)
+        } else {
+            handover_point(w)
+        };
+        Focus {
+            active: w.pos(self.roll),
+            destination,
+        }
+    }
     fn scalars(&self, _w: &World) -> Vec<f32> {
         vec![
             self.right_grasp.points(),
@@ -800,16 +868,11 @@ impl Task for SetPaperRoll {
         let roll = self.roll;
         let holder = self.holder;
         let c = ROLL_IN + ROLL_T * 0.5;
-        let gz = st.off(0) * 0.005;
         let grasp_r = tgt(move |w: &World| {
             w.pose(roll)
-                .transform_point(Vector::new(0.0, -c, ROLL_HH - 0.012 + gz))
+                .transform_point(Vector::new(0.0, -c, ROLL_HH - 0.012))
         });
-        let hx = 0.05 + st.off(1) * 0.03;
-        let hy = st.off(2) * 0.03;
-        let hz = 0.2 + st.off(3) * 0.02;
-        let handover =
-            tgt(move |w: &World| w.base_pos + w.base_rot * Vector::new(0.45 + hx, hy, hz));
+        let handover = tgt(move |w: &World| handover_point(w));
         let grasp_l = tgt(move |w: &World| {
             w.pose(roll)
                 .transform_point(Vector::new(0.0, c, ROLL_HH - 0.012))
@@ -1061,6 +1124,46 @@ impl Task for TransferFood {
         }
         s
     }
+    fn focus(&self, w: &World) -> Focus {
+        let small = w.pos(self.small);
+        let poured = self.peanuts.iter().all(|&p| !self.in_small(w, p));
+        let bread_touched = self
+            .bread
+            .iter()
+            .any(|&b| w.held_by(b).is_some() || self.in_large(w, b));
+        let loose_peanut = (0..2).find(|&i| !self.in_small(w, self.peanuts[i]));
+        if self.best0 < Status::Done && !self.small_grasped {
+            let i = loose_peanut.unwrap_or(1);
+            let (ox, oy) = spread(i, 0.015);
+            Focus {
+                active: w.pos(self.peanuts[i]),
+                destination: w
+                    .pose(self.small)
+                    .transform_point(Vector::new(ox, oy, 0.045)),
+            }
+        } else if !bread_touched && !(poured && w.is_free(self.small)) {
+            let destination = if poured {
+                self.small_home
+            } else {
+                w.pos(self.large) + Vector::new(0.0, 0.0, 0.15)
+            };
+            Focus {
+                active: small,
+                destination,
+            }
+        } else {
+            let i = (0..3)
+                .find(|&i| !self.in_large(w, self.bread[i]))
+                .unwrap_or(2);
+            let (ox, oy) = spread(i, 0.035);
+            Focus {
+                active: w.pos(self.bread[i]),
+                destination: w
+                    .pose(self.large)
+                    .transform_point(Vector::new(ox, oy, 0.07)),
+            }
+        }
+    }
     fn scalars(&self, w: &World) -> Vec<f32> {
         vec![
             self.best0.points(),
@@ -1075,9 +1178,10 @@ impl Task for TransferFood {
     fn plan(&self, _w: &World, st: &Style) -> Vec<Block> {
         let small = self.small;
         let large = self.large;
+        let peanuts = self.peanuts;
         let mut b0 = Vec::new();
         for (i, &p) in self.peanuts[..2].iter().enumerate() {
-            let (ox, oy) = (st.off(i) * 0.015, st.off(i + 2) * 0.015);
+            let (ox, oy) = spread(i, 0.015);
             b0.push(Skill::pick(
                 RIGHT,
                 p,
@@ -1105,8 +1209,16 @@ impl Task for TransferFood {
                 st.approach,
             ),
             Skill::move_held(RIGHT, pour_at.clone()),
-            Skill::wrist(RIGHT, -2.1 + 0.1 * st.off(5), Some(pour_at.clone())),
-            Skill::wait(10),
+            Skill::wrist(RIGHT, -2.1, Some(pour_at.clone())),
+            // hold the pour until the bowl is empty (observable: the peanuts' in-bowl flags)
+            Skill::wait_until(
+                move |w: &World| {
+                    peanuts
+                        .iter()
+                        .all(|&p| !Self::in_bowl(w, small, SB_IN, SB_WALL, p))
+                },
+                40,
+            ),
             Skill::wrist(RIGHT, 0.0, Some(pour_at)),
             Skill::place(
                 RIGHT,
@@ -1118,7 +1230,7 @@ impl Task for TransferFood {
         ];
         let mut b2 = Vec::new();
         for (i, &b) in self.bread.iter().enumerate() {
-            let (ox, oy) = (st.off(i + 6) * 0.03, st.off(i + 9) * 0.03);
+            let (ox, oy) = spread(i, 0.035);
             b2.push(Skill::pick(
                 LEFT,
                 b,
@@ -1170,6 +1282,7 @@ pub struct WipeWhiteboard {
     pub marks_center: Vector,
     pub wiped: [bool; MARK_ROWS * MARK_COLS],
     cover_home: Pose,
+    eraser_home: Vector,
     lifted: bool,
     dropped: bool,
     eraser_grasp: Status,
@@ -1208,6 +1321,7 @@ impl WipeWhiteboard {
             marks_center: m,
             wiped: [false; MARK_ROWS * MARK_COLS],
             cover_home,
+            eraser_home: Vector::new(p[0], p[1], ERASER_H[2]),
             lifted: false,
             dropped: false,
             eraser_grasp: Status::None,
@@ -1337,6 +1451,31 @@ impl Task for WipeWhiteboard {
             (self.marks_center, 1.0 - self.wiped_fraction()),
         ]
     }
+    fn focus(&self, w: &World) -> Focus {
+        let unwiped = (0..self.wiped.len()).find(|&i| !self.wiped[i]);
+        let eraser_held = w.held_by(self.eraser).is_some();
+        if !self.lifted {
+            Focus {
+                active: w.pos(self.cover),
+                destination: cover_aside(w),
+            }
+        } else if let Some(i) = unwiped.filter(|_| w.held_by(self.cover).is_some()) {
+            Focus {
+                active: w.pos(self.eraser),
+                destination: self.cell(i) + Vector::new(0.0, 0.0, ERASER_H[2]),
+            }
+        } else if eraser_held {
+            Focus {
+                active: w.pos(self.eraser),
+                destination: self.eraser_home,
+            }
+        } else {
+            Focus {
+                active: w.pos(self.cover),
+                destination: self.cover_home.translation,
+            }
+        }
+    }
     fn scalars(&self, _w: &World) -> Vec<f32> {
         vec![
             self.wiped_fraction(),
@@ -1348,7 +1487,7 @@ impl Task for WipeWhiteboard {
     fn plan(&self, w: &World, st: &Style) -> Vec<Block> {
         let cover = self.cover;
         let eraser = self.eraser;
-        let aside = w.base_pos + w.base_rot * Vector::new(0.35, 0.3, 0.12);
+        let aside = cover_aside(w);
         let b0 = vec![
             Skill::pick(
                 LEFT,
@@ -1358,11 +1497,10 @@ impl Task for WipeWhiteboard {
             ),
             Skill::move_held(LEFT, tgt(move |_w: &World| aside)),
         ];
-        let g = (st.off(0) * 0.004, st.off(1) * 0.004);
         let b1 = vec![Skill::pick(
             RIGHT,
             eraser,
-            tgt(move |w: &World| w.pos(eraser) + Vector::new(g.0, g.1, 0.0)),
+            tgt(move |w: &World| w.pos(eraser)),
             st.approach,
         )];
         let m = self.marks_center;
@@ -1386,7 +1524,7 @@ impl Task for WipeWhiteboard {
                 tgt(move |_w: &World| m + Vector::new(dx, y1, z)),
             ));
         }
-        let eh = w.pos(eraser);
+        let eh = self.eraser_home;
         b2.push(Skill::place(
             RIGHT,
             tgt(move |_w: &World| Vector::new(eh.x, eh.y, ERASER_H[2] + 0.001)),
@@ -1403,7 +1541,6 @@ impl Task for WipeWhiteboard {
                 0.06,
             ),
             Skill::go(LEFT, tgt(|w: &World| home_tgt(w, LEFT))),
-            Skill::wait(5),
         ];
         vec![
             Block {

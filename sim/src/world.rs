@@ -19,14 +19,17 @@ pub const CONTROL_HZ: f32 = 20.0;
 pub const CONTROL_DT: f32 = 1.0 / CONTROL_HZ;
 /// Physics sub-steps per control step.
 pub const SUBSTEPS: usize = 3;
-/// Linear speed (m/s) of a gripper at action value 1.0 on one axis.
+/// Top TCP speed (m/s) on each base-frame axis while it tracks its position target.
 pub const VMAX: f32 = 0.4;
-/// Wrist rotation rate (rad/s) at action value 1.0.
+/// Top wrist rotation rate (rad/s) while it tracks its angle target.
 pub const WRIST_RATE: f32 = 2.0;
 /// Wrist angle limit (rad).
 pub const WRIST_LIMIT: f32 = 2.3;
 /// Grip state change per control step (0 = open, 1 = closed): closing takes 3 steps.
 pub const GRIP_RATE: f32 = 0.34;
+/// Consecutive open commands before the grip starts to open: a release needs this many
+/// (a held object drops on the step after the next), a stray open step among closes does nothing.
+pub const RELEASE_DEBOUNCE: u32 = 2;
 /// A closing gripper grasps an object whose surface is within this distance (m) of its TCP.
 pub const REACH: f32 = 0.015;
 /// Palm half extents and its offset above the TCP.
@@ -62,6 +65,8 @@ pub struct Gripper {
     pub body: RigidBodyHandle,
     /// Velocity of the last control step (world).
     pub vel: Vector,
+    /// Consecutive control steps with an open command.
+    pub open_streak: u32,
 }
 
 /// Hinged lid (pick_trash): a kinematic body driven by a 1-DoF angle. Held by a gripper, the angle
@@ -157,6 +162,7 @@ impl World {
                 rel: Pose::IDENTITY,
                 body,
                 vel: Vector::ZERO,
+                open_streak: RELEASE_DEBOUNCE,
             }
         };
         let left = mk(&mut pw, home[0]);
@@ -259,34 +265,52 @@ impl World {
         self.base_rot * Rotation::from_rotation_x(self.grippers[arm].wrist)
     }
 
-    /// Apply one control step: `action` has 10 entries, see the crate docs.
+    /// The action that holds both grippers where they are (current TCP and wrist as targets,
+    /// grips as they are).
+    pub fn hold_action(&self) -> [f32; 10] {
+        let mut a = [0.0f32; 10];
+        for arm in 0..2 {
+            let g = &self.grippers[arm];
+            let p = self.to_base(g.pos);
+            let close = if g.grip > 0.5 { 1.0 } else { -1.0 };
+            a[arm * 5..arm * 5 + 5].copy_from_slice(&[p.x, p.y, p.z, g.wrist, close]);
+        }
+        a
+    }
+
+    /// Apply one control step: `action` has 10 entries, see the crate docs. Each TCP moves
+    /// toward its position target by at most [`VMAX`] · dt per axis, the wrist toward its angle
+    /// target by at most [`WRIST_RATE`] · dt; a non-finite target holds that coordinate.
     pub fn step(&mut self, action: &[f32]) {
         self.events.clear();
         let dt = CONTROL_DT;
         let mut from = [Pose::IDENTITY; 2];
         let mut to = [Pose::IDENTITY; 2];
         for arm in 0..2 {
-            let a: Vec<f32> = action[arm * 5..arm * 5 + 5]
-                .iter()
-                .map(|v| {
-                    if v.is_finite() {
-                        v.clamp(-1.0, 1.0)
-                    } else {
-                        0.0
-                    }
-                })
-                .collect();
+            let a = &action[arm * 5..arm * 5 + 5];
             from[arm] = Pose::from_parts(self.grippers[arm].pos, self.gripper_rot(arm));
-            let v_world = self.base_rot * (Vector::new(a[0], a[1], a[2]) * VMAX);
+            let here = self.to_base(self.grippers[arm].pos);
+            let here = [here.x, here.y, here.z];
+            let mut b = [0.0f32; 3];
+            for k in 0..3 {
+                let target = if a[k].is_finite() {
+                    a[k].clamp(WS_MIN[k], WS_MAX[k])
+                } else {
+                    here[k]
+                };
+                let max_step = VMAX * dt;
+                b[k] = (here[k] + (target - here[k]).clamp(-max_step, max_step))
+                    .clamp(WS_MIN[k], WS_MAX[k]);
+            }
             let g = &mut self.grippers[arm];
-            g.wrist = (g.wrist + a[3] * WRIST_RATE * dt).clamp(-WRIST_LIMIT, WRIST_LIMIT);
-            // workspace clamp in the base frame
-            let target = g.pos + v_world * dt;
-            let mut b = self.base_rot.inverse() * (target - self.base_pos);
-            b.x = b.x.clamp(WS_MIN[0], WS_MAX[0]);
-            b.y = b.y.clamp(WS_MIN[1], WS_MAX[1]);
-            b.z = b.z.clamp(WS_MIN[2], WS_MAX[2]);
-            let mut new_pos = self.base_pos + self.base_rot * b;
+            let wrist_target = if a[3].is_finite() {
+                a[3].clamp(-WRIST_LIMIT, WRIST_LIMIT)
+            } else {
+                g.wrist
+            };
+            let max_turn = WRIST_RATE * dt;
+            g.wrist += (wrist_target - g.wrist).clamp(-max_turn, max_turn);
+            let mut new_pos = self.base_pos + self.base_rot * Vector::new(b[0], b[1], b[2]);
             let rot = self.gripper_rot(arm);
             // a held object may not be pushed into the table
             if let Some(obj) = self.grippers[arm].held
@@ -303,14 +327,19 @@ impl World {
             g.vel = (new_pos - g.pos) / dt;
             g.pos = new_pos;
             to[arm] = Pose::from_parts(new_pos, rot);
-            // grip
+            // grip: closing starts at once, opening only after RELEASE_DEBOUNCE consecutive
+            // open commands, so a single chattering step never drops a held object
             let prev = g.grip;
-            let close = a[4] > 0.0;
-            g.grip = if close {
-                (g.grip + GRIP_RATE).min(1.0)
+            let close = a[4].is_finite() && a[4] > 0.0;
+            if close {
+                g.open_streak = 0;
+                g.grip = (g.grip + GRIP_RATE).min(1.0);
             } else {
-                (g.grip - GRIP_RATE).max(0.0)
-            };
+                g.open_streak = g.open_streak.saturating_add(1);
+                if g.open_streak >= RELEASE_DEBOUNCE {
+                    g.grip = (g.grip - GRIP_RATE).max(0.0);
+                }
+            }
             if prev < 1.0 && g.grip >= 1.0 && g.held.is_none() {
                 let grasped = self.try_grasp(arm);
                 self.events.push(GripEvent::Closed { arm, grasped });

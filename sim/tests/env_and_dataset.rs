@@ -43,11 +43,12 @@ fn environment_contract() {
         let ev = first_events.unwrap();
         assert_eq!(ev[0].kind, foresight_common::StageEventKind::Entered);
         assert_eq!((ev[0].step, ev[0].stage), (0, 0));
-        // actions move the gripper in the base frame: +x forward
-        env.reset(task, 3).unwrap();
+        // actions are TCP position targets in the base frame (+x forward), tracked at up to
+        // 2 cm per step
+        let mut env = Sim::new();
         let before = env.reset(task, 3).unwrap().state;
-        let mut a = [0.0; ACTION_DIM];
-        a[0] = 1.0;
+        let mut a = env.world().unwrap().hold_action();
+        a[0] += 0.1;
         let after = env.step(&a).unwrap().observation.state;
         assert!(
             (after[0] - before[0] - 0.02).abs() < 1e-4,

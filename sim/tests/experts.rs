@@ -21,7 +21,7 @@ fn each_expert_succeeds_on_95_percent_of_40_seeds() {
                 assert_eq!(s.obs.len(), OBS_DIM);
                 assert_eq!(s.action.len(), ACTION_DIM);
                 assert_eq!(s.privileged.len(), PRIVILEGED_DIM);
-                assert!(s.action.iter().all(|a| (-1.0..=1.0).contains(a)));
+                assert!(s.action.iter().all(|a| a.is_finite() && a.abs() <= 2.3));
             }
             if ep.is_success() {
                 ok += 1;

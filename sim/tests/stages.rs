@@ -5,7 +5,11 @@ use foresight_sim::Sim;
 use foresight_sim::tasks::Status;
 use rapier3d::prelude::*;
 
-const ZERO: [f32; 10] = [0.0; 10];
+/// One step with both grippers holding still.
+fn hold_step(s: &mut Sim) -> foresight_common::StepResult {
+    let a = s.world().unwrap().hold_action();
+    s.step(&a).unwrap()
+}
 
 fn sim(task: &str, seed: u64) -> Sim {
     let mut s = Sim::new();
@@ -32,7 +36,7 @@ fn status(s: &mut Sim) -> Vec<Status> {
 
 fn settle(s: &mut Sim, n: usize) {
     for _ in 0..n {
-        s.step(&ZERO).unwrap();
+        hold_step(s);
     }
 }
 
@@ -75,13 +79,13 @@ fn knocking_a_placed_cube_off_emits_failed() {
     let (plate, red) = (obj(&s, "plate"), obj(&s, "red_cube"));
     let pp = s.world().unwrap().pos(plate);
     put(&mut s, red, pp + Vector::new(0.0, 0.0, 0.0255));
-    let r = s.step(&ZERO).unwrap();
+    let r = hold_step(&mut s);
     let kinds: Vec<_> = r.events.iter().map(|e| (e.stage, e.kind)).collect();
     assert!(kinds.contains(&(0, StageEventKind::Entered)), "{kinds:?}");
     assert!(kinds.contains(&(0, StageEventKind::Completed)), "{kinds:?}");
     assert!(kinds.contains(&(1, StageEventKind::Entered)), "{kinds:?}");
     put(&mut s, red, pp + Vector::new(0.25, 0.0, 0.02));
-    let r = s.step(&ZERO).unwrap();
+    let r = hold_step(&mut s);
     assert!(
         r.events
             .iter()
