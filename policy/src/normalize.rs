@@ -1,5 +1,11 @@
 //! Normalization of observations and actions (mean/std, or quantile q01/q99 -> [-1, 1]),
 //! computed from a dataset and stored in the checkpoint. The potential is never normalized.
+//!
+//! Nothing here can blow up: each dimension's scale (its q01..q99 range, or its std) is floored
+//! at [`Normalizer::range_floor`] in the data's own units (1e-2 by default), so a near-constant
+//! dimension (a cube's flatness, 1.0 +/- 1e-4) stays near 0 when the object tilts instead of
+//! reaching 1e4; only truly constant dimensions (padding, scale < 1e-9) map to 0. Normalized
+//! observations are then clamped to +/- [`Normalizer::obs_clip`].
 
 use crate::config::NormalizationMode;
 use serde::{Deserialize, Serialize};
@@ -13,8 +19,12 @@ pub struct Stats {
     pub q99: Vec<f32>,
 }
 
-/// Ranges below this are treated as constant dimensions (padding), which map to 0.
-const MIN_RANGE: f32 = 1e-6;
+/// Scales below this are truly constant dimensions (padding), which map to 0.
+const CONSTANT_RANGE: f32 = 1e-9;
+/// The default floor on each dimension's scale, in the data's units.
+pub const DEFAULT_RANGE_FLOOR: f32 = 1e-2;
+/// The default bound on normalized observations.
+pub const DEFAULT_OBS_CLIP: f32 = 5.0;
 /// At most this many rows are sorted per dimension for the quantiles.
 const QUANTILE_ROWS: usize = 200_000;
 
@@ -73,49 +83,53 @@ impl Stats {
         self.mean.len()
     }
 
-    pub fn normalize(&self, mode: NormalizationMode, x: &mut [f32]) {
+    /// Centre and half-scale of dimension `i`: `x_norm = (x - centre) / half`. `None` for a
+    /// truly constant dimension. The scale (std, or the q01..q99 range) is floored at `floor`.
+    fn affine(&self, mode: NormalizationMode, i: usize, floor: f32) -> Option<(f32, f32)> {
+        match mode {
+            NormalizationMode::MeanStd => {
+                let std = self.std[i];
+                (std >= CONSTANT_RANGE).then(|| (self.mean[i], std.max(floor)))
+            }
+            NormalizationMode::Quantile => {
+                // (x - q01) / range * 2 - 1 = (x - mid) / (range / 2).
+                let range = self.q99[i] - self.q01[i];
+                (range >= CONSTANT_RANGE)
+                    .then(|| (0.5 * (self.q01[i] + self.q99[i]), 0.5 * range.max(floor)))
+            }
+        }
+    }
+
+    /// Normalizes `x` in place with scales floored at `floor` (see the module docs).
+    pub fn normalize(&self, mode: NormalizationMode, floor: f32, x: &mut [f32]) {
         for (i, v) in x.iter_mut().enumerate() {
-            *v = match mode {
-                NormalizationMode::MeanStd => {
-                    if self.std[i] < MIN_RANGE {
-                        0.0
-                    } else {
-                        (*v - self.mean[i]) / self.std[i]
-                    }
-                }
-                NormalizationMode::Quantile => {
-                    let range = self.q99[i] - self.q01[i];
-                    if range < MIN_RANGE {
-                        0.0
-                    } else {
-                        (*v - self.q01[i]) / range * 2.0 - 1.0
-                    }
-                }
+            *v = match self.affine(mode, i, floor) {
+                Some((centre, half)) => (*v - centre) / half,
+                None => 0.0,
             };
         }
     }
 
-    pub fn denormalize(&self, mode: NormalizationMode, x: &mut [f32]) {
+    /// The inverse of [`Stats::normalize`]; a constant dimension comes back as its value.
+    pub fn denormalize(&self, mode: NormalizationMode, floor: f32, x: &mut [f32]) {
         for (i, v) in x.iter_mut().enumerate() {
-            *v = match mode {
-                NormalizationMode::MeanStd => {
-                    if self.std[i] < MIN_RANGE {
-                        self.mean[i]
-                    } else {
-                        *v * self.std[i] + self.mean[i]
-                    }
-                }
-                NormalizationMode::Quantile => {
-                    let range = self.q99[i] - self.q01[i];
-                    if range < MIN_RANGE {
-                        self.q01[i]
-                    } else {
-                        (*v + 1.0) / 2.0 * range + self.q01[i]
-                    }
-                }
+            *v = match self.affine(mode, i, floor) {
+                Some((centre, half)) => *v * half + centre,
+                None => match mode {
+                    NormalizationMode::MeanStd => self.mean[i],
+                    NormalizationMode::Quantile => self.q01[i],
+                },
             };
         }
     }
+}
+
+fn default_range_floor() -> f32 {
+    DEFAULT_RANGE_FLOOR
+}
+
+fn default_obs_clip() -> f32 {
+    DEFAULT_OBS_CLIP
 }
 
 /// Observation and action statistics plus the mode that applies them.
@@ -124,10 +138,17 @@ pub struct Normalizer {
     pub mode: NormalizationMode,
     pub obs: Stats,
     pub action: Stats,
+    /// Floor on every dimension's scale (std, or q01..q99 range), in the data's own units.
+    /// Checkpoints written before it existed load with the default.
+    #[serde(default = "default_range_floor")]
+    pub range_floor: f32,
+    /// Normalized observations are clamped to [-obs_clip, obs_clip]; 0 disables the clamp.
+    #[serde(default = "default_obs_clip")]
+    pub obs_clip: f32,
 }
 
 impl Normalizer {
-    /// The identity normalizer for `obs_dim` / `action_dim` (mean 0, std 1).
+    /// The identity normalizer for `obs_dim` / `action_dim` (mean 0, std 1, no clamp).
     pub fn identity(obs_dim: usize, action_dim: usize) -> Self {
         let unit = |d: usize| Stats {
             mean: vec![0.0; d],
@@ -136,26 +157,121 @@ impl Normalizer {
             q99: vec![1.0; d],
         };
         Self {
-            mode: NormalizationMode::MeanStd,
-            obs: unit(obs_dim),
-            action: unit(action_dim),
+            obs_clip: 0.0,
+            ..Self::new(NormalizationMode::MeanStd, unit(obs_dim), unit(action_dim))
         }
     }
 
+    /// Statistics and mode with the default floor and observation clip.
+    pub fn new(mode: NormalizationMode, obs: Stats, action: Stats) -> Self {
+        Self {
+            mode,
+            obs,
+            action,
+            range_floor: DEFAULT_RANGE_FLOOR,
+            obs_clip: DEFAULT_OBS_CLIP,
+        }
+    }
+
+    /// Normalizes one observation and clamps it to +/- `obs_clip`.
     pub fn normalize_obs(&self, x: &mut [f32]) {
-        self.obs.normalize(self.mode, x)
+        self.obs.normalize(self.mode, self.range_floor, x);
+        if self.obs_clip > 0.0 {
+            for v in x.iter_mut() {
+                *v = v.clamp(-self.obs_clip, self.obs_clip);
+            }
+        }
     }
 
     /// Normalizes a flat buffer of whole actions (any number of them).
     pub fn normalize_actions(&self, x: &mut [f32]) {
         for a in x.chunks_mut(self.action.dim()) {
-            self.action.normalize(self.mode, a)
+            self.action.normalize(self.mode, self.range_floor, a)
         }
     }
 
     pub fn denormalize_actions(&self, x: &mut [f32]) {
         for a in x.chunks_mut(self.action.dim()) {
-            self.action.denormalize(self.mode, a)
+            self.action.denormalize(self.mode, self.range_floor, a)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fitted(mode: NormalizationMode, rows: &[[f32; 3]]) -> Normalizer {
+        let stats = Stats::fit("observation", 3, rows.iter().map(|r| r.as_slice())).unwrap();
+        Normalizer::new(mode, stats.clone(), stats)
+    }
+
+    /// A near-constant dimension (a cube's flatness, 1.0 +/- 1e-4), a constant padding
+    /// dimension and an ordinary one.
+    fn rows() -> Vec<[f32; 3]> {
+        (0..1000)
+            .map(|i| {
+                let u = i as f32 / 999.0;
+                [1.0 + 1e-4 * (u - 0.5), 0.0, 2.0 * u - 1.0]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn near_constant_dims_stay_bounded_when_the_value_moves() {
+        for mode in [NormalizationMode::Quantile, NormalizationMode::MeanStd] {
+            let n = fitted(mode, &rows());
+            // The object tilts: flatness drops by 0.02, a 200-sigma event for the raw stats.
+            let mut x = [0.98, 0.0, 0.0];
+            n.normalize_obs(&mut x);
+            assert!(x[0].abs() <= 5.0 && x[0].abs() > 0.5, "{mode:?}: {x:?}");
+            let scale = match mode {
+                NormalizationMode::Quantile => 0.5 * n.range_floor,
+                NormalizationMode::MeanStd => n.range_floor,
+            };
+            assert!(
+                (x[0] - (-0.02 / scale).max(-5.0)).abs() < 1e-2,
+                "{mode:?}: {x:?}"
+            );
+            assert_eq!(x[1], 0.0, "{mode:?}: constant padding maps to 0");
+            // Far outside the data, observations are clamped.
+            let mut far = [1.0, 0.0, 100.0];
+            n.normalize_obs(&mut far);
+            assert_eq!(far[2], n.obs_clip, "{mode:?}: {far:?}");
+        }
+    }
+
+    #[test]
+    fn floored_actions_round_trip() {
+        for mode in [NormalizationMode::Quantile, NormalizationMode::MeanStd] {
+            let n = fitted(mode, &rows());
+            let raw = [0.995f32, 0.0, 0.3, 1.00002, 0.0, -0.7];
+            let mut x = raw;
+            n.normalize_actions(&mut x);
+            assert!(x.iter().all(|v| v.abs() < 5.0), "{mode:?}: {x:?}");
+            n.denormalize_actions(&mut x);
+            for (a, b) in x.iter().zip(raw) {
+                assert!((a - b).abs() < 1e-5, "{mode:?}: {x:?} vs {raw:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn ordinary_dims_are_unchanged_by_the_floor() {
+        let n = fitted(NormalizationMode::Quantile, &rows());
+        let mut x = [1.0, 0.0, n.obs.q99[2]];
+        n.normalize_obs(&mut x);
+        assert!((x[2] - 1.0).abs() < 1e-6, "{x:?}");
+    }
+
+    #[test]
+    fn old_normalizers_load_with_the_default_floor() {
+        let mut v = serde_json::to_value(Normalizer::identity(2, 1)).unwrap();
+        let m = v.as_object_mut().unwrap();
+        m.remove("range_floor");
+        m.remove("obs_clip");
+        let n: Normalizer = serde_json::from_value(v).unwrap();
+        assert_eq!(n.range_floor, DEFAULT_RANGE_FLOOR);
+        assert_eq!(n.obs_clip, DEFAULT_OBS_CLIP);
     }
 }
