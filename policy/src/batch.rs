@@ -1,5 +1,6 @@
 //! Training batches: chunks (i, t) cut from labeled episodes, normalized, with their stage
-//! targets y_{i,t} (Eq. 10).
+//! targets y_{i,t} (Eq. 10). Anchored action dimensions are made relative to the chunk's first
+//! observation before normalization (`anchors.rs`).
 
 use crate::config::PolicyConfig;
 use crate::normalize::Normalizer;
@@ -14,7 +15,7 @@ pub struct Batch {
     pub obs: Vec<f32>,
     /// [B] task indices.
     pub task: Vec<i64>,
-    /// [B, H, d_a], normalized.
+    /// [B, H, d_a], normalized (anchored dimensions relative to the chunk's first observation).
     pub actions: Vec<f32>,
     /// [B] chunk stage targets y in {0, 1}.
     pub y: Vec<f32>,
@@ -22,13 +23,16 @@ pub struct Batch {
     pub success: Vec<f32>,
 }
 
-/// A labeled episode as the datasets keep it: normalized, flat, row-major.
+/// A labeled episode as the datasets keep it: flat, row-major.
 pub(crate) struct PreparedEpisode {
     pub task: i64,
     /// [T, obs_dim], normalized.
     pub obs: Vec<f32>,
-    /// [T, d_a], normalized.
+    /// [T, d_a], raw (environment units): a chunk's targets depend on where it starts, so they
+    /// are made relative and normalized when the chunk is cut.
     pub actions: Vec<f32>,
+    /// [T, anchors], the raw observation values the anchored action dimensions are relative to.
+    pub anchor_obs: Vec<f32>,
     pub y: Vec<f32>,
     pub success: bool,
 }
@@ -46,6 +50,7 @@ pub(crate) struct ChunkLayout {
     pub obs_dim: usize,
     pub action_dim: usize,
     tasks: Vec<String>,
+    anchors: Vec<[usize; 2]>,
     normalizer: Normalizer,
 }
 
@@ -56,6 +61,7 @@ impl ChunkLayout {
             obs_dim: config.obs_dim,
             action_dim: config.action_dim,
             tasks: config.tasks.clone(),
+            anchors: config.action_anchors.clone(),
             normalizer,
         }
     }
@@ -76,17 +82,19 @@ impl ChunkLayout {
             "episode {id}: {} labels for {t_len} steps",
             labels.y.len()
         );
-        let (task, obs, actions) = normalized_arrays(
+        let (task, obs, actions, anchor_obs) = checked_arrays(
             episode,
             &self.tasks,
             self.obs_dim,
             self.action_dim,
+            &self.anchors,
             &self.normalizer,
         )?;
         let prepared = PreparedEpisode {
             task,
             obs,
             actions,
+            anchor_obs,
             y: labels.y.clone(),
             success: episode.is_success(),
         };
@@ -106,12 +114,14 @@ impl ChunkLayout {
     }
 
     /// Appends the chunk of `ep` that starts at step `t`; steps past the episode's end repeat
-    /// its last action.
+    /// its last action. Anchored dimensions become relative to step t's observation, then the
+    /// chunk is normalized.
     pub fn push_chunk(&self, b: &mut Batch, ep: &PreparedEpisode, t: usize) {
         let (h, da, dobs) = (self.horizon, self.action_dim, self.obs_dim);
         b.size += 1;
         b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
         b.task.push(ep.task);
+        let start = b.actions.len();
         if t + h <= ep.len() {
             b.actions
                 .extend_from_slice(&ep.actions[t * da..(t + h) * da]);
@@ -122,6 +132,10 @@ impl ChunkLayout {
                     .extend_from_slice(&ep.actions[s * da..(s + 1) * da]);
             }
         }
+        let chunk = &mut b.actions[start..];
+        let n = self.anchors.len();
+        crate::anchors::relative_with(&self.anchors, &ep.anchor_obs[t * n..(t + 1) * n], da, chunk);
+        self.normalizer.normalize_actions(chunk);
         b.y.push(ep.y[t]);
         b.success.push(if ep.success { 1.0 } else { 0.0 });
     }
@@ -186,15 +200,19 @@ impl ChunkDataset {
     }
 }
 
-/// An episode's task index and its observations and actions, flat, checked (dimensions,
-/// finiteness) and normalized; errors name the episode and the step.
-fn normalized_arrays(
+/// Task index, normalized observations, raw actions, raw anchor values.
+type EpisodeArrays = (i64, Vec<f32>, Vec<f32>, Vec<f32>);
+
+/// An episode's task index, its normalized observations, raw actions and raw anchor values,
+/// flat and checked (dimensions, finiteness); errors name the episode and the step.
+fn checked_arrays(
     episode: &Episode,
     tasks: &[String],
     obs_dim: usize,
     action_dim: usize,
+    anchors: &[[usize; 2]],
     normalizer: &Normalizer,
-) -> anyhow::Result<(i64, Vec<f32>, Vec<f32>)> {
+) -> anyhow::Result<EpisodeArrays> {
     let id = &episode.id;
     let task = tasks
         .iter()
@@ -208,6 +226,7 @@ fn normalized_arrays(
     let t_len = episode.steps.len();
     let mut obs = Vec::with_capacity(t_len * obs_dim);
     let mut actions = Vec::with_capacity(t_len * action_dim);
+    let mut anchor_obs = Vec::with_capacity(t_len * anchors.len());
     for (t, step) in episode.steps.iter().enumerate() {
         anyhow::ensure!(
             step.obs.len() == obs_dim && step.action.len() == action_dim,
@@ -221,12 +240,12 @@ fn normalized_arrays(
         );
         obs.extend_from_slice(&step.obs);
         actions.extend_from_slice(&step.action);
+        anchor_obs.extend(crate::anchors::offsets(anchors, &step.obs));
     }
     for o in obs.chunks_mut(obs_dim) {
         normalizer.normalize_obs(o);
     }
-    normalizer.normalize_actions(&mut actions);
-    Ok((task as i64, obs, actions))
+    Ok((task as i64, obs, actions, anchor_obs))
 }
 
 impl Batch {

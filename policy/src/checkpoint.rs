@@ -1,5 +1,9 @@
 //! Checkpoints: model, optimizer state, normalization stats, config, step, RNG position and a
 //! content hash, in one directory written atomically. Also the weights blob actors receive.
+//!
+//! With `ema_decay` > 0 the EMA of the weights is stored too (`ema_weights.bpk`): it is what
+//! [`load_policy`] acts with (evaluation, actors) and what the content hash covers, while
+//! `model.bpk` keeps the raw weights that training resumes from.
 
 use crate::config::PolicyConfig;
 use crate::model::VelocityField;
@@ -21,6 +25,7 @@ const NORMALIZER: &str = "normalizer.json";
 const MODEL: &str = "model.bpk";
 const OPTIMIZER: &str = "optimizer.bpk";
 const EMA: &str = "ema.bpk";
+const EMA_WEIGHTS: &str = "ema_weights.bpk";
 const STATE: &str = "trainer.json";
 const MANIFEST: &str = "manifest.json";
 
@@ -181,9 +186,17 @@ pub fn save_checkpoint(trainer: &Trainer, dir: &Path) -> anyhow::Result<Manifest
     if let Some(ema) = &trainer.ema {
         files.push((EMA, model_bytes(ema)?));
     }
+    let acting = match &trainer.ema_weights {
+        Some(ema) => {
+            let bytes = model_bytes(ema)?;
+            files.push((EMA_WEIGHTS, bytes.clone()));
+            bytes
+        }
+        None => files[2].1.clone(),
+    };
     let manifest = Manifest {
         step: trainer.step,
-        content_hash: sha256_hex(&[&files[0].1, &files[1].1, &files[2].1]),
+        content_hash: sha256_hex(&[&files[0].1, &files[1].1, &acting]),
         files: files
             .iter()
             .map(|(n, b)| (n.to_string(), sha256_hex(&[b])))
@@ -226,7 +239,7 @@ fn parse_config(
     files: &std::collections::HashMap<String, Vec<u8>>,
     dir: &Path,
 ) -> anyhow::Result<(PolicyConfig, Normalizer)> {
-    let config: PolicyConfig = serde_json::from_slice(&files[CONFIG])
+    let config = PolicyConfig::from_json(&files[CONFIG])
         .with_context(|| format!("{}: invalid {CONFIG}", dir.display()))?;
     let normalizer: Normalizer = serde_json::from_slice(&files[NORMALIZER])
         .with_context(|| format!("{}: invalid {NORMALIZER}", dir.display()))?;
@@ -251,17 +264,23 @@ fn check_shapes(
     Ok(())
 }
 
-/// Loads an inference policy; `expected` (if given) must have the same shapes.
+/// Loads an inference policy with the acting weights (the EMA when the checkpoint has one);
+/// `expected` (if given) must have the same shapes.
 pub fn load_policy(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Result<Policy> {
     let (_, files) = read_verified(dir)?;
     let (config, normalizer) = parse_config(&files, dir)?;
     check_shapes(dir, &config, expected)?;
     let device = cpu_device();
+    let name = if files.contains_key(EMA_WEIGHTS) {
+        EMA_WEIGHTS
+    } else {
+        MODEL
+    };
     let model = load_model(
         &config,
-        files[MODEL].clone(),
+        files[name].clone(),
         &device,
-        &dir.join(MODEL).display().to_string(),
+        &dir.join(name).display().to_string(),
     )?;
     Ok(Policy::new(config, normalizer, model, device))
 }
@@ -291,6 +310,13 @@ pub fn load_trainer(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Resu
             anyhow::anyhow!("{}: config has an EMA baseline but no {EMA}", dir.display())
         })?;
         trainer.ema = Some(load_model(&config, bytes, &device, "checkpoint EMA")?);
+    }
+    if trainer.ema_weights.is_some() {
+        // A checkpoint from before the weights' EMA starts its average at the raw weights.
+        trainer.ema_weights = Some(match files.get(EMA_WEIGHTS) {
+            Some(bytes) => load_model(&config, bytes.clone(), &device, "checkpoint EMA weights")?,
+            None => trainer.model.valid(),
+        });
     }
     let mut rng = ChaCha8Rng::from_seed(state.rng_seed);
     rng.set_stream(state.rng_stream);
@@ -338,8 +364,8 @@ impl WeightsBlob {
             "weights checksum mismatch: got {hash}, blob says {}",
             self.content_hash
         );
-        let config: PolicyConfig =
-            serde_json::from_str(&self.config_json).context("weights blob: invalid config")?;
+        let config = PolicyConfig::from_json(self.config_json.as_bytes())
+            .context("weights blob: invalid config")?;
         let normalizer: Normalizer = serde_json::from_str(&self.normalizer_json)
             .context("weights blob: invalid normalizer")?;
         check_shapes(Path::new("<weights blob>"), &config, expected)?;

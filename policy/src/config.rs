@@ -49,6 +49,13 @@ impl LossMode {
         LossMode::Decoupled,
     ];
 
+    /// Whether the flow has a potential coordinate. The BC-style modes (BC, filtered BC, and so
+    /// the flows inside IDQL and FQL) have none: its slot of the network input is held at 0 in
+    /// training and inference alike, so nothing of `y` reaches them (DESIGN.md).
+    pub fn has_potential(self) -> bool {
+        !matches!(self, LossMode::Bc | LossMode::FilteredBc)
+    }
+
     /// Whether the mode needs the one-step baseline (and so the extra boundary pass).
     pub fn uses_baseline(self) -> bool {
         matches!(self, LossMode::Coupled | LossMode::Decoupled)
@@ -157,6 +164,26 @@ pub struct PolicyConfig {
     /// Global gradient-norm clip; 0 disables it.
     #[config(default = 1.0)]
     pub grad_clip: f64,
+    /// Linear learning-rate warm-up over this many steps (0: none).
+    #[config(default = 0)]
+    pub warmup_steps: u64,
+    /// Cosine decay from `learning_rate` to `min_lr_ratio * learning_rate` over this many steps
+    /// after the warm-up (0: constant after the warm-up).
+    #[config(default = 0)]
+    pub decay_steps: u64,
+    #[config(default = 0.1)]
+    pub min_lr_ratio: f64,
+    /// Decay of the exponential moving average of the weights that evaluation, checkpoints
+    /// actors load, and weight broadcasts use (0: the raw weights). Early steps use the
+    /// warm-up decay min(ema_decay, (1 + n) / (10 + n)) so the average forgets the
+    /// initialization (see `trainer::ema_decay_at`).
+    #[config(default = 0.999)]
+    pub ema_decay: f64,
+    /// `[action index, observation index]` pairs (the environment's `EnvSpec::action_anchors`):
+    /// those action dimensions are learned and predicted relative to the observed value at the
+    /// start of the chunk (openpi's delta actions); see `anchors.rs`.
+    #[config(default = "Vec::new()")]
+    pub action_anchors: Vec<[usize; 2]>,
     #[config(default = 0)]
     pub seed: u64,
 }
@@ -222,6 +249,21 @@ impl PolicyConfig {
                 "policy config: Beta time sampling needs alpha, beta > 0".into(),
             )?;
         }
+        check(
+            (0.0..1.0).contains(&self.ema_decay),
+            format!(
+                "policy config: `ema_decay` must be in [0, 1) (0 disables it), got {}",
+                self.ema_decay
+            ),
+        )?;
+        check(
+            (0.0..=1.0).contains(&self.min_lr_ratio),
+            format!(
+                "policy config: `min_lr_ratio` must be in [0, 1], got {}",
+                self.min_lr_ratio
+            ),
+        )?;
+        crate::anchors::validate(&self.action_anchors, self.action_dim, self.obs_dim)?;
         if let BaselineSource::Ema { decay } = self.baseline {
             check(
                 (0.0..1.0).contains(&decay),
@@ -248,6 +290,40 @@ impl PolicyConfig {
         )
     }
 
+    /// The learning rate of step `step` (0-based): linear warm-up over `warmup_steps`, then
+    /// cosine decay to `min_lr_ratio * learning_rate` over `decay_steps`, then constant.
+    pub fn learning_rate_at(&self, step: u64) -> f64 {
+        let lr = self.learning_rate;
+        if step < self.warmup_steps {
+            return lr * (step + 1) as f64 / self.warmup_steps as f64;
+        }
+        if self.decay_steps == 0 {
+            return lr;
+        }
+        let progress = ((step - self.warmup_steps) as f64 / self.decay_steps as f64).min(1.0);
+        let cosine = 0.5 * (1.0 + (std::f64::consts::PI * progress).cos());
+        lr * (self.min_lr_ratio + (1.0 - self.min_lr_ratio) * cosine)
+    }
+
+    /// Reads a config from JSON written by this or an older build: keys an older build did not
+    /// know (burn's `Config` derive has no serde defaults) take their defaults.
+    pub fn from_json(json: &[u8]) -> anyhow::Result<Self> {
+        let mut value: serde_json::Value = serde_json::from_slice(json)?;
+        if let Some(obj) = value.as_object() {
+            let get = |k: &str| obj.get(k).cloned().unwrap_or(serde_json::Value::Null);
+            let (ad, od, tasks) = (get("action_dim"), get("obs_dim"), get("tasks"));
+            if let (Ok(ad), Ok(od), Ok(tasks)) = (
+                serde_json::from_value::<usize>(ad),
+                serde_json::from_value::<usize>(od),
+                serde_json::from_value::<Vec<String>>(tasks),
+            ) {
+                let defaults = serde_json::to_value(PolicyConfig::new(ad, od, tasks))?;
+                fill_missing(&mut value, defaults);
+            }
+        }
+        Ok(serde_json::from_value(value)?)
+    }
+
     pub fn task_index(&self, task: &str) -> anyhow::Result<usize> {
         self.tasks.iter().position(|t| t == task).ok_or_else(|| {
             anyhow::anyhow!(
@@ -255,5 +331,78 @@ impl PolicyConfig {
                 self.tasks
             )
         })
+    }
+}
+
+/// Adds to the JSON object `value` every key of the object `defaults` it lacks (one level).
+pub fn fill_missing(value: &mut serde_json::Value, defaults: serde_json::Value) {
+    if let (Some(obj), serde_json::Value::Object(defaults)) = (value.as_object_mut(), defaults) {
+        for (k, v) in defaults {
+            obj.entry(k).or_insert(v);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config() -> PolicyConfig {
+        PolicyConfig::new(2, 3, vec!["t".into()]).with_learning_rate(1e-3)
+    }
+
+    #[test]
+    fn the_schedule_warms_up_then_decays_by_a_cosine() {
+        let c = config()
+            .with_warmup_steps(10)
+            .with_decay_steps(100)
+            .with_min_lr_ratio(0.1);
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(c.learning_rate_at(0), 1e-4));
+        assert!(close(c.learning_rate_at(4), 5e-4));
+        assert!(close(c.learning_rate_at(9), 1e-3));
+        assert!(close(c.learning_rate_at(10), 1e-3));
+        // Half-way through the decay: the mean of the peak and the floor.
+        assert!(close(c.learning_rate_at(60), 0.55e-3));
+        assert!(close(c.learning_rate_at(110), 1e-4));
+        assert!(close(c.learning_rate_at(10_000), 1e-4));
+        // The defaults keep the constant rate.
+        let flat = config();
+        assert!(close(flat.learning_rate_at(0), 1e-3) && close(flat.learning_rate_at(9999), 1e-3));
+        // Warm-up only: constant afterwards.
+        let w = config().with_warmup_steps(4);
+        assert!(close(w.learning_rate_at(1), 5e-4) && close(w.learning_rate_at(500), 1e-3));
+    }
+
+    #[test]
+    fn old_configs_load_with_the_new_keys_defaulted() {
+        let mut v = serde_json::to_value(config()).unwrap();
+        let m = v.as_object_mut().unwrap();
+        for key in [
+            "action_anchors",
+            "ema_decay",
+            "warmup_steps",
+            "decay_steps",
+            "min_lr_ratio",
+        ] {
+            assert!(m.remove(key).is_some(), "{key}");
+        }
+        let bytes = serde_json::to_vec(&v).unwrap();
+        assert!(serde_json::from_slice::<PolicyConfig>(&bytes).is_err());
+        assert_eq!(PolicyConfig::from_json(&bytes).unwrap(), config());
+    }
+
+    #[test]
+    fn anchors_are_validated() {
+        assert!(
+            config()
+                .with_action_anchors(vec![[0, 2], [1, 0]])
+                .validate()
+                .is_ok()
+        );
+        for bad in [vec![[2, 0]], vec![[0, 3]], vec![[0, 0], [0, 1]]] {
+            let e = config().with_action_anchors(bad.clone()).validate();
+            assert!(e.is_err(), "{bad:?}");
+        }
     }
 }

@@ -23,14 +23,45 @@ pub fn euler_integrate(
     cond: Tensor<2>,
     nfe: usize,
 ) -> Tensor<3> {
+    integrate(model, x0, cond, nfe, true)
+}
+
+/// [`euler_integrate`], or, with `with_potential` false (the BC-style flows, which have no
+/// potential coordinate: DESIGN.md), the same with the potential slot held at 0 throughout, so
+/// neither the noise nor the untrained potential head ever reaches the trunk.
+pub fn integrate(
+    model: &VelocityField,
+    x0: Tensor<3>,
+    cond: Tensor<2>,
+    nfe: usize,
+    with_potential: bool,
+) -> Tensor<3> {
     let b = x0.dims()[0];
     let device = x0.device();
     let dt = 1.0 / nfe as f32;
-    let mut x = x0;
+    let keep = |x: Tensor<3>| if with_potential { x } else { zero_potential(x) };
+    let mut x = keep(x0);
     for i in 0..nfe {
         let sigma = Tensor::<1>::full([b], i as f32 * dt, &device);
         let v = model.forward_encoded(x.clone(), sigma, cond.clone());
-        x = x + v * dt;
+        x = keep(x + v * dt);
     }
     x
+}
+
+/// `x` ([B, H, d_a + 1]) with its potential coordinate (the last of every token) set to 0.
+pub fn zero_potential(x: Tensor<3>) -> Tensor<3> {
+    let [b, h, t] = x.dims();
+    let device = x.device();
+    Tensor::cat(
+        vec![x.narrow(2, 0, t - 1), Tensor::zeros([b, h, 1], &device)],
+        2,
+    )
+}
+
+/// Zeroes the potential coordinate of every token of a flat [.., H, d_a + 1] host buffer.
+pub fn zero_potential_host(x: &mut [f32], token_dim: usize) {
+    for token in x.chunks_mut(token_dim) {
+        token[token_dim - 1] = 0.0;
+    }
 }

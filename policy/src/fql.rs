@@ -10,7 +10,7 @@
 
 use crate::config::PolicyConfig;
 use crate::critic::{CriticConfig, TwinQ, mse, scalar, soft_update, td_target};
-use crate::flow::euler_integrate;
+use crate::flow::{integrate, zero_potential};
 use crate::idql::{check_batch, critic_optimizer, host, mean};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
@@ -64,15 +64,18 @@ pub struct FqlStats {
     pub mean_target: f32,
 }
 
-/// mu(c, z) = (z + v(z, 0, c))^(a): the one-step student's chunk, [B, H, d_a].
+/// mu(c, z) = (z + v(z, 0, c))^(a): the one-step student's chunk, [B, H, d_a]. The student is a
+/// BC-style flow (no potential coordinate): the potential slot of `z` is zeroed first.
 pub fn student_actions(student: &VelocityField, z: Tensor<3>, context: &Context) -> Tensor<3> {
+    let z = zero_potential(z);
     let [b, _, t] = z.dims();
     let sigma = Tensor::<1>::zeros([b], &z.device());
     let v = student.forward(z.clone(), sigma, context);
     (z + v).narrow(2, 0, t - 1)
 }
 
-/// The teacher's chunk from noise `z`: its ODE integrated with `nfe` Euler steps, [B, H, d_a].
+/// The teacher's chunk from noise `z`: its ODE integrated with `nfe` Euler steps, [B, H, d_a],
+/// the potential slot held at 0 (the teacher is a BC flow).
 pub fn teacher_actions(
     teacher: &VelocityField,
     z: Tensor<3>,
@@ -81,7 +84,7 @@ pub fn teacher_actions(
 ) -> Tensor<3> {
     let t = z.dims()[2];
     let cond = teacher.encode(context);
-    euler_integrate(teacher, z, cond, nfe).narrow(2, 0, t - 1)
+    integrate(teacher, z, cond, nfe, false).narrow(2, 0, t - 1)
 }
 
 /// A copy of `model` on `device` as a fresh trainable network (through its record).
@@ -125,6 +128,11 @@ impl FqlTrainer {
     pub fn new(teacher: &Policy, config: FqlConfig) -> anyhow::Result<Self> {
         let policy_config = teacher.config.clone();
         policy_config.validate()?;
+        anyhow::ensure!(
+            !policy_config.loss_mode.has_potential(),
+            "fql: the teacher must be a BC-style flow (loss mode bc or filtered_bc), got {}",
+            policy_config.loss_mode.as_str()
+        );
         config.critic.validate()?;
         anyhow::ensure!(
             config.teacher_nfe >= 1,
@@ -333,7 +341,7 @@ impl FqlPolicy {
             let chosen = select_best(&q);
             (q, chosen)
         };
-        Decision::from_candidates(chunks, chosen, scores, &self.normalizer)
+        Decision::from_candidates(chunks, chosen, scores, &self.config, &self.normalizer, obs)
     }
 
     pub fn decide(

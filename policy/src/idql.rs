@@ -1,9 +1,12 @@
-//! IDQL (Hansen-Estruch et al. 2023) on our backbone (appendix B.4): a BC flow policy (the
-//! policy trainer with `LossMode::Bc`), a separate IQL critic (twin Q(c, a) and V(c), expectile
-//! regression for V, TD for Q on chunk rewards from the stage labels), and inference that draws K
-//! candidates from the flow and executes the one with the highest Q, or resamples them with
-//! IDQL's exponential importance weights.
+//! IDQL (Hansen-Estruch et al. 2023) on our backbone (appendix B.4): a separate IQL critic (twin
+//! Q(c, a) and V(c), expectile regression for V, TD for Q on chunk rewards from the stage labels),
+//! trained first; a flow policy (the policy trainer with `LossMode::Bc`, no potential) trained
+//! with IQL-style advantage weighting, w = min(M, exp(beta (min Q(c, a) - V(c)))) on its
+//! action loss ([`advantage_weights`], beta = 1 as Table 12), so IDQL at K = 1 is not plain BC;
+//! and inference that draws K candidates from the flow and executes the one with the highest Q,
+//! or resamples them with IDQL's exponential importance weights.
 
+use crate::batch::Batch;
 use crate::config::PolicyConfig;
 use crate::critic::{
     CriticConfig, TwinQ, ValueNetwork, expectile_loss, mse, scalar, soft_update, td_target,
@@ -36,6 +39,12 @@ pub struct IdqlConfig {
     pub critic: CriticConfig,
     #[config(default = "Selection::MaxQ")]
     pub selection: Selection,
+    /// beta of the actor's advantage weight exp(beta A) (Table 12: 1); 0 trains plain BC.
+    #[config(default = 1.0)]
+    pub actor_beta: f64,
+    /// Clip M of the actor's advantage weight (the same M as ForesightFlow's AWR weight).
+    #[config(default = 20.0)]
+    pub actor_weight_clip: f64,
 }
 
 /// The IQL critic: twin Q and V, trained together (their losses touch disjoint parameters).
@@ -52,6 +61,31 @@ impl IqlCritic {
             v: ValueNetwork::new(policy, critic, device),
         }
     }
+}
+
+/// IQL-style advantage weights of the data chunks of `batch` for the actor (appendix B.4):
+/// w = min(clip, exp(beta (min(Q1, Q2)(c, a) - V(c)))), [B], without gradient.
+pub fn advantage_weights(
+    critic: &IqlCritic,
+    batch: &Batch,
+    horizon: usize,
+    action_dim: usize,
+    beta: f64,
+    clip: f64,
+    device: &Device,
+) -> anyhow::Result<Vec<f32>> {
+    let b = batch.size;
+    let ctx = context_tensors(batch, device);
+    let actions = Tensor::<3>::from_data(
+        TensorData::new(batch.actions.clone(), [b, horizon, action_dim]),
+        device,
+    );
+    let q = host(critic.q.min(actions, &ctx))?;
+    let v = host(critic.v.forward(&ctx))?;
+    Ok(q.iter()
+        .zip(&v)
+        .map(|(q, v)| (beta * (q - v) as f64).exp().min(clip) as f32)
+        .collect())
 }
 
 /// What one IQL step measured.
@@ -305,7 +339,14 @@ impl IdqlPolicy {
             };
             (q, chosen)
         };
-        Decision::from_candidates(chunks, chosen, scores, &self.flow.normalizer)
+        Decision::from_candidates(
+            chunks,
+            chosen,
+            scores,
+            &self.flow.config,
+            &self.flow.normalizer,
+            obs,
+        )
     }
 
     pub fn decide(

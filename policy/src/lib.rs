@@ -10,10 +10,12 @@
 //! | one training step (Algorithm 1) | `trainer.rs` |
 //! | best-of-K self-guided inference (Eq. 9, 17; Algorithm 2) | `sampler.rs` |
 //! | chunks (i, t) and stage targets y (Eq. 10) | `batch.rs` |
+//! | chunk-relative action targets (openpi's delta actions) | `anchors.rs` |
 //! | normalization, checkpoints | `normalize.rs`, `checkpoint.rs` |
 //! | separate critics: twin Q, V, expectile, TD (B.4, B.5) | `critic.rs`, `transitions.rs` |
 //! | IDQL and FQL baselines; one interface over the three | `idql.rs`, `fql.rs`, `method.rs` |
 
+pub mod anchors;
 pub mod baseline;
 pub mod batch;
 pub mod checkpoint;

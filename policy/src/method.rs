@@ -310,6 +310,18 @@ struct MethodFile {
     files: Vec<(String, String)>,
 }
 
+/// Reads `method.json`; an IDQL config from before the advantage-weighted actor gets the new
+/// keys' defaults.
+fn read_method_file(path: &Path) -> anyhow::Result<MethodFile> {
+    let mut value: serde_json::Value = serde_json::from_slice(&std::fs::read(path)?)
+        .with_context(|| format!("corrupt {}", path.display()))?;
+    if let Some(idql) = value.get_mut("idql").filter(|v| v.is_object()) {
+        let defaults = serde_json::to_value(IdqlConfig::new(crate::critic::CriticConfig::new()))?;
+        crate::config::fill_missing(idql, defaults);
+    }
+    serde_json::from_value(value).with_context(|| format!("corrupt {}", path.display()))
+}
+
 fn sha256_hex(bytes: &[u8]) -> String {
     format!("{:x}", Sha256::digest(bytes))
 }
@@ -414,8 +426,7 @@ pub fn checkpoint_method(dir: &Path) -> anyhow::Result<Method> {
     if !path.exists() {
         return Ok(Method::ForesightFlow);
     }
-    let file: MethodFile = serde_json::from_slice(&std::fs::read(&path)?)
-        .with_context(|| format!("corrupt {}", path.display()))?;
+    let file = read_method_file(&path)?;
     Ok(file.method)
 }
 
@@ -425,8 +436,7 @@ pub fn load_any_policy(dir: &Path) -> anyhow::Result<AnyPolicy> {
     if !path.exists() {
         return Ok(AnyPolicy::ForesightFlow(load_policy(dir, None)?));
     }
-    let file: MethodFile = serde_json::from_slice(&std::fs::read(&path)?)
-        .with_context(|| format!("corrupt {}", path.display()))?;
+    let file = read_method_file(&path)?;
     let read = |name: &str| -> anyhow::Result<Vec<u8>> {
         let p = dir.join(name);
         let bytes = std::fs::read(&p).with_context(|| format!("{} is missing", p.display()))?;

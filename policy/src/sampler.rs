@@ -2,7 +2,7 @@
 //! step, each scored by the mean of its generated potential, the best one executed.
 
 use crate::config::PolicyConfig;
-use crate::flow::euler_integrate;
+use crate::flow::integrate;
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use burn::prelude::*;
@@ -63,6 +63,19 @@ pub fn observation_context(
     Ok(Context::from_host(rows, vec![task as i64; k], device))
 }
 
+/// Turns a chunk as the network generates it ([.., d_a] flat, normalized, anchored dimensions
+/// relative) into environment actions for the raw observation `obs` the decision was made from:
+/// denormalized, then the anchors added back (`anchors.rs`).
+pub fn decode_chunk(
+    config: &PolicyConfig,
+    normalizer: &Normalizer,
+    obs: &[f32],
+    chunk: &mut [f32],
+) {
+    normalizer.denormalize_actions(chunk);
+    crate::anchors::to_absolute(&config.action_anchors, obs, config.action_dim, chunk);
+}
+
 /// One best-of-K decision.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
@@ -77,13 +90,16 @@ pub struct Decision {
 }
 
 impl Decision {
-    /// Candidate `chosen` of `chunks` ([K, H, d_a], normalized actions) in environment units,
-    /// for the policies that score candidates with a separate critic (no potential).
+    /// Candidate `chosen` of `chunks` ([K, H, d_a], normalized actions) in environment units
+    /// for the raw observation `obs` they were sampled for, for the policies that score
+    /// candidates with a separate critic (no potential).
     pub fn from_candidates(
         chunks: Tensor<3>,
         chosen: usize,
         scores: Vec<f32>,
+        config: &PolicyConfig,
         normalizer: &Normalizer,
+        obs: &[f32],
     ) -> anyhow::Result<Self> {
         let [_, h, da] = chunks.dims();
         let mut chunk = chunks
@@ -91,7 +107,7 @@ impl Decision {
             .reshape([h * da])
             .into_data()
             .try_into_vec::<f32>()?;
-        normalizer.denormalize_actions(&mut chunk);
+        decode_chunk(config, normalizer, obs, &mut chunk);
         Ok(Decision {
             chunk,
             potential: Vec::new(),
@@ -143,7 +159,9 @@ impl Policy {
     }
 
     /// Integrates the K endpoints from the given noise ([K, H, d_a + 1] flat); returns them
-    /// normalized as the network sees them (actions normalized, potential raw).
+    /// normalized as the network sees them (actions normalized and, for anchored dimensions,
+    /// relative to `obs`; potential raw). A BC-style flow has no potential: its slot is held
+    /// at 0 (so the potential part of the noise is ignored) and comes back 0.
     pub fn sample_endpoints(
         &self,
         obs: &[f32],
@@ -165,7 +183,13 @@ impl Policy {
             ),
             &self.device,
         );
-        Ok(euler_integrate(&self.model, x0, cond, self.config.nfe))
+        Ok(integrate(
+            &self.model,
+            x0,
+            cond,
+            self.config.nfe,
+            self.config.loss_mode.has_potential(),
+        ))
     }
 
     /// Best-of-K from the given noise (K = noise.len() / (H (d_a + 1))).
@@ -192,7 +216,7 @@ impl Policy {
             chunk.extend_from_slice(&row[..da]);
             potential.push(row[da]);
         }
-        self.normalizer.denormalize_actions(&mut chunk);
+        decode_chunk(&self.config, &self.normalizer, obs, &mut chunk);
         Ok(Decision {
             chunk,
             potential,

@@ -1,10 +1,11 @@
 //! One training step of ForesightFlow (Algorithm 1), top to bottom: endpoint, noise, path,
-//! one-step baseline, advantage, AWR weight, velocity, loss, update.
+//! one-step baseline, advantage, AWR weight, velocity, loss, update; then the learning-rate
+//! schedule (`PolicyConfig::learning_rate_at`) and the EMA of the weights that acts.
 
 use crate::baseline::{advantage, baseline_value, boundary_estimate};
 use crate::batch::Batch;
 use crate::config::{BaselineSource, PolicyConfig, TimeSampling};
-use crate::flow::{cfm_target, interpolate};
+use crate::flow::{cfm_target, interpolate, zero_potential_host};
 use crate::loss::{awr_weight, clip_fraction, loss_for_mode, velocity_errors};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
@@ -20,6 +21,9 @@ use rand_distr::{Beta, StandardNormal};
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StepStats {
     pub step: u64,
+    /// The learning rate this step used (the schedule's value).
+    #[serde(default)]
+    pub learning_rate: f32,
     pub loss: f32,
     pub action_loss: f32,
     pub potential_loss: f32,
@@ -41,6 +45,10 @@ pub struct Trainer {
     pub optimizer: ModuleOptimizer,
     /// theta_old for the baseline, on the plain (non-autodiff) device.
     pub ema: Option<VelocityField>,
+    /// The exponential moving average of the weights (`ema_decay` > 0), on the plain device:
+    /// what [`Trainer::policy`] acts with, so evaluation, checkpoints actors load and weight
+    /// broadcasts all use it. `None` with `ema_decay` = 0.
+    pub ema_weights: Option<VelocityField>,
     pub rng: ChaCha8Rng,
     pub step: u64,
     pub device: Device,
@@ -83,7 +91,9 @@ impl Trainer {
             BaselineSource::Ema { .. } => Some(model.valid()),
             BaselineSource::Current => None,
         };
+        let ema_weights = (config.ema_decay > 0.0).then(|| model.valid());
         Ok(Self {
+            ema_weights,
             optimizer: optimizer_for(&config),
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             normalizer,
@@ -100,14 +110,33 @@ impl Trainer {
         self.device.clone().autodiff()
     }
 
-    /// The current weights as an inference policy (no autodiff).
+    /// The acting weights (the EMA when `ema_decay` > 0, else the current weights) as an
+    /// inference policy (no autodiff).
     pub fn policy(&self) -> Policy {
+        Policy::new(
+            self.config.clone(),
+            self.normalizer.clone(),
+            self.acting_model(),
+            self.device.clone(),
+        )
+    }
+
+    /// The raw current weights as an inference policy, whatever `ema_decay` says.
+    pub fn raw_policy(&self) -> Policy {
         Policy::new(
             self.config.clone(),
             self.normalizer.clone(),
             self.model.valid(),
             self.device.clone(),
         )
+    }
+
+    /// The weights that act: the EMA when kept, else the current weights.
+    pub fn acting_model(&self) -> VelocityField {
+        match &self.ema_weights {
+            Some(ema) => ema.clone(),
+            None => self.model.valid(),
+        }
     }
 
     fn draw_sigma(&mut self, n: usize) -> Vec<f32> {
@@ -124,9 +153,32 @@ impl Trainer {
 
     /// One gradient step on `batch` (Algorithm 1).
     pub fn train_step(&mut self, batch: &Batch) -> anyhow::Result<StepStats> {
+        self.train_step_weighted(batch, None)
+    }
+
+    /// One gradient step with external per-sample weights on the action term of a BC-style
+    /// mode (IDQL's IQL advantage weights exp(beta A), appendix B.4); `None` is
+    /// [`Trainer::train_step`]. The weighted modes compute their own weights and refuse these.
+    pub fn train_step_weighted(
+        &mut self,
+        batch: &Batch,
+        sample_weights: Option<&[f32]>,
+    ) -> anyhow::Result<StepStats> {
         let cfg = &self.config;
         let (b, h, da, t) = (batch.size, cfg.horizon, cfg.action_dim, cfg.token_dim());
         anyhow::ensure!(b > 0, "empty batch");
+        if let Some(w) = sample_weights {
+            anyhow::ensure!(
+                !cfg.loss_mode.has_potential(),
+                "external sample weights apply to the BC-style modes only, not {}",
+                cfg.loss_mode.as_str()
+            );
+            anyhow::ensure!(
+                w.len() == b && w.iter().all(|v| v.is_finite() && *v >= 0.0),
+                "sample weights: {} values for a batch of {b}, each finite and >= 0",
+                w.len()
+            );
+        }
         anyhow::ensure!(
             batch.actions.len() == b * h * da && batch.obs.len() == b * cfg.obs_dim,
             "batch shape does not match the policy (B={b}, H={h}, d_a={da}, obs_dim={})",
@@ -134,19 +186,25 @@ impl Trainer {
         );
         let mode = cfg.loss_mode;
         let (tau, clip_m, baseline_nfe) = (cfg.tau, cfg.clip_m, cfg.baseline_nfe);
+        let with_potential = mode.has_potential();
 
-        // Endpoint x1 = [a ; s] with the broadcast stage target s1 = y 1_H (Eq. 8, 10).
+        // Endpoint x1 = [a ; s] with the broadcast stage target s1 = y 1_H (Eq. 8, 10). The
+        // BC-style modes have no potential: their slot is 0 in x1 and in the noise, so x_sigma
+        // carries nothing of y into the trunk (and inference holds it at 0 too).
         let mut x1 = Vec::with_capacity(b * h * t);
         for i in 0..b {
             for k in 0..h {
                 let a = &batch.actions[(i * h + k) * da..(i * h + k + 1) * da];
                 x1.extend_from_slice(a);
-                x1.push(batch.y[i]);
+                x1.push(if with_potential { batch.y[i] } else { 0.0 });
             }
         }
-        let x0: Vec<f32> = (0..b * h * t)
+        let mut x0: Vec<f32> = (0..b * h * t)
             .map(|_| self.rng.sample::<f32, _>(StandardNormal))
             .collect();
+        if !with_potential {
+            zero_potential_host(&mut x0, t);
+        }
         let sigma = self.draw_sigma(b);
 
         // One-step baseline V_hat from x0 (Eq. 13, 14), advantage (Eq. 11), weight (Eq. 15):
@@ -180,7 +238,10 @@ impl Trainer {
         let x_sigma = interpolate(x0.clone(), x1.clone(), sigma.clone());
         let u = cfm_target(x0, x1);
         let v = self.model.forward(x_sigma, sigma, &ctx);
-        let (err_a, err_s) = velocity_errors(v, u);
+        let (mut err_a, err_s) = velocity_errors(v, u);
+        if let Some(sw) = sample_weights {
+            err_a = err_a * Tensor::<1>::from_data(TensorData::new(sw.to_vec(), [b]), &dev);
+        }
         let w = weights
             .as_ref()
             .map(|w| Tensor::<1>::from_data(TensorData::new(w.clone(), [b]), &dev));
@@ -194,12 +255,15 @@ impl Trainer {
             self.step
         );
         let grads = GradientsParams::from_grads(terms.total.backward(), &self.model);
-        self.model = self
-            .optimizer
-            .step(self.config.learning_rate, self.model.clone(), grads);
+        let lr = self.config.learning_rate_at(self.step);
+        self.model = self.optimizer.step(lr, self.model.clone(), grads);
         if let (BaselineSource::Ema { decay }, Some(ema)) = (self.config.baseline, self.ema.take())
         {
             self.ema = Some(ema_update(ema, &self.model.valid(), decay as f32));
+        }
+        if let Some(ema) = self.ema_weights.take() {
+            let decay = ema_decay_at(self.config.ema_decay, self.step);
+            self.ema_weights = Some(ema_update(ema, &self.model.valid(), decay as f32));
         }
         self.step += 1;
 
@@ -229,6 +293,7 @@ impl Trainer {
         };
         Ok(StepStats {
             step: self.step,
+            learning_rate: lr as f32,
             loss,
             action_loss: terms.action.into_scalar_f32()?,
             potential_loss: terms.potential.into_scalar_f32()?,
@@ -257,6 +322,13 @@ impl ScalarF32 for Tensor<1> {
 
 pub fn context_tensors(batch: &Batch, device: &Device) -> Context {
     Context::from_host(batch.obs.clone(), batch.task.clone(), device)
+}
+
+/// The decay of the weights' EMA at update `n` (0-based): min(decay, (1 + n) / (10 + n)), the
+/// usual warm-up, so after a few hundred steps the average is not dominated by the random
+/// initialization (0.1 at the first update, 0.999 from n = 8991 on with decay 0.999).
+pub fn ema_decay_at(decay: f64, n: u64) -> f64 {
+    decay.min((1.0 + n as f64) / (10.0 + n as f64))
 }
 
 /// theta_old <- decay theta_old + (1 - decay) theta: the critic's target-network update with

@@ -12,7 +12,8 @@ use foresight_policy::critic::{
     CriticConfig, TwinQ, expectile_loss, parameters_of, soft_update, td_target,
 };
 use foresight_policy::idql::{
-    IdqlConfig, IdqlPolicy, IqlTrainer, Selection, draw_index, resample_probabilities,
+    IdqlConfig, IdqlPolicy, IqlTrainer, Selection, advantage_weights, draw_index,
+    resample_probabilities,
 };
 use foresight_policy::method::{ChunkPolicy, save_idql};
 use foresight_policy::model::Context;
@@ -477,4 +478,79 @@ fn idql_checkpoint_round_trips() {
     std::fs::write(path.join("critic.bpk"), b"garbage").unwrap();
     let err = load_any_policy(&path).unwrap_err().to_string();
     assert!(err.contains("sha256"), "{err}");
+}
+
+#[test]
+fn the_idql_actor_is_advantage_weighted_so_k1_is_not_plain_bc() {
+    // Appendix B.4: the actor's action loss is weighted by min(M, exp(beta (Q - V))), beta = 1.
+    // The data acts +1 (reward 1) or -1 (reward 0) half the time each: plain BC samples both
+    // equally, the weighted flow prefers +1 by about exp(1) : 1.
+    let config = synthetic::tiny_config(LossMode::Bc);
+    let h = config.horizon;
+    let idql = IdqlConfig::new(tiny_critic(0.7));
+    assert_eq!((idql.actor_beta, idql.actor_weight_clip), (1.0, 20.0));
+    let mut iql = IqlTrainer::new(&config, idql.critic.clone()).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    for _ in 0..400 {
+        iql.train_step(&bandit(&mut rng, 64, h)).unwrap();
+    }
+    let critic = iql.critic();
+    let weights = |batch: &Batch| {
+        advantage_weights(
+            &critic,
+            batch,
+            h,
+            1,
+            idql.actor_beta,
+            idql.actor_weight_clip,
+            &cpu_device(),
+        )
+        .unwrap()
+    };
+    // The weights themselves: about e times larger on the rewarded chunks.
+    let probe = bandit(&mut rng, 256, h).batch;
+    let w = weights(&probe);
+    let mean_where = |good: bool| {
+        let sel: Vec<f32> = (0..probe.size)
+            .filter(|&i| (probe.actions[i * h] > 0.0) == good)
+            .map(|i| w[i])
+            .collect();
+        sel.iter().sum::<f32>() / sel.len() as f32
+    };
+    let ratio = mean_where(true) / mean_where(false);
+    assert!((1.8..4.0).contains(&ratio), "weight ratio {ratio}");
+
+    // Two flows from the same initialization: plain BC and advantage-weighted.
+    let dir = tempfile::tempdir().unwrap();
+    let start = Trainer::new(config.clone(), synthetic::identity(&config)).unwrap();
+    foresight_policy::save_checkpoint(&start, dir.path()).unwrap();
+    let mut bc = foresight_policy::load_trainer(dir.path(), None).unwrap();
+    let mut aw = foresight_policy::load_trainer(dir.path(), None).unwrap();
+    for _ in 0..600 {
+        let batch = bandit(&mut rng, 64, h).batch;
+        bc.train_step(&batch).unwrap();
+        aw.train_step_weighted(&batch, Some(&weights(&batch)))
+            .unwrap();
+    }
+    let mean_action = |flow: &Trainer| {
+        let policy = IdqlPolicy::new(flow.policy(), critic.clone(), idql.clone());
+        let mut r = ChaCha8Rng::seed_from_u64(5);
+        let n = 300;
+        let total: f32 = (0..n)
+            .map(|i| {
+                let c = (i as f32 + 0.5) / n as f32;
+                policy.decide(&[c], 0, 1, &mut r).unwrap().chunk[0]
+            })
+            .sum();
+        total / n as f32
+    };
+    let (m_bc, m_aw) = (mean_action(&bc), mean_action(&aw));
+    assert!(
+        m_bc.abs() < 0.3,
+        "BC should act +1 and -1 alike: mean {m_bc}"
+    );
+    assert!(
+        m_aw > m_bc + 0.25,
+        "the weighted actor should prefer the rewarded action at K = 1: {m_aw} vs BC {m_bc}"
+    );
 }

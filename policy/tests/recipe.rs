@@ -1,0 +1,333 @@
+//! The policy-side fixes of issue 12, each with a test that fails when the fix is undone: BC-style
+//! modes that nothing of `y` reaches, chunk-relative action targets (training batches, critic
+//! transitions, decisions), and the EMA of the weights that acts (math and checkpoints).
+
+mod synthetic;
+
+use burn::prelude::*;
+use foresight_common::{Episode, EpisodeSource, EpisodeStep, StageLabels};
+use foresight_policy::critic::parameters_of;
+use foresight_policy::normalize::Stats;
+use foresight_policy::sampler::Decision;
+use foresight_policy::trainer::ema_decay_at;
+use foresight_policy::transitions::TransitionDataset;
+use foresight_policy::{
+    Batch, ChunkDataset, LossMode, NormalizationMode, Normalizer, Policy, PolicyConfig, Trainer,
+    load_policy, load_trainer, save_checkpoint,
+};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use synthetic::*;
+
+/// Two identical trainers of `config` (one saved and loaded twice, so their weights, optimizer
+/// and RNG agree exactly).
+fn twin_trainers(config: PolicyConfig) -> (Trainer, Trainer) {
+    let dir = tempfile::tempdir().unwrap();
+    let trainer = Trainer::new(config, identity(&tiny_config(LossMode::Bc))).unwrap();
+    save_checkpoint(&trainer, dir.path()).unwrap();
+    (
+        load_trainer(dir.path(), None).unwrap(),
+        load_trainer(dir.path(), None).unwrap(),
+    )
+}
+
+fn with_labels(batch: &Batch, y: f32) -> Batch {
+    Batch {
+        y: vec![y; batch.size],
+        ..batch.clone()
+    }
+}
+
+fn chunk_of(policy: &Policy, noise: &[f32]) -> Vec<f32> {
+    policy.decide_with_noise(&[0.3], 0, noise).unwrap().chunk
+}
+
+#[test]
+fn bc_style_modes_do_not_depend_on_the_label() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let batch = mixed_quality_batch(&mut rng, 32, 2, |c| c, None);
+    for mode in [LossMode::Bc, LossMode::FilteredBc] {
+        let (mut a, mut b) = twin_trainers(tiny_config(mode));
+        for step in 0..5 {
+            let sa = a.train_step(&with_labels(&batch, 0.0)).unwrap();
+            let sb = b.train_step(&with_labels(&batch, 1.0)).unwrap();
+            assert_eq!(sa.loss, sb.loss, "{mode:?} step {step}: the loss sees y");
+        }
+        let (pa, pb) = (a.policy(), b.policy());
+        let mut noise = pa.draw_noise(&mut rng, 3);
+        let chunk = chunk_of(&pa, &noise);
+        assert_eq!(chunk, chunk_of(&pb, &noise), "{mode:?}: actions see y");
+        // Nor does the potential part of the noise reach the trunk.
+        foresight_policy::flow::zero_potential_host(&mut noise, pa.config.token_dim());
+        assert_eq!(
+            chunk,
+            chunk_of(&pa, &noise),
+            "{mode:?}: the potential slot leaks"
+        );
+        let endpoints = pa.sample_endpoints(&[0.3], 0, &noise).unwrap();
+        let pot = endpoints
+            .narrow(2, 1, 1)
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
+        assert!(pot.iter().all(|&v| v == 0.0), "{mode:?}: {pot:?}");
+    }
+    // The control: a mode with a potential does see y, so the test above can fail.
+    let (mut a, mut b) = twin_trainers(tiny_config(LossMode::Decoupled));
+    let sa = a.train_step(&with_labels(&batch, 0.0)).unwrap();
+    let sb = b.train_step(&with_labels(&batch, 1.0)).unwrap();
+    assert_ne!(sa.loss, sb.loss);
+}
+
+/// Three action dims, four observation dims; action 0 follows obs 2, action 2 follows obs 1.
+const ANCHORS: [[usize; 2]; 2] = [[0, 2], [2, 1]];
+
+fn anchored_config() -> PolicyConfig {
+    PolicyConfig::new(3, 4, vec!["t".into()])
+        .with_horizon(3)
+        .with_backbone(foresight_policy::Backbone::Mlp)
+        .with_d_model(16)
+        .with_depth(1)
+        .with_action_anchors(ANCHORS.to_vec())
+}
+
+fn obs_at(t: usize) -> Vec<f32> {
+    let t = t as f32;
+    vec![0.1 * t, 0.5 + 0.01 * t, -0.3 + 0.02 * t, 0.0]
+}
+
+fn action_at(t: usize) -> Vec<f32> {
+    let t = t as f32;
+    vec![0.2 + 0.05 * t, -0.1 * t, 0.4 - 0.03 * t]
+}
+
+fn episode(len: usize) -> Episode {
+    Episode {
+        schema_version: foresight_common::EPISODE_SCHEMA_VERSION,
+        id: "e".into(),
+        task: "t".into(),
+        instruction: String::new(),
+        seed: 0,
+        source: EpisodeSource::Expert,
+        control_hz: 10.0,
+        num_stages: 1,
+        steps: (0..len)
+            .map(|t| EpisodeStep {
+                obs: obs_at(t),
+                action: action_at(t),
+                privileged: vec![],
+            })
+            .collect(),
+        stage_events: vec![],
+        decisions: vec![],
+        labels: Some(StageLabels {
+            stage_of_step: vec![0; len],
+            y: vec![1.0; len],
+            source: "annotation".into(),
+        }),
+    }
+}
+
+/// Action statistics that are not the identity, so the test sees the order "relative, then
+/// normalize".
+fn normalizer() -> Normalizer {
+    let action = Stats {
+        mean: vec![0.1, -0.2, 0.3],
+        std: vec![0.5, 2.0, 0.25],
+        q01: vec![0.0; 3],
+        q99: vec![1.0; 3],
+    };
+    let obs = Stats {
+        mean: vec![0.0; 4],
+        std: vec![1.0; 4],
+        q01: vec![0.0; 4],
+        q99: vec![1.0; 4],
+    };
+    Normalizer::new(NormalizationMode::MeanStd, obs, action)
+}
+
+fn expected_target(t: usize, k: usize, len: usize) -> Vec<f32> {
+    let n = normalizer();
+    let a = action_at((t + k).min(len - 1));
+    let o = obs_at(t);
+    let rel = [a[0] - o[2], a[1], a[2] - o[1]];
+    (0..3)
+        .map(|d| (rel[d] - n.action.mean[d]) / n.action.std[d])
+        .collect()
+}
+
+#[test]
+fn training_chunks_are_relative_to_their_first_observation() {
+    let len = 6;
+    let config = anchored_config();
+    let mut data = ChunkDataset::new(&config, normalizer());
+    assert_eq!(data.push(&episode(len)).unwrap(), 4);
+    let mut transitions = TransitionDataset::new(&config, normalizer(), 0.99);
+    transitions.push(&episode(len)).unwrap();
+    for t in 0..4 {
+        let b = data.batch(&[t]);
+        let tb = transitions.batch(&[t]);
+        assert_eq!(
+            b.actions, tb.batch.actions,
+            "the critics see the same chunks"
+        );
+        for k in 0..3 {
+            let got = &b.actions[k * 3..(k + 1) * 3];
+            let want = expected_target(t, k, len);
+            for (g, w) in got.iter().zip(&want) {
+                assert!((g - w).abs() < 1e-6, "t {t} k {k}: {got:?} vs {want:?}");
+            }
+        }
+    }
+    // A transition past the episode's end repeats the last action, still relative to its start.
+    let tb = transitions.batch(&[5]);
+    for k in 0..3 {
+        let got = &tb.batch.actions[k * 3..(k + 1) * 3];
+        let want = expected_target(5, k, len);
+        for (g, w) in got.iter().zip(&want) {
+            assert!((g - w).abs() < 1e-6, "k {k}: {got:?} vs {want:?}");
+        }
+    }
+}
+
+#[test]
+fn decisions_add_the_anchors_back() {
+    let config = anchored_config();
+    let trainer = Trainer::new(config.clone(), normalizer()).unwrap();
+    let anchored = trainer.policy();
+    let plain = Policy::new(
+        config.clone().with_action_anchors(vec![]),
+        normalizer(),
+        anchored.model.clone(),
+        anchored.device.clone(),
+    );
+    let obs = [0.7, -0.4, 0.25, 0.1];
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let noise = anchored.draw_noise(&mut rng, 2);
+    let a = anchored.decide_with_noise(&obs, 0, &noise).unwrap();
+    let p = plain.decide_with_noise(&obs, 0, &noise).unwrap();
+    assert_eq!(a.chosen, p.chosen);
+    for (k, (ra, rp)) in a.chunk.chunks(3).zip(p.chunk.chunks(3)).enumerate() {
+        assert!(
+            (ra[0] - (rp[0] + obs[2])).abs() < 1e-6,
+            "step {k}: {ra:?} {rp:?}"
+        );
+        assert_eq!(ra[1], rp[1]);
+        assert!(
+            (ra[2] - (rp[2] + obs[1])).abs() < 1e-6,
+            "step {k}: {ra:?} {rp:?}"
+        );
+    }
+    // The separate-critic policies decode their candidates the same way: a normalized target
+    // chunk built from raw actions comes back as those raw actions.
+    let raw: Vec<f32> = (0..3).flat_map(action_at).collect();
+    let mut target = raw.clone();
+    foresight_policy::anchors::to_relative(&config.action_anchors, &obs, 3, &mut target);
+    normalizer().normalize_actions(&mut target);
+    let chunks = Tensor::<3>::from_data(TensorData::new(target, [1, 3, 3]), &anchored.device);
+    let d = Decision::from_candidates(chunks, 0, vec![], &config, &normalizer(), &obs).unwrap();
+    for (g, w) in d.chunk.iter().zip(&raw) {
+        assert!((g - w).abs() < 1e-5, "{:?} vs {raw:?}", d.chunk);
+    }
+}
+
+fn flat(params: &[Vec<f32>]) -> Vec<f32> {
+    params.iter().flatten().copied().collect()
+}
+
+#[test]
+fn the_weights_ema_follows_its_update_rule_and_is_what_acts() {
+    assert_eq!(ema_decay_at(0.999, 0), 0.1);
+    assert_eq!(ema_decay_at(0.999, 90), 91.0 / 100.0);
+    assert_eq!(ema_decay_at(0.999, 1_000_000), 0.999);
+    assert_eq!(ema_decay_at(0.5, 90), 0.5);
+
+    let config = tiny_config(LossMode::Bc).with_ema_decay(0.9);
+    let mut trainer = Trainer::new(config, identity(&tiny_config(LossMode::Bc))).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut ema = flat(&parameters_of(&trainer.model.valid()));
+    for n in 0..3u64 {
+        trainer
+            .train_step(&mixture_batch(&mut rng, 16, 2, |c| c))
+            .unwrap();
+        let current = flat(&parameters_of(&trainer.model.valid()));
+        let d = ema_decay_at(0.9, n) as f32;
+        for (e, c) in ema.iter_mut().zip(&current) {
+            *e = d * *e + (1.0 - d) * c;
+        }
+        let kept = flat(&parameters_of(trainer.ema_weights.as_ref().unwrap()));
+        let err = kept
+            .iter()
+            .zip(&ema)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(err < 1e-5, "update {n}: max error {err}");
+        assert_ne!(kept, current);
+    }
+    // Evaluation, checkpoints and broadcasts act with the EMA; training resumes from both.
+    let ema = flat(&parameters_of(trainer.ema_weights.as_ref().unwrap()));
+    assert_eq!(flat(&parameters_of(&trainer.policy().model)), ema);
+    let dir = tempfile::tempdir().unwrap();
+    save_checkpoint(&trainer, dir.path()).unwrap();
+    assert_eq!(
+        flat(&parameters_of(
+            &load_policy(dir.path(), None).unwrap().model
+        )),
+        ema
+    );
+    let resumed = load_trainer(dir.path(), None).unwrap();
+    assert_eq!(
+        flat(&parameters_of(resumed.ema_weights.as_ref().unwrap())),
+        ema
+    );
+    assert_eq!(
+        flat(&parameters_of(&resumed.model.valid())),
+        flat(&parameters_of(&trainer.model.valid()))
+    );
+
+    // ema_decay = 0: the raw weights act.
+    let mut raw = Trainer::new(
+        tiny_config(LossMode::Bc).with_ema_decay(0.0),
+        identity(&tiny_config(LossMode::Bc)),
+    )
+    .unwrap();
+    raw.train_step(&mixture_batch(&mut rng, 16, 2, |c| c))
+        .unwrap();
+    assert!(raw.ema_weights.is_none());
+    assert_eq!(
+        flat(&parameters_of(&raw.policy().model)),
+        flat(&parameters_of(&raw.model.valid()))
+    );
+}
+
+#[test]
+fn the_schedule_drives_the_step_learning_rate() {
+    let config = tiny_config(LossMode::Bc)
+        .with_warmup_steps(4)
+        .with_decay_steps(4)
+        .with_min_lr_ratio(0.0);
+    let mut trainer = Trainer::new(config, identity(&tiny_config(LossMode::Bc))).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let lrs: Vec<f32> = (0..9)
+        .map(|_| {
+            trainer
+                .train_step(&mixture_batch(&mut rng, 8, 2, |c| c))
+                .unwrap()
+                .learning_rate
+        })
+        .collect();
+    let want = [
+        0.25e-3,
+        0.5e-3,
+        0.75e-3,
+        1e-3,
+        1e-3,
+        0.853_553_4e-3,
+        0.5e-3,
+        0.146_446_6e-3,
+        0.0,
+    ];
+    for (g, w) in lrs.iter().zip(want) {
+        assert!((g - w).abs() < 1e-8, "{lrs:?}");
+    }
+}
