@@ -10,7 +10,8 @@
 //! Variables (defaults): TASK (cube_stack), STEPS (3000), BATCH (64), EVERY (1000), TRIALS (10),
 //! K (1), EXPERT (200), AUTO (0), LOSS (bc | decoupled | filtered_bc | cfm), EXEC (8; a list
 //! such as `8,4,2` evaluates each execution horizon at every point),
-//! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP backbone).
+//! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP backbone), EMA (the policy's
+//! `ema_decay`, 0.999), WARMUP (0), DECAY (0: constant LR after the warm-up), MIN_LR (0.1).
 use foresight_actor::eval::evaluate;
 use foresight_actor::rollout::RolloutSettings;
 use foresight_common::Episode;
@@ -64,7 +65,18 @@ fn main() -> anyhow::Result<()> {
         "cfm" => LossMode::Cfm,
         other => anyhow::bail!("LOSS={other}: use bc, decoupled, filtered_bc or cfm"),
     };
-    let cfg = PolicyConfig::new(10, od, tasks)
+    let specs = foresight_sim::TASKS
+        .iter()
+        .map(|t| foresight_sim::spec(t))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let anchors = foresight_policy::anchors::shared_anchors(&specs)?;
+    let ad = eps[0].steps[0].action.len();
+    let cfg = PolicyConfig::new(ad, od, tasks)
+        .with_action_anchors(anchors)
+        .with_ema_decay(env("EMA", 0.999))
+        .with_warmup_steps(env("WARMUP", 0))
+        .with_decay_steps(env("DECAY", 0))
+        .with_min_lr_ratio(env("MIN_LR", 0.1))
         .with_d_model(env("D_MODEL", 64))
         .with_depth(env("DEPTH", 2))
         .with_learning_rate(env("LR", 3e-4))
@@ -74,7 +86,7 @@ fn main() -> anyhow::Result<()> {
         } else {
             foresight_policy::Backbone::Transformer
         });
-    let norm = foresight_learner::offline::fit_normalizer(&eps, cfg.normalization)?;
+    let norm = foresight_learner::offline::fit_normalizer(&eps, &cfg)?;
     let data = foresight_learner::offline::chunk_dataset(&cfg, &norm, &eps)?;
     println!("{} chunks", data.len());
     let mut trainer = Trainer::new(cfg, norm)?;

@@ -3,7 +3,7 @@
 //!
 //! The architecture travels inside the blob (its config), so actors run whatever network the
 //! learner trains; what must agree is the environment interface, which the model-config hash
-//! covers: observation and action dimensions and the task list.
+//! covers: observation and action dimensions, the task list and the action anchors.
 
 use crate::weights::WeightsDecoder;
 use foresight_common::protocol::{WeightsMsg, hex, sha256};
@@ -15,6 +15,8 @@ pub struct Interface {
     pub obs_dim: usize,
     pub action_dim: usize,
     pub tasks: Vec<String>,
+    /// `EnvSpec::action_anchors`: which action dimensions are chunk-relative targets.
+    pub action_anchors: Vec<[usize; 2]>,
 }
 
 impl Interface {
@@ -23,17 +25,22 @@ impl Interface {
             obs_dim: config.obs_dim,
             action_dim: config.action_dim,
             tasks: config.tasks.clone(),
+            action_anchors: config.action_anchors.clone(),
         }
     }
 
     /// The model-config hash of weights messages.
     pub fn hash(&self) -> String {
-        let text = format!(
+        let mut text = format!(
             "obs_dim={} action_dim={} tasks={}",
             self.obs_dim,
             self.action_dim,
             self.tasks.join(",")
         );
+        // Unanchored interfaces keep the hash they always had.
+        if !self.action_anchors.is_empty() {
+            text.push_str(&format!(" action_anchors={:?}", self.action_anchors));
+        }
         hex(&sha256(text.as_bytes()))
     }
 }

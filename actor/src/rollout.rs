@@ -85,6 +85,18 @@ pub fn run_episode_with<P: ChunkPolicy>(
         spec.obs_dim,
         spec.action_dim
     );
+    anyhow::ensure!(
+        policy.config().action_anchors == spec.action_anchors,
+        "policy learns actions relative to the anchors {:?}, the environment's task `{task}` reports {:?}",
+        policy.config().action_anchors,
+        spec.action_anchors
+    );
+    // Unanchored dimensions are commands in [-1, 1]; anchored ones are absolute targets in the
+    // environment's units (a TCP position, a wrist angle), which the environment bounds itself.
+    let mut bounded = vec![true; da];
+    for &[d, _] in &spec.action_anchors {
+        bounded[d] = false;
+    }
     let execute = settings.execute_steps.clamp(1, policy.config().horizon);
     let mut steps = Vec::new();
     let mut events = Vec::new();
@@ -109,7 +121,8 @@ pub fn run_episode_with<P: ChunkPolicy>(
         }
         let action: Vec<f32> = chunk[cursor * da..(cursor + 1) * da]
             .iter()
-            .map(|a| a.clamp(-1.0, 1.0))
+            .zip(&bounded)
+            .map(|(a, &b)| if b { a.clamp(-1.0, 1.0) } else { *a })
             .collect();
         cursor += 1;
         let result = env.step(&action)?;

@@ -104,6 +104,7 @@ pub fn run(
         obs_dim: spec.obs_dim,
         action_dim: spec.action_dim,
         tasks: env.tasks(),
+        action_anchors: spec.action_anchors.clone(),
     };
     let metrics = ActorMetrics::new(&base);
 

@@ -1,7 +1,8 @@
 //! The separate-critic baselines in the learner's offline phase (appendix B.4, B.5): the same
 //! dataset, normalizer, backbone and chunking as the ForesightFlow run, then
-//! - IDQL: the BC flow (`LossMode::Bc`) and an IQL critic, trained one after the other (the
-//!   paper's sequential critic pretraining; they do not depend on each other);
+//! - IDQL: the IQL critic first (the paper's sequential critic pretraining), then the flow
+//!   (`LossMode::Bc`, no potential) with IQL-style advantage weights exp(beta A) from that
+//!   critic on its action loss (appendix B.4), for the same steps as every other method's flow;
 //! - FQL: the BC teacher, then the one-step student and twin Q on the frozen teacher.
 //!
 //! [`train_method`] is the entry point for programs (`foresight reproduce`); [`run_offline`] is
@@ -9,11 +10,11 @@
 //! streaming episodes back) runs ForesightFlow only: the baselines are offline references.
 
 use crate::config::LearnerConfig;
-use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, pretrain};
+use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset};
 use foresight_common::Episode;
 use foresight_policy::critic::CriticConfig;
 use foresight_policy::fql::{FqlConfig, FqlTrainer};
-use foresight_policy::idql::{IdqlConfig, IdqlPolicy, IqlTrainer, Selection};
+use foresight_policy::idql::{IdqlConfig, IdqlPolicy, IqlTrainer, Selection, advantage_weights};
 use foresight_policy::method::{save_fql, save_idql};
 use foresight_policy::transitions::TransitionDataset;
 use foresight_policy::{
@@ -40,6 +41,10 @@ pub struct BaselineSettings {
     pub target_ema: f64,
     /// IDQL's candidate selection: `{ kind = "max_q" }` or `{ kind = "resample", beta = 1.0 }`.
     pub selection: Selection,
+    /// beta and clip M of IDQL's actor weight min(M, exp(beta A)) (Table 12: beta = 1; 0 is
+    /// plain BC).
+    pub idql_beta: f64,
+    pub idql_weight_clip: f64,
     pub alpha_distill: f64,
     pub alpha_bc: f64,
     pub alpha_q: f64,
@@ -51,6 +56,7 @@ impl Default for BaselineSettings {
     fn default() -> Self {
         let c = CriticConfig::new();
         let f = FqlConfig::new(CriticConfig::new());
+        let i = IdqlConfig::new(CriticConfig::new());
         BaselineSettings {
             critic_d_model: 0,
             critic_depth: 0,
@@ -60,6 +66,8 @@ impl Default for BaselineSettings {
             gamma: c.gamma,
             target_ema: c.target_ema,
             selection: Selection::MaxQ,
+            idql_beta: i.actor_beta,
+            idql_weight_clip: i.actor_weight_clip,
             alpha_distill: f.alpha_distill,
             alpha_bc: f.alpha_bc,
             alpha_q: f.alpha_q,
@@ -90,7 +98,10 @@ impl BaselineSettings {
     }
 
     pub fn idql_config(&self, policy: &PolicyConfig) -> IdqlConfig {
-        IdqlConfig::new(self.critic_config(policy)).with_selection(self.selection)
+        IdqlConfig::new(self.critic_config(policy))
+            .with_selection(self.selection)
+            .with_actor_beta(self.idql_beta)
+            .with_actor_weight_clip(self.idql_weight_clip)
     }
 
     pub fn fql_config(&self, policy: &PolicyConfig) -> FqlConfig {
@@ -106,7 +117,7 @@ impl BaselineSettings {
 /// One training stage and its cost.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Phase {
-    /// `foresightflow`, `bc_flow`, `iql_critic`, `bc_teacher`, `fql_student_critic`.
+    /// `foresightflow`, `iql_critic`, `idql_actor`, `bc_teacher`, `fql_student_critic`.
     pub name: String,
     pub steps: u64,
     pub seconds: f64,
@@ -196,24 +207,6 @@ pub fn train_method(
     };
     let data = chunk_dataset(&flow_config, normalizer, episodes)?;
     let mut flow = Trainer::new(flow_config.clone(), normalizer.clone())?;
-    let flow_phase = match method {
-        Method::ForesightFlow => "foresightflow",
-        Method::Idql => "bc_flow",
-        Method::Fql => "bc_teacher",
-    };
-    let t0 = Instant::now();
-    let mut last = f32::NAN;
-    pretrain(&mut flow, &data, steps, batch_size, &mut |s| {
-        last = s.loss;
-        progress(flow_phase, s.step, s.loss);
-    })?;
-    let mut phases = vec![Phase {
-        name: flow_phase.into(),
-        steps,
-        seconds: t0.elapsed().as_secs_f64(),
-        final_loss: last,
-    }];
-
     let transitions = || -> anyhow::Result<TransitionDataset> {
         let mut t = TransitionDataset::new(&flow_config, normalizer.clone(), settings.gamma);
         for ep in episodes {
@@ -222,8 +215,39 @@ pub fn train_method(
         anyhow::ensure!(!t.is_empty(), "no transitions for the critic");
         Ok(t)
     };
+    let mut phases = Vec::new();
+    let flow_phase = |name: &str,
+                      flow: &mut Trainer,
+                      progress: Progress,
+                      weights: &dyn Fn(&foresight_policy::Batch) -> anyhow::Result<Vec<f32>>|
+     -> anyhow::Result<Phase> {
+        anyhow::ensure!(
+            !data.is_empty(),
+            "no training chunks (episodes shorter than the horizon?)"
+        );
+        timed_phase(name, steps, progress, || {
+            let batch = data.sample(&mut flow.rng, batch_size);
+            let s = match method {
+                Method::Idql => {
+                    let w = weights(&batch)?;
+                    flow.train_step_weighted(&batch, Some(&w))?
+                }
+                _ => flow.train_step(&batch)?,
+            };
+            Ok((s.step, s.loss))
+        })
+    };
+    let no_weights = |_: &foresight_policy::Batch| Ok::<_, anyhow::Error>(Vec::new());
     let policy = match method {
-        Method::ForesightFlow => AnyPolicy::ForesightFlow(flow.policy()),
+        Method::ForesightFlow => {
+            phases.push(flow_phase(
+                "foresightflow",
+                &mut flow,
+                progress,
+                &no_weights,
+            )?);
+            AnyPolicy::ForesightFlow(flow.policy())
+        }
         Method::Idql => {
             let data = transitions()?;
             let idql_config = settings.idql_config(&flow_config);
@@ -232,9 +256,24 @@ pub fn train_method(
                 let s = iql.train_step(&data.sample(&mut flow.rng, batch_size))?;
                 Ok((s.step, s.q_loss))
             })?);
-            AnyPolicy::Idql(IdqlPolicy::new(flow.policy(), iql.critic(), idql_config))
+            let critic = iql.critic();
+            let device = flow.device.clone();
+            let weights = |batch: &foresight_policy::Batch| {
+                advantage_weights(
+                    &critic,
+                    batch,
+                    flow_config.horizon,
+                    flow_config.action_dim,
+                    idql_config.actor_beta,
+                    idql_config.actor_weight_clip,
+                    &device,
+                )
+            };
+            phases.push(flow_phase("idql_actor", &mut flow, progress, &weights)?);
+            AnyPolicy::Idql(IdqlPolicy::new(flow.policy(), critic, idql_config))
         }
         Method::Fql => {
+            phases.push(flow_phase("bc_teacher", &mut flow, progress, &no_weights)?);
             let data = transitions()?;
             let mut fql = FqlTrainer::new(&flow.policy(), settings.fql_config(&flow_config))?;
             phases.push(timed_phase(
@@ -263,7 +302,10 @@ pub fn train_method(
 
 /// `foresight learner` with `method = "idql" | "fql"`: trains the baseline offline on the
 /// dataset and writes its checkpoint to the usual place and its report beside it.
-pub fn run_offline(cfg: &LearnerConfig, tasks: &[String]) -> anyhow::Result<TrainReport> {
+pub fn run_offline(
+    cfg: &LearnerConfig,
+    env: &crate::service::EnvInterface,
+) -> anyhow::Result<TrainReport> {
     let ckpt = cfg.checkpoint_dir();
     anyhow::ensure!(
         cfg.dataset_dir.exists(),
@@ -284,9 +326,8 @@ pub fn run_offline(cfg: &LearnerConfig, tasks: &[String]) -> anyhow::Result<Trai
         episodes.len()
     );
     let first = &episodes[0].steps[0];
-    let config =
-        crate::service::policy_config(cfg, first.obs.len(), first.action.len(), tasks.to_vec());
-    let normalizer = fit_normalizer(&episodes, config.normalization)?;
+    let config = crate::service::policy_config(cfg, first.obs.len(), first.action.len(), env);
+    let normalizer = fit_normalizer(&episodes, &config)?;
     let critic_steps = if cfg.baselines.critic_steps == 0 {
         cfg.offline_steps
     } else {

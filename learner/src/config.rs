@@ -22,6 +22,13 @@ pub struct ModelSettings {
     pub tau: f64,
     pub nfe: usize,
     pub seed: u64,
+    /// Decay of the weights' EMA that acts (0: the raw weights).
+    pub ema_decay: f64,
+    /// Learning-rate warm-up steps, then cosine decay over `decay_steps` (0: constant) to
+    /// `min_lr_ratio * learning_rate`.
+    pub warmup_steps: u64,
+    pub decay_steps: u64,
+    pub min_lr_ratio: f64,
 }
 
 impl Default for ModelSettings {
@@ -39,6 +46,10 @@ impl Default for ModelSettings {
             tau: p.tau,
             nfe: p.nfe,
             seed: p.seed,
+            ema_decay: p.ema_decay,
+            warmup_steps: p.warmup_steps,
+            decay_steps: p.decay_steps,
+            min_lr_ratio: p.min_lr_ratio,
         }
     }
 }

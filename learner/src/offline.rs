@@ -5,9 +5,7 @@ use foresight_common::Episode;
 use foresight_common::mcap_episode::{list_episode_files, read_episode};
 use foresight_labeler::{LabelOutcome, label_in_place};
 use foresight_policy::normalize::Stats;
-use foresight_policy::{
-    Batch, ChunkDataset, NormalizationMode, Normalizer, PolicyConfig, StepStats, Trainer,
-};
+use foresight_policy::{Batch, ChunkDataset, Normalizer, PolicyConfig, StepStats, Trainer};
 use rand::Rng;
 use std::path::Path;
 
@@ -38,8 +36,15 @@ pub fn load_labeled_dataset(
     Ok((episodes, unlabeled))
 }
 
-/// Normalization statistics of the dataset's observations and actions.
-pub fn fit_normalizer(episodes: &[Episode], mode: NormalizationMode) -> anyhow::Result<Normalizer> {
+/// At most about this many (chunk start, chunk step) pairs fit the anchored action dimensions.
+const RELATIVE_ROWS: usize = 400_000;
+
+/// Normalization statistics of the dataset's observations and actions, in `config`'s mode.
+/// Unanchored action dimensions are fitted on the per-step actions; anchored ones
+/// (`config.action_anchors`) on the chunk-relative targets the policy learns,
+/// `a[t + k][d] - obs[t][o]` for chunk steps k < H (past the end the last action repeats, as in
+/// the batches), over every chunk start t or, on large datasets, a deterministic stride of them.
+pub fn fit_normalizer(episodes: &[Episode], config: &PolicyConfig) -> anyhow::Result<Normalizer> {
     let first = episodes
         .first()
         .and_then(|e| e.steps.first())
@@ -47,8 +52,45 @@ pub fn fit_normalizer(episodes: &[Episode], mode: NormalizationMode) -> anyhow::
     let (od, ad) = (first.obs.len(), first.action.len());
     let steps = episodes.iter().flat_map(|e| &e.steps);
     let obs = Stats::fit("observation", od, steps.clone().map(|s| s.obs.as_slice()))?;
-    let action = Stats::fit("action", ad, steps.map(|s| s.action.as_slice()))?;
-    Ok(Normalizer { mode, obs, action })
+    let mut action = Stats::fit("action", ad, steps.map(|s| s.action.as_slice()))?;
+    let anchors = &config.action_anchors;
+    if !anchors.is_empty() {
+        let h = config.horizon.max(1);
+        let total: usize = episodes.iter().map(|e| e.steps.len()).sum::<usize>() * h;
+        let stride = total.div_ceil(RELATIVE_ROWS).max(1);
+        let mut rows: Vec<f32> = Vec::with_capacity((total / stride + 1) * anchors.len());
+        for ep in episodes {
+            let n = ep.steps.len();
+            for t in (0..n).step_by(stride) {
+                let o = &ep.steps[t].obs;
+                for k in 0..h {
+                    let a = &ep.steps[(t + k).min(n - 1)].action;
+                    for &[d, oi] in anchors {
+                        anyhow::ensure!(
+                            d < a.len() && oi < o.len(),
+                            "episode {}: action anchor [{d}, {oi}] is out of range of its {}/{} action/observation values",
+                            ep.id,
+                            a.len(),
+                            o.len()
+                        );
+                        rows.push(a[d] - o[oi]);
+                    }
+                }
+            }
+        }
+        let rel = Stats::fit(
+            "chunk-relative action",
+            anchors.len(),
+            rows.chunks(anchors.len()),
+        )?;
+        for (j, &[d, _]) in anchors.iter().enumerate() {
+            action.mean[d] = rel.mean[j];
+            action.std[d] = rel.std[j];
+            action.q01[d] = rel.q01[j];
+            action.q99[d] = rel.q99[j];
+        }
+    }
+    Ok(Normalizer::new(config.normalization, obs, action))
 }
 
 /// Chunks of every episode; errors name the episode.

@@ -87,15 +87,43 @@ impl LearnerMetrics {
     }
 }
 
-/// The policy configuration for episodes of this shape and the model settings.
+/// What the environment fixes about the policy: the task list (in index order) and the action
+/// anchors all its tasks share (`EnvSpec::action_anchors`).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EnvInterface {
+    pub tasks: Vec<String>,
+    pub action_anchors: Vec<[usize; 2]>,
+}
+
+impl EnvInterface {
+    /// From the specs of every task of one environment; an error when their anchors differ.
+    pub fn from_specs(specs: &[foresight_common::EnvSpec]) -> anyhow::Result<Self> {
+        Ok(Self {
+            tasks: specs.iter().map(|s| s.task.clone()).collect(),
+            action_anchors: foresight_policy::anchors::shared_anchors(specs)?,
+        })
+    }
+
+    /// Tasks without anchors (every action dimension learned as it is).
+    pub fn unanchored(tasks: Vec<String>) -> Self {
+        Self {
+            tasks,
+            action_anchors: Vec::new(),
+        }
+    }
+}
+
+/// The policy configuration for episodes of this shape, the environment's interface and the
+/// model settings.
 pub fn policy_config(
     cfg: &LearnerConfig,
     obs_dim: usize,
     action_dim: usize,
-    tasks: Vec<String>,
+    env: &EnvInterface,
 ) -> PolicyConfig {
     let m = &cfg.model;
-    PolicyConfig::new(action_dim, obs_dim, tasks)
+    PolicyConfig::new(action_dim, obs_dim, env.tasks.clone())
+        .with_action_anchors(env.action_anchors.clone())
         .with_backbone(m.backbone)
         .with_horizon(m.horizon)
         .with_d_model(m.d_model)
@@ -106,13 +134,17 @@ pub fn policy_config(
         .with_tau(m.tau)
         .with_nfe(m.nfe)
         .with_seed(m.seed)
+        .with_ema_decay(m.ema_decay)
+        .with_warmup_steps(m.warmup_steps)
+        .with_decay_steps(m.decay_steps)
+        .with_min_lr_ratio(m.min_lr_ratio)
         .with_normalization(NormalizationMode::Quantile)
 }
 
 /// Builds (or restores) the trainer and the offline chunks.
 pub fn prepare(
     cfg: &LearnerConfig,
-    tasks: &[String],
+    env: &EnvInterface,
     metrics: Option<&LearnerMetrics>,
     on_step: &mut dyn FnMut(&StepStats),
 ) -> anyhow::Result<(Trainer, ChunkDataset)> {
@@ -134,6 +166,14 @@ pub fn prepare(
     let trainer = match from {
         Some(dir) => {
             let t = load_trainer(&dir, None)?;
+            anyhow::ensure!(
+                t.config.action_anchors == env.action_anchors,
+                "checkpoint {} learns actions relative to the anchors {:?}, the environment reports {:?}; \
+                 use a fresh run_dir (or a matching init_checkpoint)",
+                dir.display(),
+                t.config.action_anchors,
+                env.action_anchors
+            );
             tracing::info!("resumed from {} at step {}", dir.display(), t.step);
             t
         }
@@ -145,8 +185,8 @@ pub fn prepare(
                 cfg.dataset_dir.display()
             );
             let first = &episodes[0].steps[0];
-            let config = policy_config(cfg, first.obs.len(), first.action.len(), tasks.to_vec());
-            let normalizer = fit_normalizer(&episodes, config.normalization)?;
+            let config = policy_config(cfg, first.obs.len(), first.action.len(), env);
+            let normalizer = fit_normalizer(&episodes, &config)?;
             Trainer::new(config, normalizer)?
         }
     };
@@ -199,14 +239,14 @@ fn read_version(path: &Path) -> u64 {
 /// Runs the learner until `stop` is set or `max_steps` is reached.
 pub fn run(
     cfg: LearnerConfig,
-    tasks: Vec<String>,
+    env: EnvInterface,
     base: ServiceMetrics,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
     use zenoh::Wait;
     if cfg.method != foresight_policy::Method::ForesightFlow {
         // The separate-critic baselines are offline references: train, save, stop.
-        crate::baselines::run_offline(&cfg, &tasks)?;
+        crate::baselines::run_offline(&cfg, &env)?;
         tracing::info!(
             "method {}: offline baseline done; online training runs foresightflow only",
             cfg.method
@@ -215,7 +255,7 @@ pub fn run(
     }
     let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
     let metrics = LearnerMetrics::new(&base);
-    let (mut trainer, offline) = prepare(&cfg, &tasks, Some(&metrics), &mut |_| {})?;
+    let (mut trainer, offline) = prepare(&cfg, &env, Some(&metrics), &mut |_| {})?;
     let interface = Interface::of(&trainer.config);
 
     let (store, report) = ReplayStore::open(&cfg.replay_dir(), Some(ReplayMetrics::new(&base)))?;

@@ -72,7 +72,7 @@ fn every_method_trains_saves_loads_and_decides() {
         .with_heads(2)
         .with_nfe(2)
         .with_normalization(NormalizationMode::Quantile);
-    let normalizer = fit_normalizer(&eps, config.normalization).unwrap();
+    let normalizer = fit_normalizer(&eps, &config).unwrap();
     let settings = BaselineSettings {
         teacher_nfe: 2,
         ..BaselineSettings::default()
@@ -99,7 +99,7 @@ fn every_method_trains_saves_loads_and_decides() {
         let report = &trained.report;
         let want: &[&str] = match method {
             Method::ForesightFlow => &["foresightflow"],
-            Method::Idql => &["bc_flow", "iql_critic"],
+            Method::Idql => &["iql_critic", "idql_actor"],
             Method::Fql => &["bc_teacher", "fql_student_critic"],
         };
         let names: Vec<&str> = report.phases.iter().map(|p| p.name.as_str()).collect();
@@ -186,4 +186,40 @@ fn the_method_loads_from_toml_and_the_environment_and_renders() {
     )
     .unwrap();
     assert_eq!(again, cfg);
+}
+
+#[test]
+fn the_normalizer_fits_anchored_dims_on_chunk_relative_targets() {
+    use foresight_policy::normalize::Stats;
+    let eps = episodes(4);
+    let h = 4;
+    let config = PolicyConfig::new(2, 3, vec!["t".into()])
+        .with_horizon(h)
+        .with_action_anchors(vec![[1, 2]]);
+    let fitted = fit_normalizer(&eps, &config).unwrap();
+    let plain = fit_normalizer(&eps, &config.clone().with_action_anchors(vec![]))
+        .unwrap()
+        .action;
+    let mut rel = Vec::new();
+    for ep in &eps {
+        let n = ep.steps.len();
+        for t in 0..n {
+            for k in 0..h {
+                rel.push(ep.steps[(t + k).min(n - 1)].action[1] - ep.steps[t].obs[2]);
+            }
+        }
+    }
+    let want = Stats::fit("rel", 1, rel.chunks(1)).unwrap();
+    let a = &fitted.action;
+    assert_eq!(
+        (a.mean[1], a.std[1], a.q01[1], a.q99[1]),
+        (want.mean[0], want.std[0], want.q01[0], want.q99[0])
+    );
+    // The unanchored dimension keeps its per-step statistics; the anchored one moved.
+    assert_eq!(
+        (a.mean[0], a.std[0], a.q01[0], a.q99[0]),
+        (plain.mean[0], plain.std[0], plain.q01[0], plain.q99[0])
+    );
+    assert_ne!(a.q01[1], plain.q01[1]);
+    assert_eq!(fitted.obs, fit_normalizer(&eps, &config).unwrap().obs);
 }

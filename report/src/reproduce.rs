@@ -13,7 +13,7 @@ use foresight_actor::rollout::RolloutSettings;
 use foresight_common::{Environment, Episode, Outcome, StageEventKind};
 use foresight_learner::config::{LearnerConfig, ModelSettings};
 use foresight_learner::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, pretrain};
-use foresight_learner::service::policy_config;
+use foresight_learner::service::{EnvInterface, policy_config};
 use foresight_policy::{AnyPolicy, ChunkDataset, LossMode, Policy, PolicyConfig, Trainer};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -953,9 +953,13 @@ pub fn run(
         model: cfg.model.clone(),
         ..LearnerConfig::default()
     };
-    let tasks: Vec<String> = foresight_sim::TASKS.iter().map(|t| t.to_string()).collect();
-    let base = policy_config(&learner, first.obs.len(), first.action.len(), tasks);
-    let normalizer = fit_normalizer(&train, base.normalization)?;
+    let specs = foresight_sim::TASKS
+        .iter()
+        .map(|t| foresight_sim::spec(t))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let env = EnvInterface::from_specs(&specs)?;
+    let base = policy_config(&learner, first.obs.len(), first.action.len(), &env);
+    let normalizer = fit_normalizer(&train, &base)?;
     let data = chunk_dataset(&base, &normalizer, &train)?;
     anyhow::ensure!(
         !data.is_empty(),

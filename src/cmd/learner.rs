@@ -60,6 +60,6 @@ pub fn run(mut args: LearnerArgs) -> anyhow::Result<()> {
         "foresight learner {} ({:?} mode); metrics on {server}",
         cfg.instance, cfg.zenoh.mode
     );
-    let tasks = foresight_sim::TASKS.iter().map(|t| t.to_string()).collect();
-    foresight_learner::service::run(cfg, tasks, base, super::stop_on_signal())
+    let env = super::sim_interface()?;
+    foresight_learner::service::run(cfg, env, base, super::stop_on_signal())
 }

@@ -14,6 +14,16 @@ use foresight_common::metrics::{MetricsServer, ServiceMetrics};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
+/// The embedded simulator's interface for the policy: its tasks, in index order, and the action
+/// anchors they share (an error when two tasks report different ones).
+pub fn sim_interface() -> anyhow::Result<foresight_learner::service::EnvInterface> {
+    let specs = foresight_sim::TASKS
+        .iter()
+        .map(|t| foresight_sim::spec(t))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    foresight_learner::service::EnvInterface::from_specs(&specs)
+}
+
 /// A TOML string literal of `s`, so a `--set key=value` is always read as a string.
 pub fn toml_string(s: &str) -> String {
     format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))

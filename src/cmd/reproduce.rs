@@ -21,6 +21,9 @@ pub struct ReproduceArgs {
     /// Gradient steps per method (default: 1500 quick, 5000 full).
     #[arg(long)]
     pub steps: Option<u64>,
+    /// Chunks per gradient step (default: the learner's `batch_size`).
+    #[arg(long)]
+    pub batch_size: Option<usize>,
     /// Evaluation trials per task and setting (default: 10 quick, 100 full).
     #[arg(long)]
     pub trials: Option<usize>,
@@ -92,6 +95,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     if let Some(v) = args.trials {
         cfg.trials = v;
+    }
+    if let Some(v) = args.batch_size {
+        cfg.batch_size = v;
     }
     cfg.k = args.k;
     if !args.tasks.is_empty() {

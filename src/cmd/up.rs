@@ -192,13 +192,17 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         .progress_chars("=> "),
     );
     bar.set_message("pretrain");
-    let (trainer, _) =
-        foresight_learner::service::prepare(&learner_cfg, &all_tasks(), None, &mut |s| {
+    let (trainer, _) = foresight_learner::service::prepare(
+        &learner_cfg,
+        &super::sim_interface()?,
+        None,
+        &mut |s| {
             bar.set_position(s.step);
             if s.step % 50 == 0 {
                 bar.set_message(format!("loss {:.3}", s.loss));
             }
-        })?;
+        },
+    )?;
     bar.finish();
     let (params, head) = foresight_policy::parameter_counts(&trainer.model);
     println!(
