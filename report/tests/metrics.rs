@@ -79,7 +79,7 @@ fn stage_points_score_and_success_rate_on_constructed_episodes() {
     }
     let md = markdown(&[r]);
     assert!(
-        md.contains("| t | 4 | 25.0% | 0.458 | 50% / 50% / 25% |"),
+        md.contains("| t | 4 | 25.0% | [4.6, 69.9] | 0.458 | 50% / 50% / 25% |"),
         "{md}"
     );
 }
