@@ -9,6 +9,7 @@
 //! | curvature kappa of the potential path (Table 6, Figure 9a) | `curvature.rs` |
 //! | batched potential read-outs at any NFE (Eq. 9, 12-14) | `potential.rs` |
 //! | the pipeline, the `Method` enum | `reproduce.rs` |
+//! | training seeds pooled: SR with Wilson intervals, score spread | `seeds.rs` |
 //! | PNG charts (plotters, embedded font) / the report's figures | `plots.rs` / `figures.rs` |
 //! | `report.md` | `markdown.rs` |
 
@@ -20,6 +21,7 @@ pub mod plots;
 pub mod potential;
 pub mod ranking;
 pub mod reproduce;
+pub mod seeds;
 
 pub use reproduce::{Hooks, Method, Provenance, ReproduceConfig, Results, run};
 

@@ -2,8 +2,48 @@
 //! metric defined where it is used.
 
 use crate::figures;
-use crate::reproduce::{Method, Results};
+use crate::reproduce::{EvalRun, Method, Results};
+use foresight_actor::eval::{Proportion, pooled_success};
 use std::fmt::Write as _;
+
+/// SR of a task over every trial of every seed, with its 95 % Wilson interval.
+fn task_success(e: &EvalRun, task: &str) -> Option<Proportion> {
+    e.seed_task(task)
+        .map(|t| t.success)
+        .or_else(|| e.task(task).map(|r| r.success()))
+}
+
+/// SR averaged over tasks, with the Wilson interval over every trial of every task and seed.
+fn average_success(e: &EvalRun) -> Proportion {
+    if e.average.success.trials > 0 {
+        e.average.success
+    } else {
+        pooled_success(&e.results)
+    }
+}
+
+/// `"40.0% [27.6, 53.8]"`.
+fn sr_cell(p: Proportion) -> String {
+    p.percent(1)
+}
+
+/// The stage score of a task: the mean over seeds, ± the sample sd over seeds when there are
+/// several.
+fn task_score(e: &EvalRun, task: &str) -> Option<String> {
+    match e.seed_task(task) {
+        Some(t) if t.seeds > 1 => Some(t.score.pm(3)),
+        Some(t) => Some(format!("{:.3}", t.score.mean)),
+        None => e.task(task).map(|r| format!("{:.3}", r.stage_score)),
+    }
+}
+
+fn average_score(e: &EvalRun) -> String {
+    if e.average.score.per_seed.len() > 1 {
+        e.average.score.pm(3)
+    } else {
+        format!("{:.3}", e.mean_score())
+    }
+}
 
 /// The paper's averages over its five BEHAVIOR-1K tasks (Table 1): (score, SR %).
 pub fn paper_table1(m: Method) -> Option<(f64, f64)> {
@@ -43,7 +83,7 @@ fn separate_critics(s: &mut String, r: &Results) {
         );
         let _ = writeln!(
             s,
-            "| IDQL | avg score | avg SR | paper avg (score / SR) |\n|---|---|---|---|"
+            "| IDQL | avg score | avg SR [95% CI] | paper avg (score / SR) |\n|---|---|---|---|"
         );
         for (k, e) in [(1, k1), (c.k, kk)] {
             let paper = PAPER_TABLE7_IDQL
@@ -52,9 +92,9 @@ fn separate_critics(s: &mut String, r: &Results) {
                 .map_or("-".into(), |p| format!("{:.2} / {:.1}", p.1, p.2));
             let _ = writeln!(
                 s,
-                "| K = {k} | {:.3} | {:.1}% | {paper} |",
-                e.mean_score(),
-                e.mean_success() * 100.0
+                "| K = {k} | {} | {} | {paper} |",
+                average_score(e),
+                sr_cell(average_success(e))
             );
         }
     }
@@ -69,7 +109,9 @@ fn separate_critics(s: &mut String, r: &Results) {
          IDQL's twin Q + V; FQL's twin Q); *training-only* parameters are never deployed (target \
          Q copies, FQL's frozen teacher). Training time is the wall time of all of a method's \
          stages while the methods trained concurrently. Decision latency: median (p90) over \
-         decisions made side by side, in turn, after training.\n"
+         decisions made side by side, in turn, after training. All from the seed-{} \
+         policies.\n",
+        r.analysis_seed
     );
     let mut head = String::from(
         "| method | policy params | critic params | training-only params | train wall |",
@@ -164,6 +206,13 @@ pub fn render(r: &Results, written: &[&str]) -> String {
     let _ = writeln!(s, "| commit | `{}` |", r.provenance.commit);
     let _ = writeln!(
         s,
+        "| suite | embedded suite v{}; dataset suite v{} |",
+        r.suite_version,
+        r.dataset_suite_version
+            .map_or("unknown".to_string(), |v| v.to_string())
+    );
+    let _ = writeln!(
+        s,
         "| wall time | {:.1} min ({}) |",
         r.wall_s / 60.0,
         r.phases
@@ -189,17 +238,30 @@ pub fn render(r: &Results, written: &[&str]) -> String {
         "| policy | {} ({} parameters, potential head {}), sampler NFE {}, one multi-task policy per method |",
         r.policy, r.parameters, r.potential_head_parameters, c.model.nfe
     );
+    let seeds: Vec<String> = (0..c.seeds)
+        .map(|i| crate::seeds::training_seed(c.model.seed, i).to_string())
+        .collect();
     let _ = writeln!(
         s,
-        "| training | {} steps per method, batch {}, tau {}, seed {} |",
-        c.steps, c.batch_size, c.model.tau, c.seed
+        "| training | {} steps per method and seed, batch {}, tau {}; {} training seed(s) per method (init and sampling seed {}) on the same data |",
+        c.steps,
+        c.batch_size,
+        c.model.tau,
+        c.seeds,
+        seeds.join(", ")
     );
     let _ = writeln!(
         s,
-        "| evaluation | {} trials per task and setting, tasks {}, execute {} steps of each chunk, fixed seeds |",
+        "| evaluation | {} trials per task, setting and training seed ({} per task pooled), tasks {}, execute {} steps of each chunk; the same fixed trial seeds for every training seed |",
         c.trials,
+        c.trials * c.seeds,
         c.eval_tasks.join(", "),
         c.execute_steps
+    );
+    let _ = writeln!(
+        s,
+        "| analyses | calibration, ranking fidelity, curvature, potential curves and Table 4 use each method's seed-{} policy |",
+        r.analysis_seed
     );
 
     let _ = writeln!(
@@ -208,6 +270,24 @@ pub fn render(r: &Results, written: &[&str]) -> String {
          later), 0.5 for partial credit, else 0; the *normalized stage score* is the mean over \
          stages, averaged over trials. *SR* is the fraction of trials that complete every stage. \
          *Stage completion* is, per stage, the fraction of trials that completed it.\n"
+    );
+    let _ = writeln!(
+        s,
+        "**Seeds and intervals.** Every method is trained from {} seed(s); each is evaluated on \
+         the same {} trials per task. *SR* is the mean over seeds (all seeds run the same trials, \
+         so it is the pooled rate) with its 95 % Wilson score interval in brackets, binomial over \
+         a task's {} trials ({} per seed x {} seeds) pooled (for the average, over every trial of \
+         every task and seed). *Score* is the mean over seeds{}.\n",
+        c.seeds,
+        c.trials,
+        c.trials * c.seeds,
+        c.trials,
+        c.seeds,
+        if c.seeds > 1 {
+            " ± the sample standard deviation over seeds"
+        } else {
+            ""
+        }
     );
 
     // Table 1/2.
@@ -220,10 +300,10 @@ pub fn render(r: &Results, written: &[&str]) -> String {
     let mut head = String::from("| method | K |");
     let mut rule = String::from("|---|---|");
     for t in &c.eval_tasks {
-        let _ = write!(head, " {t} score | {t} SR |");
+        let _ = write!(head, " {t} score | {t} SR [95% CI] |");
         rule += "---|---|";
     }
-    head += " **avg score** | **avg SR** | paper avg (score / SR) |";
+    head += " **avg score** | **avg SR [95% CI]** | paper avg (score / SR) |";
     rule += "---|---|---|";
     let _ = writeln!(s, "{head}\n{rule}");
     for m in &c.methods {
@@ -231,23 +311,18 @@ pub fn render(r: &Results, written: &[&str]) -> String {
         let Some(e) = r.eval(*m, k) else { continue };
         let mut row = format!("| {} | {k} |", m.name());
         for t in &c.eval_tasks {
-            match e.task(t) {
-                Some(x) => {
-                    let _ = write!(
-                        row,
-                        " {:.3} | {:.1} |",
-                        x.stage_score,
-                        x.success_rate * 100.0
-                    );
+            match (task_score(e, t), task_success(e, t)) {
+                (Some(score), Some(sr)) => {
+                    let _ = write!(row, " {score} | {} |", sr_cell(sr));
                 }
-                None => row += " n/a | n/a |",
+                _ => row += " n/a | n/a |",
             }
         }
         let _ = write!(
             row,
-            " **{:.3}** | **{:.1}** | {} |",
-            e.mean_score(),
-            e.mean_success() * 100.0,
+            " **{}** | **{}** | {} |",
+            average_score(e),
+            sr_cell(average_success(e)),
             paper_table1(*m).map_or("-".into(), |(a, b)| format!("{a:.2} / {b:.1}"))
         );
         let _ = writeln!(s, "{row}");
@@ -267,13 +342,22 @@ pub fn render(r: &Results, written: &[&str]) -> String {
         );
         let _ = writeln!(
             s,
-            "| FF-decoupled | avg score | avg SR | per-task SR | paper avg (score / SR) |\n|---|---|---|---|---|"
+            "| FF-decoupled | avg score | avg SR [95% CI] | per-task SR [95% CI] | paper avg (score / SR) |\n|---|---|---|---|---|"
         );
         for (k, e) in [(1, k1), (c.k, kk)] {
             let per: Vec<String> = e
                 .results
                 .iter()
-                .map(|t| format!("{} {:.0}%", t.task, t.success_rate * 100.0))
+                .map(|t| {
+                    let p = task_success(e, &t.task).unwrap_or_else(|| t.success());
+                    format!(
+                        "{} {:.0}% [{:.0}, {:.0}]",
+                        t.task,
+                        p.rate * 100.0,
+                        p.lo * 100.0,
+                        p.hi * 100.0
+                    )
+                })
                 .collect();
             let paper = PAPER_TABLE7
                 .iter()
@@ -281,18 +365,25 @@ pub fn render(r: &Results, written: &[&str]) -> String {
                 .map_or("-".into(), |p| format!("{:.2} / {:.1}", p.1, p.2));
             let _ = writeln!(
                 s,
-                "| K = {k} | {:.3} | {:.1}% | {} | {paper} |",
-                e.mean_score(),
-                e.mean_success() * 100.0,
+                "| K = {k} | {} | {} | {} | {paper} |",
+                average_score(e),
+                sr_cell(average_success(e)),
                 per.join(", ")
             );
         }
+        let (a1, ak) = (average_success(k1), average_success(kk));
         let _ = writeln!(
             s,
-            "\nChange from K = 1 to K = {}: score {:+.3}, SR {:+.1} pp (paper: +0.03, +5.0 pp).",
+            "\nChange from K = 1 to K = {}: score {:+.3}, SR {:+.1} pp (paper: +0.03, +5.0 pp); \
+             the two SR intervals {}.",
             c.k,
             kk.mean_score() - k1.mean_score(),
-            (kk.mean_success() - k1.mean_success()) * 100.0
+            (kk.mean_success() - k1.mean_success()) * 100.0,
+            if ak.lo > a1.hi || a1.lo > ak.hi {
+                "do not overlap"
+            } else {
+                "overlap"
+            }
         );
         image(&mut s, written, figures::K_ABLATION, "K = 1 vs K = 5");
     }
@@ -304,9 +395,12 @@ pub fn render(r: &Results, written: &[&str]) -> String {
     let stages = r.stage_names(task);
     let _ = writeln!(
         s,
-        "## Table 5 analogue: stage-wise completion on `{task}`\n\nPercent of the {} trials that \
-         completed each stage (paper: Turning on Radio, 100 trials).\n",
-        c.trials
+        "## Table 5 analogue: stage-wise completion on `{task}`\n\nPercent of the {} trials \
+         ({} per training seed x {} seeds) that completed each stage, with the 95 % Wilson \
+         interval (paper: Turning on Radio, 100 trials).\n",
+        c.trials * c.seeds,
+        c.trials,
+        c.seeds
     );
     let mut head = String::from("| method | K |");
     let mut rule = String::from("|---|---|");
@@ -319,14 +413,27 @@ pub fn render(r: &Results, written: &[&str]) -> String {
     let _ = writeln!(s, "{head}\n{rule}");
     for m in [Method::Bc, Method::Coupled, Method::Decoupled] {
         let k = m.deployed_k(c.k);
-        let Some(t) = r.eval(m, k).and_then(|e| e.task(task)) else {
-            continue;
+        let Some(e) = r.eval(m, k) else { continue };
+        let cells: Vec<String> = match (e.seed_task(task), e.task(task)) {
+            (Some(t), _) => t
+                .stage_completion
+                .iter()
+                .map(|p| {
+                    format!(
+                        "{:.0}% [{:.0}, {:.0}]",
+                        p.rate * 100.0,
+                        p.lo * 100.0,
+                        p.hi * 100.0
+                    )
+                })
+                .collect(),
+            (None, Some(t)) => t
+                .stage_completion
+                .iter()
+                .map(|x| format!("{:.0}%", x * 100.0))
+                .collect(),
+            (None, None) => continue,
         };
-        let cells: Vec<String> = t
-            .stage_completion
-            .iter()
-            .map(|x| format!("{:.0}%", x * 100.0))
-            .collect();
         let paper =
             paper_table5(m).map_or("-".into(), |p| format!("{} / {} / {}", p[0], p[1], p[2]));
         let _ = writeln!(
@@ -342,12 +449,13 @@ pub fn render(r: &Results, written: &[&str]) -> String {
     if !r.calibration.is_empty() {
         let _ = writeln!(
             s,
-            "## Figure 5 analogue: value calibration, coupled vs decoupled\n\n{} held-out frames \
-             (never trained on), each labelled with its stage target y (1 when the stage being \
+            "## Figure 5 analogue: value calibration, coupled vs decoupled\n\nSeed-{} policies. \
+             {} held-out frames (never trained on), each labelled with its stage target y (1 when the stage being \
              attempted at that frame is completed in the episode). The predicted potential of a \
              frame is the chunk score (1/H) sum_j s_j (Eq. 9) of the generated endpoint, averaged \
              over {} noise samples, at NFE = 1 (the one-step estimate V_hat of Eq. 12-14, which \
              drives the AWR weight) and at the sampler's NFE (what best-of-K ranks by).\n",
+            r.analysis_seed,
             r.calibration[0].split.failure_frames + r.calibration[0].split.success_frames,
             c.potential_samples
         );
@@ -384,13 +492,14 @@ pub fn render(r: &Results, written: &[&str]) -> String {
     if let Some(rk) = &r.ranking {
         let _ = writeln!(
             s,
-            "## Table 6 analogue: NFE = 1 vs NFE = {} ranking fidelity\n\nFinal {} model. For each \
-             held-out observation ({} per task, drawn uniformly from held-out frames), K = {} \
+            "## Table 6 analogue: NFE = 1 vs NFE = {} ranking fidelity\n\nFinal {} model of \
+             training seed {}. For each held-out observation ({} per task, drawn uniformly from held-out frames), K = {} \
              candidates are the same K noise samples x0^(k) scored two ways: by the one-step \
              boundary estimate x0 + v(x0, 0, c) (NFE = 1) and by {}-step Euler integration (the \
              reference); a candidate's score is its chunk score (Eq. 9).\n",
             rk.reference_nfe,
             rk.method.name(),
+            r.analysis_seed,
             c.ranking_observations,
             rk.k,
             rk.reference_nfe
@@ -411,16 +520,28 @@ pub fn render(r: &Results, written: &[&str]) -> String {
              - *kappa*: curvature of the reference path in the potential subspace, mean over its \
              Euler steps of ||v_i - D|| / ||D||, v_i the step velocity and D = x1 - x0 (0 for a \
              straight path at constant speed, when one Euler step is exact); median over \
-             candidates and the fraction below 0.1.\n"
+             candidates and the fraction below 0.1.\n\
+             - *Median tau by outcome*: the median per-observation tau over observations from \
+             held-out episodes that succeeded / did not succeed (failure or partial), with their \
+             counts; the paper: median tau >= 0.80 in both groups.\n"
         );
         let _ = writeln!(
             s,
-            "| task | obs | Kendall tau | top-1 agree | pairwise acc | MC gain | kappa median | kappa < 0.1 | tau on success / other episodes |\n|---|---|---|---|---|---|---|---|---|"
+            "| task | obs | Kendall tau | top-1 agree | pairwise acc | MC gain | kappa median | kappa < 0.1 | mean tau success / other | median tau success (n) / unsuccessful (n) |\n|---|---|---|---|---|---|---|---|---|---|"
         );
+        let by_outcome = |b: &crate::ranking::TauByOutcome| {
+            format!(
+                "{} ({}) / {} ({})",
+                opt(b.success_median, 3),
+                b.success_n,
+                opt(b.failure_median, 3),
+                b.failure_n
+            )
+        };
         for t in &rk.per_task {
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} / {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} / {} | {} |",
                 t.task,
                 t.summary.observations,
                 opt(t.summary.tau_mean, 3),
@@ -430,25 +551,27 @@ pub fn render(r: &Results, written: &[&str]) -> String {
                 opt(t.kappa_median, 3),
                 pct(t.kappa_below_0_1),
                 opt(t.tau_success, 3),
-                opt(t.tau_failure, 3)
+                opt(t.tau_failure, 3),
+                by_outcome(&t.by_outcome)
             );
         }
         let o = &rk.overall;
         let _ = writeln!(
             s,
-            "| **all** | {} | **{}** | **{}** | **{}** | **{}** | **{}** | **{}** | |",
+            "| **all** | {} | **{}** | **{}** | **{}** | **{}** | **{}** | **{}** | | **{}** |",
             o.observations,
             opt(o.tau_mean, 3),
             pct(o.top1),
             pct(o.pairwise),
             pct(o.mc_gain),
             opt(rk.kappa_median, 3),
-            pct(rk.kappa_below_0_1)
+            pct(rk.kappa_below_0_1),
+            by_outcome(&rk.by_outcome)
         );
         let p = PAPER_TABLE6_MEAN;
         let _ = writeln!(
             s,
-            "| paper (mean) | | {:.3} | {:.1}% | {:.1}% | {:.1}% | {:.3} | {:.1}% | median tau >= 0.80 both |",
+            "| paper (mean) | | {:.3} | {:.1}% | {:.1}% | {:.1}% | {:.3} | {:.1}% | | median tau >= 0.80 in both |",
             p.0, p.1, p.2, p.3, p.4, p.5
         );
         image(
@@ -520,13 +643,15 @@ pub fn render(r: &Results, written: &[&str]) -> String {
     // Training.
     let _ = writeln!(
         s,
-        "## Training runs\n\n| method | steps | wall | steps/s | final loss | checkpoint |\n|---|---|---|---|---|---|"
+        "## Training runs\n\n| method | seed (init) | steps | wall | steps/s | final loss | checkpoint |\n|---|---|---|---|---|---|---|"
     );
     for tr in &r.training {
         let _ = writeln!(
             s,
-            "| {} | {} | {:.0} s | {:.1} | {:.4} | `{}` |",
+            "| {} | {} ({}) | {} | {:.0} s | {:.1} | {:.4} | `{}` |",
             tr.method.name(),
+            tr.seed,
+            tr.policy_seed,
             tr.steps,
             tr.wall_s,
             tr.steps_per_s,
@@ -536,8 +661,8 @@ pub fn render(r: &Results, written: &[&str]) -> String {
     }
     let _ = writeln!(
         s,
-        "\nMethods train concurrently ({} threads, one method each), so steps/s here is under \
-         load; the compute section above is the clean comparison. Each checkpoint opens with \
+        "\nTraining runs (methods x seeds) train concurrently ({} threads, one run each), so \
+         steps/s here is under load; the compute section above is the clean comparison. Each checkpoint opens with \
          `foresight eval --checkpoint <dir>`.",
         c.threads
     );

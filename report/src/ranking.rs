@@ -178,3 +178,30 @@ pub fn summarize(obs: &[ObservationRanking]) -> RankingSummary {
         mc_gain: mc_gain_ratio(&gains),
     }
 }
+
+/// Kendall tau split by the outcome of the episode an observation came from: the paper's
+/// "median tau >= 0.80 holds across both groups" (section 4.4, Figure 8b).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct TauByOutcome {
+    /// Observations from episodes that succeeded: count and median tau.
+    pub success_n: usize,
+    pub success_median: Option<f64>,
+    /// Observations from episodes that did not succeed (failure or partial).
+    pub failure_n: usize,
+    pub failure_median: Option<f64>,
+}
+
+impl TauByOutcome {
+    /// From (tau, episode succeeded) per observation.
+    pub fn of(taus: &[(f64, bool)]) -> TauByOutcome {
+        let pick =
+            |want: bool| -> Vec<f64> { taus.iter().filter(|t| t.1 == want).map(|t| t.0).collect() };
+        let (s, f) = (pick(true), pick(false));
+        TauByOutcome {
+            success_n: s.len(),
+            success_median: median(&s),
+            failure_n: f.len(),
+            failure_median: median(&f),
+        }
+    }
+}

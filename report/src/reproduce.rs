@@ -6,7 +6,10 @@
 use crate::calibration::{Bin, LabelSplit, calibration_curve, ece, label_split};
 use crate::curvature::{curvature, fraction_below};
 use crate::potential::{Frame, draw_noise, frame_scores, potential_paths};
-use crate::ranking::{ObservationRanking, RankingSummary, median, rank_observation, summarize};
+use crate::ranking::{
+    ObservationRanking, RankingSummary, TauByOutcome, median, rank_observation, summarize,
+};
+use crate::seeds::{SeedAverage, SeedTask, pool, training_seed};
 use anyhow::Context as _;
 use foresight_actor::eval::{TaskResult, evaluate};
 use foresight_actor::rollout::RolloutSettings;
@@ -152,6 +155,11 @@ pub struct ReproduceConfig {
     pub methods: Vec<Method>,
     /// Gradient steps per method.
     pub steps: u64,
+    /// Training seeds per method: run i trains from init and sampling seed `model.seed + i`
+    /// (PolicyConfig.seed) on the same data, and every run is evaluated on the same fixed trial
+    /// seeds. SR is reported as the mean over seeds with a Wilson interval over trials x seeds.
+    #[serde(default = "one_seed")]
+    pub seeds: usize,
     pub batch_size: usize,
     /// The backbone and objective settings (the learner's defaults unless overridden).
     pub model: ModelSettings,
@@ -189,6 +197,10 @@ pub struct ReproduceConfig {
     pub seed: u64,
 }
 
+fn one_seed() -> usize {
+    1
+}
+
 fn default_threads() -> usize {
     std::thread::available_parallelism()
         .map(|n| n.get())
@@ -206,6 +218,7 @@ impl ReproduceConfig {
             out_dir: PathBuf::from("reports/full"),
             methods: Method::ALL.to_vec(),
             steps: 5000,
+            seeds: 3,
             batch_size: learner.batch_size,
             model: learner.model,
             eval_tasks: foresight_sim::TASKS.iter().map(|t| t.to_string()).collect(),
@@ -265,6 +278,7 @@ impl ReproduceConfig {
             "steps and batch size must be >= 1"
         );
         anyhow::ensure!(self.trials > 0 && self.k > 0, "trials and K must be >= 1");
+        anyhow::ensure!(self.seeds >= 1, "seeds must be >= 1");
         anyhow::ensure!(
             self.holdout_every >= 2,
             "holdout_every must be >= 2 (every n-th episode is held out)"
@@ -304,6 +318,11 @@ impl Hooks<'_> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainRun {
     pub method: Method,
+    /// Index of the training seed (0 .. seeds) and the PolicyConfig.seed it trained from.
+    #[serde(default)]
+    pub seed: usize,
+    #[serde(default)]
+    pub policy_seed: u64,
     pub steps: u64,
     pub wall_s: f64,
     pub steps_per_s: f64,
@@ -316,11 +335,48 @@ pub struct TrainRun {
 pub struct EvalRun {
     pub method: Method,
     pub k: usize,
+    /// Wall time of all seeds' evaluations.
     pub wall_s: f64,
+    /// Pooled over the training seeds: per task, trials x seeds trials (SR the mean over seeds,
+    /// stage score and completion likewise).
     pub results: Vec<TaskResult>,
+    /// Each training seed's results, in seed order, on the same trial seeds.
+    #[serde(default)]
+    pub per_seed: Vec<Vec<TaskResult>>,
+    /// Per task over seeds: SR with its 95 % Wilson interval, stage score with its spread,
+    /// stage completion with intervals.
+    #[serde(default)]
+    pub tasks: Vec<SeedTask>,
+    /// The average over tasks, with the same intervals.
+    #[serde(default)]
+    pub average: SeedAverage,
 }
 
 impl EvalRun {
+    /// Pools the per-seed evaluations of one method at one K.
+    pub fn from_seeds(
+        method: Method,
+        k: usize,
+        wall_s: f64,
+        per_seed: Vec<Vec<TaskResult>>,
+    ) -> anyhow::Result<EvalRun> {
+        let (results, tasks, average) = pool(&per_seed)?;
+        Ok(EvalRun {
+            method,
+            k,
+            wall_s,
+            results,
+            per_seed,
+            tasks,
+            average,
+        })
+    }
+
+    /// The per-task summary over seeds.
+    pub fn seed_task(&self, task: &str) -> Option<&SeedTask> {
+        self.tasks.iter().find(|r| r.task == task)
+    }
+
     pub fn mean_success(&self) -> f64 {
         self.results.iter().map(|r| r.success_rate).sum::<f64>() / self.results.len().max(1) as f64
     }
@@ -360,6 +416,9 @@ pub struct TaskRanking {
     /// Per-observation tau and whether the observation's episode succeeded.
     pub taus: Vec<(f64, bool)>,
     pub kappas: Vec<f64>,
+    /// Median tau on observations from successful / unsuccessful episodes.
+    #[serde(default)]
+    pub by_outcome: TauByOutcome,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -372,6 +431,9 @@ pub struct Ranking {
     pub overall: RankingSummary,
     pub kappa_median: Option<f64>,
     pub kappa_below_0_1: Option<f64>,
+    /// Median tau by episode outcome, pooled over every task.
+    #[serde(default)]
+    pub by_outcome: TauByOutcome,
 }
 
 /// Training cost of the baseline variants, measured back to back in this run.
@@ -416,6 +478,16 @@ pub struct DatasetSummary {
 pub struct Results {
     pub config: ReproduceConfig,
     pub provenance: Provenance,
+    /// The embedded suite this build simulates (`foresight_sim::SUITE_VERSION`).
+    #[serde(default)]
+    pub suite_version: u32,
+    /// The suite version of the dataset (its `suite.json`; 1 for a dataset without one).
+    #[serde(default)]
+    pub dataset_suite_version: Option<u32>,
+    /// The training seed whose policies the single-policy analyses use (calibration, ranking
+    /// fidelity, curvature, potential curves, Table 4).
+    #[serde(default)]
+    pub analysis_seed: usize,
     pub policy: String,
     pub parameters: usize,
     pub potential_head_parameters: usize,
@@ -498,10 +570,47 @@ fn new_trainer(
     Trainer::new(config, data_norm.clone())
 }
 
-/// Trains one method for `steps` steps (the learner's offline `pretrain` loop); returns the
-/// policy and its run record. IDQL and FQL plug in here.
+/// Where training run `seed` of `method` keeps its checkpoint: `checkpoints/<method>` for seed
+/// 0 (the policy of the single-policy analyses), `checkpoints/<method>-seed<i>` for the others.
+pub fn checkpoint_dir(cfg: &ReproduceConfig, method: Method, seed: usize) -> PathBuf {
+    let name = if seed == 0 {
+        method.slug().to_string()
+    } else {
+        format!("{}-seed{seed}", method.slug())
+    };
+    cfg.out_dir.join("checkpoints").join(name)
+}
+
+fn train_label(cfg: &ReproduceConfig, method: Method, seed: usize) -> String {
+    if cfg.seeds > 1 {
+        format!("train {} seed {seed}", method.slug())
+    } else {
+        format!("train {}", method.slug())
+    }
+}
+
+/// The order training runs start in: the longest first (FQL trains about 10x, IDQL about 2x as
+/// long as the flow-only methods, docs/benchmarks.md), so that the threads stay busy to the end.
+fn training_jobs(cfg: &ReproduceConfig) -> Vec<(Method, usize)> {
+    let mut jobs: Vec<(Method, usize)> = cfg
+        .methods
+        .iter()
+        .flat_map(|m| (0..cfg.seeds).map(move |s| (*m, s)))
+        .collect();
+    jobs.sort_by_key(|(m, _)| match m {
+        Method::Fql => 0,
+        Method::Idql => 1,
+        _ => 2,
+    });
+    jobs
+}
+
+/// Trains one method for `steps` steps (the learner's offline `pretrain` loop) from training
+/// seed `seed`; returns the policy and its run record. IDQL and FQL plug in here.
+#[allow(clippy::too_many_arguments)]
 fn train_method(
     method: Method,
+    seed: usize,
     base: &PolicyConfig,
     normalizer: &foresight_policy::Normalizer,
     data: &ChunkDataset,
@@ -509,9 +618,12 @@ fn train_method(
     cfg: &ReproduceConfig,
     hooks: &Hooks,
 ) -> anyhow::Result<(AnyPolicy, TrainRun)> {
+    let policy_seed = training_seed(base.seed, seed);
+    let base = &base.clone().with_seed(policy_seed);
     if let Some(learner_method) = method.separate_critic() {
         return train_separate_critic(
             method,
+            seed,
             learner_method,
             base,
             normalizer,
@@ -522,7 +634,7 @@ fn train_method(
     }
     let config = base.clone().with_loss_mode(method.loss_mode());
     let mut trainer = new_trainer(config, normalizer)?;
-    let label = format!("train {}", method.slug());
+    let label = train_label(cfg, method, seed);
     let tail = (cfg.steps / 10).max(1);
     let mut tail_loss = Vec::new();
     let t0 = Instant::now();
@@ -534,9 +646,9 @@ fn train_method(
             (hooks.progress)(&label, s.step, cfg.steps);
         }
     })
-    .with_context(|| format!("training {}", method.name()))?;
+    .with_context(|| format!("training {} (seed {seed})", method.name()))?;
     let wall_s = t0.elapsed().as_secs_f64();
-    let dir = cfg.out_dir.join("checkpoints").join(method.slug());
+    let dir = checkpoint_dir(cfg, method, seed);
     foresight_policy::save_checkpoint(&trainer, &dir).with_context(|| {
         format!(
             "saving the {} checkpoint to {}",
@@ -546,6 +658,8 @@ fn train_method(
     })?;
     let run = TrainRun {
         method,
+        seed,
+        policy_seed,
         steps: cfg.steps,
         wall_s,
         steps_per_s: cfg.steps as f64 / wall_s.max(1e-9),
@@ -559,8 +673,10 @@ fn train_method(
 /// the BC flow for `cfg.steps`, then the critic (IDQL) or the student and critic (FQL) for as
 /// many steps. Their constructions seed the backend's RNG outside [`INIT`], so their initial
 /// weights may interleave with a concurrent construction's.
+#[allow(clippy::too_many_arguments)]
 fn train_separate_critic(
     method: Method,
+    seed: usize,
     learner_method: foresight_policy::Method,
     base: &PolicyConfig,
     normalizer: &foresight_policy::Normalizer,
@@ -568,7 +684,7 @@ fn train_separate_critic(
     cfg: &ReproduceConfig,
     hooks: &Hooks,
 ) -> anyhow::Result<(AnyPolicy, TrainRun)> {
-    let label = format!("train {}", method.slug());
+    let label = train_label(cfg, method, seed);
     let total = 2 * cfg.steps;
     let mut done = 0u64;
     let trained = foresight_learner::baselines::train_method(
@@ -587,8 +703,8 @@ fn train_separate_critic(
             }
         },
     )
-    .with_context(|| format!("training {}", method.name()))?;
-    let dir = cfg.out_dir.join("checkpoints").join(method.slug());
+    .with_context(|| format!("training {} (seed {seed})", method.name()))?;
+    let dir = checkpoint_dir(cfg, method, seed);
     trained.save(&dir).with_context(|| {
         format!(
             "saving the {} checkpoint to {}",
@@ -599,6 +715,8 @@ fn train_separate_critic(
     let wall_s = trained.report.total_seconds();
     let run = TrainRun {
         method,
+        seed,
+        policy_seed: base.seed,
         steps: cfg.steps,
         wall_s,
         steps_per_s: cfg.steps as f64 / wall_s.max(1e-9),
@@ -759,6 +877,7 @@ fn rank(
             done += chunk.len() as u64;
             (hooks.progress)("ranking nfe 1 vs ref", done, total);
         }
+        let by_outcome = TauByOutcome::of(&taus);
         let strat = |want: bool| {
             let v: Vec<f64> = taus.iter().filter(|t| t.1 == want).map(|t| t.0).collect();
             crate::ranking::mean(&v)
@@ -775,8 +894,13 @@ fn rank(
             points,
             taus,
             kappas,
+            by_outcome,
         });
     }
+    let all_taus: Vec<(f64, bool)> = per_task
+        .iter()
+        .flat_map(|t| t.taus.iter().copied())
+        .collect();
     Ok(Ranking {
         method,
         k,
@@ -784,6 +908,7 @@ fn rank(
         overall: summarize(&all_obs),
         kappa_median: median(&all_kappa),
         kappa_below_0_1: fraction_below(&all_kappa, 0.1),
+        by_outcome: TauByOutcome::of(&all_taus),
         per_task,
     })
 }
@@ -923,6 +1048,9 @@ pub fn run(
         cfg.dataset.display(),
         cfg.dataset.display()
     );
+    // A dataset of another suite version has other actions and observations: refuse it.
+    foresight_sim::dataset::check_suite_version(&cfg.dataset)?;
+    let dataset_suite_version = foresight_sim::dataset::dataset_suite_version(&cfg.dataset)?;
     (hooks.log)(&format!("loading and labeling {}", cfg.dataset.display()));
     let (episodes, unlabeled) = load_labeled_dataset(&cfg.dataset, &|d, t| {
         (hooks.progress)("load dataset", d as u64, t as u64)
@@ -985,10 +1113,12 @@ pub fn run(
     ));
     mark("load dataset", &mut phases);
 
-    // 2. Train every method, one per thread.
+    // 2. Train every method from every training seed, one run per thread.
+    let jobs = training_jobs(cfg);
     (hooks.log)(&format!(
-        "training {} methods x {} steps (batch {}, {} threads)",
+        "training {} methods x {} seeds x {} steps (batch {}, {} threads)",
         cfg.methods.len(),
+        cfg.seeds,
         cfg.steps,
         cfg.batch_size,
         cfg.threads.max(1)
@@ -997,12 +1127,12 @@ pub fn run(
     let trained: Mutex<Vec<(AnyPolicy, TrainRun)>> = Mutex::new(Vec::new());
     let errors: Mutex<Vec<anyhow::Error>> = Mutex::new(Vec::new());
     std::thread::scope(|s| {
-        for _ in 0..cfg.threads.clamp(1, cfg.methods.len()) {
+        for _ in 0..cfg.threads.clamp(1, jobs.len()) {
             s.spawn(|| {
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
-                    let Some(&m) = cfg.methods.get(i) else { break };
-                    match train_method(m, &base, &normalizer, &data, &train, cfg, hooks) {
+                    let Some(&(m, seed)) = jobs.get(i) else { break };
+                    match train_method(m, seed, &base, &normalizer, &data, &train, cfg, hooks) {
                         Ok(r) => trained.lock().unwrap().push(r),
                         Err(e) => errors.lock().unwrap().push(e),
                     }
@@ -1014,8 +1144,15 @@ pub fn run(
         return Err(e);
     }
     let mut trained = trained.into_inner().unwrap();
-    trained.sort_by_key(|(_, r)| cfg.methods.iter().position(|m| *m == r.method));
-    let policy_of = |m: Method| trained.iter().find(|(_, r)| r.method == m).map(|(p, _)| p);
+    trained.sort_by_key(|(_, r)| (cfg.methods.iter().position(|m| *m == r.method), r.seed));
+    // The single-policy analyses use each method's seed-0 policy.
+    let analysis_seed = 0;
+    let run_of = |m: Method, seed: usize| {
+        trained
+            .iter()
+            .find(|(_, r)| r.method == m && r.seed == seed)
+    };
+    let policy_of = |m: Method| run_of(m, analysis_seed).map(|(p, _)| p);
     let flow_of = |m: Method| policy_of(m).and_then(AnyPolicy::as_foresight);
     let (parameters, head) = match trained.iter().find_map(|(p, _)| p.as_foresight()) {
         Some(p) => foresight_policy::parameter_counts(&p.model),
@@ -1056,11 +1193,7 @@ pub fn run(
             &mut rng,
         )?;
         for ((m, p), l) in rows.iter().zip(&policies).zip(latency) {
-            let run = trained
-                .iter()
-                .find(|(_, r)| r.method == *m)
-                .map(|(_, r)| r)
-                .expect("trained");
+            let run = run_of(*m, analysis_seed).map(|(_, r)| r).expect("trained");
             efficiency.push(Efficiency {
                 method: *m,
                 params: p.parameter_counts(),
@@ -1072,7 +1205,7 @@ pub fn run(
     }
 
     // 3. Evaluation: each method at its deployed K (Table 1/2), ForesightFlow also at K = 1
-    //    (Table 7).
+    //    (Table 7); every training seed on the same trial seeds, pooled over seeds.
     let mut plan: Vec<(Method, usize)> = cfg
         .methods
         .iter()
@@ -1087,28 +1220,36 @@ pub fn run(
     }
     let mut evaluation = Vec::new();
     for (m, k) in plan {
-        let policy = policy_of(m).expect("trained");
         let label = format!("eval {} K={k}", m.slug());
         let t0 = Instant::now();
-        let results = evaluate(
-            policy,
-            &cfg.eval_tasks,
-            cfg.trials,
-            RolloutSettings {
-                k,
-                execute_steps: cfg.execute_steps,
-            },
-            cfg.threads,
-            &foresight_sim::Sim::new,
-            &|d, t| (hooks.progress)(&label, d as u64, t as u64),
-        )
-        .with_context(|| format!("evaluating {} at K = {k}", m.name()))?;
-        evaluation.push(EvalRun {
-            method: m,
+        let per_seed_trials = (cfg.trials * cfg.eval_tasks.len()) as u64;
+        let total = per_seed_trials * cfg.seeds as u64;
+        let mut per_seed = Vec::new();
+        for seed in 0..cfg.seeds {
+            let (policy, _) = run_of(m, seed).expect("trained");
+            let offset = per_seed_trials * seed as u64;
+            per_seed.push(
+                evaluate(
+                    policy,
+                    &cfg.eval_tasks,
+                    cfg.trials,
+                    RolloutSettings {
+                        k,
+                        execute_steps: cfg.execute_steps,
+                    },
+                    cfg.threads,
+                    &foresight_sim::Sim::new,
+                    &|d, _| (hooks.progress)(&label, offset + d as u64, total),
+                )
+                .with_context(|| format!("evaluating {} (seed {seed}) at K = {k}", m.name()))?,
+            );
+        }
+        evaluation.push(EvalRun::from_seeds(
+            m,
             k,
-            wall_s: t0.elapsed().as_secs_f64(),
-            results,
-        });
+            t0.elapsed().as_secs_f64(),
+            per_seed,
+        )?);
     }
     mark("evaluate", &mut phases);
 
@@ -1183,6 +1324,9 @@ pub fn run(
     Ok(Results {
         config: cfg.clone(),
         provenance,
+        suite_version: foresight_sim::SUITE_VERSION,
+        dataset_suite_version,
+        analysis_seed,
         policy: base.shape_signature(),
         parameters,
         potential_head_parameters: head,

@@ -8,8 +8,8 @@ use foresight_common::{
 use foresight_report::calibration::{calibration_curve, ece, label_split};
 use foresight_report::curvature::{curvature, fraction_below};
 use foresight_report::ranking::{
-    kendall_tau, mc_gain, mc_gain_ratio, median, pairwise_accuracy, rank_observation, summarize,
-    top1_agreement,
+    TauByOutcome, kendall_tau, mc_gain, mc_gain_ratio, median, pairwise_accuracy, rank_observation,
+    summarize, top1_agreement,
 };
 
 fn close(a: f64, b: f64) -> bool {
@@ -193,4 +193,23 @@ fn curvature_by_hand() {
         fraction_below(&[0.05, 0.2, 0.01, 0.1], 0.1).unwrap(),
         0.5
     ));
+}
+
+#[test]
+fn median_tau_by_episode_outcome() {
+    let taus = [
+        (0.9, true),
+        (0.5, false),
+        (0.7, true),
+        (0.1, false),
+        (0.3, false),
+        (0.8, true),
+    ];
+    let b = TauByOutcome::of(&taus);
+    assert_eq!((b.success_n, b.failure_n), (3, 3));
+    assert!(close(b.success_median.unwrap(), 0.8));
+    assert!(close(b.failure_median.unwrap(), 0.3));
+    let only_success = TauByOutcome::of(&taus[..1]);
+    assert_eq!(only_success.failure_median, None);
+    assert_eq!(only_success.failure_n, 0);
 }

@@ -12,6 +12,8 @@ fn idql_and_fql_join_the_reproduction() {
     let tmp = tempfile::tempdir().unwrap();
     let mut cfg = support::tiny_config(tmp.path(), "critics");
     cfg.methods = vec![Method::Decoupled, Method::Idql, Method::Fql];
+    // One training seed: the multi-seed path is `pipeline.rs`'s.
+    cfg.seeds = 1;
     assert_eq!("idql".parse::<Method>().unwrap(), Method::Idql);
     assert_eq!("fql".parse::<Method>().unwrap(), Method::Fql);
     assert!(

@@ -21,6 +21,11 @@ pub struct ReproduceArgs {
     /// Gradient steps per method (default: 1500 quick, 5000 full).
     #[arg(long)]
     pub steps: Option<u64>,
+    /// Training seeds per method (default: 3): each trains from its own init and sampling seed
+    /// on the same data and is evaluated on the same trial seeds; SR is the mean over seeds with
+    /// a 95 % Wilson interval over trials x seeds.
+    #[arg(long)]
+    pub seeds: Option<usize>,
     /// Chunks per gradient step (default: the learner's `batch_size`).
     #[arg(long)]
     pub batch_size: Option<usize>,
@@ -96,6 +101,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     if let Some(v) = args.trials {
         cfg.trials = v;
     }
+    if let Some(v) = args.seeds {
+        cfg.seeds = v;
+    }
     if let Some(v) = args.batch_size {
         cfg.batch_size = v;
     }
@@ -131,12 +139,14 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
         );
         super::dataset::generate_default(&cfg.dataset)?;
     }
+    // Before any training: a dataset of another suite version is refused.
+    foresight_sim::dataset::check_suite_version(&cfg.dataset)?;
 
     println!(
-        "foresight reproduce{}: {} methods ({}) x {} steps, batch {}; eval {} trials x {} tasks \
-         (FF at K = {} and K = 1, baselines at K = 1); stage ablation on {}; calibration on {} \
-         held-out frames; ranking {} obs/task, K = {}, NFE 1 vs {}; timing {} steps per variant; \
-         output {}",
+        "foresight reproduce{}: {} methods ({}) x {} seeds x {} steps, batch {}; eval {} trials x \
+         {} tasks per seed (FF at K = {} and K = 1, baselines at K = 1); stage ablation on {}; \
+         calibration on {} held-out frames; ranking {} obs/task, K = {}, NFE 1 vs {}; timing {} \
+         steps per variant; output {}",
         if cfg.quick { " --quick" } else { "" },
         cfg.methods.len(),
         cfg.methods
@@ -144,6 +154,7 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
             .map(|m| m.slug())
             .collect::<Vec<_>>()
             .join(", "),
+        cfg.seeds,
         cfg.steps,
         cfg.batch_size,
         cfg.trials,

@@ -1,5 +1,5 @@
 //! The tiny reproduction the pipeline tests run: a 4-episode dataset of one task and the
-//! smallest settings that still exercise every analysis.
+//! smallest settings that still exercise every analysis, with two training seeds.
 
 use foresight_report::{Hooks, Provenance, ReproduceConfig, Results};
 use foresight_sim::{DatasetConfig, generate_dataset};
@@ -26,6 +26,7 @@ pub fn tiny_config(root: &Path, name: &str) -> ReproduceConfig {
     cfg.name = name.into();
     cfg.out_dir = root.join("reports").join(name);
     cfg.steps = 3;
+    cfg.seeds = 2;
     cfg.batch_size = 8;
     cfg.model.d_model = 16;
     cfg.model.depth = 1;
@@ -33,7 +34,7 @@ pub fn tiny_config(root: &Path, name: &str) -> ReproduceConfig {
     cfg.model.nfe = 3;
     cfg.eval_tasks = vec![task.into()];
     cfg.stage_task = task.into();
-    cfg.trials = 1;
+    cfg.trials = 2;
     cfg.holdout_every = 2;
     cfg.calibration_frames = 24;
     cfg.potential_samples = 2;
