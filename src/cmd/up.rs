@@ -4,7 +4,7 @@
 //! online for a bounded time, evaluates again and prints success rates before and after.
 
 use super::eval::{all_tasks, default_threads, run_eval};
-use foresight_actor::eval::{TaskResult, markdown};
+use foresight_actor::eval::{TaskResult, markdown, pooled_success};
 use foresight_actor::rollout::RolloutSettings;
 use foresight_common::metrics::sample_value;
 use foresight_learner::config::LearnerConfig;
@@ -28,8 +28,9 @@ pub struct UpArgs {
     /// Restrict to these tasks (repeatable; default: all five).
     #[arg(long = "task")]
     pub tasks: Vec<String>,
-    /// Evaluation trials per task, before and after.
-    #[arg(long, default_value_t = 10)]
+    /// Evaluation trials per task, before and after (SR is shown with its 95 % Wilson interval;
+    /// at 50 trials it is about +-14 pp wide at 50 %).
+    #[arg(long, default_value_t = 50)]
     pub eval_trials: usize,
     /// Best-of-K for actors and evaluation.
     #[arg(long, default_value_t = 5)]
@@ -127,20 +128,64 @@ fn stop_gracefully(services: &mut [Service]) {
     }
 }
 
-fn comparison(before: &[TaskResult], after: &[TaskResult]) -> String {
+/// Before vs after per task: SR with its 95 % Wilson interval, the change in SR (pp) and in
+/// stage score; the average row pools every trial of every task.
+pub(crate) fn comparison(before: &[TaskResult], after: &[TaskResult]) -> String {
     let mut s = String::from(
-        "| task | SR before | SR after | score before | score after |\n|---|---|---|---|---|\n",
+        "| task | trials | SR before [95% CI] | SR after [95% CI] | SR change | score before | score after | score change |\n\
+         |---|---|---|---|---|---|---|---|\n",
     );
+    let row = |task: &str,
+               trials: String,
+               b: foresight_actor::eval::Proportion,
+               a: foresight_actor::eval::Proportion,
+               bs: f64,
+               as_: f64| {
+        format!(
+            "| {task} | {trials} | {} | {} | {:+.1} pp | {bs:.3} | {as_:.3} | {:+.3} |\n",
+            b.percent(1),
+            a.percent(1),
+            (a.rate - b.rate) * 100.0,
+            as_ - bs
+        )
+    };
     for (b, a) in before.iter().zip(after) {
-        s += &format!(
-            "| {} | {:.0}% | {:.0}% | {:.3} | {:.3} |\n",
-            b.task,
-            b.success_rate * 100.0,
-            a.success_rate * 100.0,
+        s += &row(
+            &b.task,
+            format!("{} / {}", b.trials, a.trials),
+            b.success(),
+            a.success(),
             b.stage_score,
-            a.stage_score
+            a.stage_score,
         );
     }
+    let mean_score =
+        |r: &[TaskResult]| r.iter().map(|x| x.stage_score).sum::<f64>() / r.len().max(1) as f64;
+    let (pb, pa) = (pooled_success(before), pooled_success(after));
+    s += &row(
+        "**average**",
+        format!("{} / {}", pb.trials, pa.trials),
+        pb,
+        pa,
+        mean_score(before),
+        mean_score(after),
+    );
+    let rose = before
+        .iter()
+        .zip(after)
+        .filter(|(b, a)| a.success_rate > b.success_rate)
+        .count();
+    let clear = before
+        .iter()
+        .zip(after)
+        .filter(|(b, a)| a.success().lo > b.success().hi)
+        .count();
+    s += &format!(
+        "\nSR rose on {rose} of {} tasks; on {clear} the intervals do not overlap (after's lower \
+         bound above before's upper bound). Intervals: 95 % Wilson score, binomial over the \
+         task's trials.\n",
+        before.len().min(after.len())
+    );
     s
 }
 
@@ -168,8 +213,12 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         );
         super::dataset::generate_default(&args.dataset)?;
     } else {
+        // A dataset of another suite version has other actions and observations: refuse it.
+        foresight_sim::dataset::check_suite_version(&args.dataset)?;
         println!("\n[1/5] dataset {} present", args.dataset.display());
     }
+    let dataset_suite = foresight_sim::dataset::dataset_suite_version(&args.dataset)?
+        .map_or("unknown".to_string(), |v| format!("v{v}"));
 
     // 2. Offline pretraining, in this process, into the learner's checkpoint.
     // The same loader as the learner service's, so FORESIGHT_LEARNER__* variables (say,
@@ -372,7 +421,15 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
 
     let table = comparison(&before, &after);
     let report = format!(
-        "# foresight up\n\nbefore (offline policy):\n\n{}\nafter {} min online with {} actors:\n\n{}\n{}",
+        "# foresight up\n\nEmbedded suite v{}, dataset {} suite {dataset_suite}; {} evaluation \
+         trials per task before and after, K = {}, {} steps of each chunk executed, the same trial \
+         seeds before and after.\n\nbefore (offline policy):\n\n{}\nafter {} min online with {} \
+         actors:\n\n{}\nchange:\n\n{}",
+        foresight_sim::SUITE_VERSION,
+        args.dataset.display(),
+        args.eval_trials,
+        args.k,
+        args.execute_steps,
         markdown(&before),
         args.minutes,
         args.actors,
@@ -386,4 +443,40 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         run_dir.display()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn result(task: &str, sr: f64, score: f64) -> TaskResult {
+        TaskResult {
+            task: task.into(),
+            trials: 50,
+            success_rate: sr,
+            stage_score: score,
+            stage_completion: vec![],
+        }
+    }
+
+    #[test]
+    fn comparison_shows_intervals_and_the_change() {
+        let before = [result("a", 0.0, 0.2), result("b", 0.5, 0.6)];
+        let after = [result("a", 0.5, 0.5), result("b", 0.5, 0.6)];
+        let t = comparison(&before, &after);
+        assert!(
+            t.contains("| a | 50 / 50 | 0.0% [0.0, 7.1] | 50.0% [36.6, 63.4] | +50.0 pp | 0.200 | 0.500 | +0.300 |"),
+            "{t}"
+        );
+        assert!(
+            t.contains("| b | 50 / 50 | 50.0% [36.6, 63.4] | 50.0% [36.6, 63.4] | +0.0 pp |"),
+            "{t}"
+        );
+        // Average: 25 of 100 before, 50 of 100 after.
+        assert!(t.contains("| **average** | 100 / 100 | 25.0% ["), "{t}");
+        assert!(
+            t.contains("SR rose on 1 of 2 tasks; on 1 the intervals do not overlap"),
+            "{t}"
+        );
+    }
 }
