@@ -10,6 +10,8 @@
 //! Variables (defaults): TASK (cube_stack), STEPS (3000), BATCH (64), EVERY (1000), TRIALS (10),
 //! K (1), EXPERT (200), AUTO (0), LOSS (bc | decoupled | filtered_bc | cfm), EXEC (8; a list
 //! such as `8,4,2` evaluates each execution horizon at every point),
+//! Each line also gives the chunk error: the median distance between the planned and the
+//! expert's TCP targets `EXEC` steps into a chunk, on held-out expert states.
 //! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP backbone), EMA (the policy's
 //! `ema_decay`, 0.999), WARMUP (0), DECAY (0: constant LR after the warm-up), MIN_LR (0.1).
 use foresight_actor::eval::evaluate;
@@ -86,6 +88,10 @@ fn main() -> anyhow::Result<()> {
         } else {
             foresight_policy::Backbone::Transformer
         });
+    // held-out expert episodes (seeds the training set does not use) for the chunk error
+    let held: Vec<Episode> = (0..10)
+        .map(|s| foresight_sim::expert_episode(&task, 500_000 + s))
+        .collect();
     let norm = foresight_learner::offline::fit_normalizer(&eps, &cfg)?;
     let data = foresight_learner::offline::chunk_dataset(&cfg, &norm, &eps)?;
     println!("{} chunks", data.len());
@@ -115,18 +121,103 @@ fn main() -> anyhow::Result<()> {
                     &|_, _| {},
                 )?;
                 println!(
-                    "step {} loss {:.4} train {:.0}s exec {exec} | SR {:.2} score {:.3} stages {:?}",
+                    "step {} loss {:.4} train {:.0}s exec {exec} | chunk error {:.1} mm | SR {:.2} score {:.3} stages {:?}",
                     trainer.step,
                     acc / n as f64,
                     train_s,
+                    chunk_error_mm(&p, &held, &task, exec)?,
                     r[0].success_rate,
                     r[0].stage_score,
                     r[0].stage_completion
                 );
             }
+            if env("DIAG", 0) == 1 {
+                diagnose(&p, &task, execs[0])?;
+            }
             acc = 0.0;
             n = 0;
         }
+    }
+    Ok(())
+}
+
+/// Median distance (mm) between the TCP targets the policy plans for the `exec`-th step of a
+/// chunk (K = 1, zero noise) and the expert's own targets at that step, over held-out expert
+/// states: how far an open-loop chunk strays from the demonstration. Both arms, every 4th state.
+fn chunk_error_mm(
+    policy: &foresight_policy::Policy,
+    held: &[Episode],
+    task: &str,
+    exec: usize,
+) -> anyhow::Result<f64> {
+    let task_idx = foresight_sim::task_index(task).expect("known task");
+    let noise = vec![0.0; policy.endpoint_len()];
+    let da = foresight_sim::ACTION_DIM;
+    let mut errs = Vec::new();
+    for ep in held {
+        for t in (0..ep.steps.len().saturating_sub(exec)).step_by(4) {
+            let d = policy.decide_with_noise(&ep.steps[t].obs, task_idx, &noise)?;
+            let k = exec - 1;
+            let plan = &d.chunk[k * da..(k + 1) * da];
+            let expert = &ep.steps[t + k].action;
+            for arm in 0..2 {
+                let e: f32 = (0..3)
+                    .map(|i| (plan[arm * 5 + i] - expert[arm * 5 + i]).powi(2))
+                    .sum();
+                errs.push(e.sqrt() as f64 * 1000.0);
+            }
+        }
+    }
+    errs.sort_by(f64::total_cmp);
+    Ok(errs.get(errs.len() / 2).copied().unwrap_or(f64::NAN))
+}
+
+/// DIAG=1: per failed trial, the final stage flags, holds, and the active object's offset from
+/// its destination (mm; observation 123..126), and the closest horizontal approach.
+fn diagnose(policy: &foresight_policy::Policy, task: &str, exec: usize) -> anyhow::Result<()> {
+    use rand::SeedableRng;
+    let p = std::sync::Arc::new(policy.clone());
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+    for seed in 0..10u64 {
+        let mut env = foresight_sim::Sim::new();
+        let ep = foresight_actor::rollout::run_episode_with(
+            &mut env,
+            &mut || Ok((p.clone(), 0)),
+            task,
+            900_000 + seed,
+            format!("diag-{seed}"),
+            "diag",
+            RolloutSettings {
+                k: 1,
+                execute_steps: exec,
+            },
+            &mut rng,
+            &mut |_, _| {},
+        )?;
+        if ep.is_success() {
+            println!("  diag seed {seed}: success in {} steps", ep.len());
+            continue;
+        }
+        let last = &ep.steps.last().expect("steps").obs;
+        let f = &last[123..126];
+        let closest = ep
+            .steps
+            .iter()
+            .map(|s| (s.obs[123].powi(2) + s.obs[124].powi(2)).sqrt() * 1000.0)
+            .fold(f32::INFINITY, f32::min);
+        println!(
+            "  diag seed {seed}: {} steps, done {:?}, held L/R {}/{}, grip L/R {:.2}/{:.2}, dest-active ({:.0}, {:.0}, {:.0}) mm, closest xy {:.0} mm",
+            ep.len(),
+            &last[126..130],
+            last[5],
+            last[11],
+            last[4],
+            last[10],
+            f[0] * 1000.0,
+            f[1] * 1000.0,
+            f[2] * 1000.0,
+            closest
+        );
     }
     Ok(())
 }

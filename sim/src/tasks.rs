@@ -1141,7 +1141,7 @@ impl Task for TransferFood {
                     .pose(self.small)
                     .transform_point(Vector::new(ox, oy, 0.045)),
             }
-        } else if !bread_touched && !(poured && w.is_free(self.small)) {
+        } else if !bread_touched && (!poured || w.held_by(self.small).is_some()) {
             let destination = if poured {
                 self.small_home
             } else {
