@@ -165,6 +165,23 @@ pub struct Runner {
 }
 
 const PHASE_TIMEOUT: u32 = 70;
+/// Horizontal error (m) over which a pick's approach descends from its approach height.
+const FUNNEL_PICK: f32 = 0.012;
+/// The same for a place: narrower, so a held object clears what it is lowered onto (a paper
+/// roll over its 7 mm post) until it is nearly above its target.
+const FUNNEL_PLACE: f32 = 0.006;
+/// Horizontal error (m) below which the funnel is at the bottom.
+const FUNNEL_TOL: f32 = 0.003;
+
+/// The height the TCP aims for on its way to `goal`: `height` above it while the horizontal
+/// error exceeds `FUNNEL_TOL + width`, then linearly down to the goal's own height. A function
+/// of the TCP and the goal only, so the demonstration's descent is decided by what a policy
+/// observes, never by a hidden phase.
+fn funnel_height(tcp: Vector, goal: Vector, height: f32, width: f32) -> f32 {
+    let xy = ((tcp.x - goal.x).powi(2) + (tcp.y - goal.y).powi(2)).sqrt();
+    let s = ((xy - FUNNEL_TOL) / width).clamp(0.0, 1.0);
+    goal.z + height * s
+}
 
 impl Runner {
     pub fn new(blocks: Vec<Block>, gain: f32, noise: f32, rng: ChaCha8Rng) -> Self {
@@ -351,30 +368,15 @@ impl Runner {
                 };
                 let gp = grasp(w) + b;
                 match self.phase {
-                    0 => {
-                        // rise to travel height
+                    0..=2 => {
+                        // the funnel: above the grasp point by `approach` while far, down as
+                        // the horizontal error closes (a function of what the policy observes)
                         self.grip_cmd[arm] = -1.0;
-                        if self.n == 1 {
-                            let z = g.pos.z.max(gp.z + approach);
-                            self.wp = Vector::new(g.pos.x, g.pos.y, z);
-                        }
-                        let e = self.drive(w, arm, self.wp, a);
-                        if e < 0.01 || timed_out {
-                            self.next_phase();
-                        }
-                        true
-                    }
-                    1 => {
-                        let e = self.drive(w, arm, gp + Vector::new(0.0, 0.0, *approach), a);
-                        if (e < 0.008 && g.grip <= 0.0) || timed_out {
-                            self.next_phase();
-                        }
-                        true
-                    }
-                    2 => {
-                        let e = self.drive(w, arm, gp, a);
-                        if e < 0.004 || timed_out {
-                            self.next_phase();
+                        let z = funnel_height(g.pos, gp, *approach, FUNNEL_PICK);
+                        self.drive(w, arm, Vector::new(gp.x, gp.y, z), a);
+                        if ((g.pos - gp).length() < 0.004 && g.grip <= 0.0) || timed_out {
+                            self.phase = 3;
+                            self.n = 0;
                         }
                         true
                     }
@@ -417,23 +419,15 @@ impl Runner {
                 let off = self.offset(w, &skill);
                 let tcp_t = target(w) - off;
                 match self.phase {
-                    0 => {
-                        if self.n == 1 {
-                            let z = g.pos.z.max(tcp_t.z + hover);
-                            self.wp = Vector::new(g.pos.x, g.pos.y, z);
+                    0..=2 => {
+                        if self.n == 1 && self.phase == 0 {
                             self.start = g.pos;
                         }
-                        let e = self.drive(w, arm, self.wp, a);
-                        if e < 0.01 || timed_out {
-                            self.next_phase();
-                        }
-                        true
-                    }
-                    1 => {
-                        let above = tcp_t + Vector::new(0.0, 0.0, *hover);
-                        let e = self.drive(w, arm, above, a);
+                        let goal = tcp_t + Vector::new(0.0, 0.0, *clearance);
+                        let z = funnel_height(g.pos, goal, *hover, FUNNEL_PLACE);
+                        self.drive(w, arm, Vector::new(goal.x, goal.y, z), a);
                         if let Some(f) = early {
-                            let total = (above - self.start).length().max(1e-3);
+                            let total = (goal - self.start).length().max(1e-3);
                             let done = (g.pos - self.start).length();
                             if done / total >= *f {
                                 self.grip_cmd[arm] = -1.0;
@@ -442,15 +436,9 @@ impl Runner {
                                 return true;
                             }
                         }
-                        if e < 0.008 || timed_out {
-                            self.next_phase();
-                        }
-                        true
-                    }
-                    2 => {
-                        let e = self.drive(w, arm, tcp_t + Vector::new(0.0, 0.0, *clearance), a);
-                        if e < 0.004 || timed_out {
-                            self.next_phase();
+                        if (g.pos - goal).length() < 0.004 || timed_out {
+                            self.phase = 3;
+                            self.n = 0;
                         }
                         true
                     }
