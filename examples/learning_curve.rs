@@ -9,7 +9,8 @@
 //! ```
 //! Variables (defaults): TASK (cube_stack), STEPS (3000), BATCH (64), EVERY (1000), TRIALS (10),
 //! K (1), EXPERT (200), AUTO (0), LOSS (bc | decoupled | filtered_bc | cfm), EXEC (8; a list
-//! such as `8,4,2` evaluates each execution horizon at every point),
+//! such as `8,4,2` evaluates each execution horizon at every point), NOISE (1: the sampler's
+//! noise scale; a list evaluates each),
 //! Each line also gives the chunk error: the median distance between the planned and the
 //! expert's TCP targets `EXEC` steps into a chunk, on held-out expert states.
 //! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP backbone), EMA (the policy's
@@ -45,6 +46,15 @@ fn main() -> anyhow::Result<()> {
         .map(|v| v.trim().parse())
         .collect::<Result<_, _>>()
         .map_err(|e| anyhow::anyhow!("EXEC: a comma-separated list of step counts ({e})"))?;
+    let noises: Vec<f64> = env("NOISE", "1".to_string())
+        .split(',')
+        .map(|v| v.trim().parse())
+        .collect::<Result<_, _>>()
+        .map_err(|e| anyhow::anyhow!("NOISE: a comma-separated list of noise scales ({e})"))?;
+    let settings: Vec<(usize, f64)> = execs
+        .iter()
+        .flat_map(|&e| noises.iter().map(move |&n| (e, n)))
+        .collect();
     let t0 = Instant::now();
     let mut eps: Vec<Episode> = (0..n_exp)
         .map(|s| foresight_sim::expert_episode(&task, s))
@@ -106,8 +116,10 @@ fn main() -> anyhow::Result<()> {
         n += 1;
         if trainer.step % every == 0 {
             let train_s = t1.elapsed().as_secs_f64();
-            let p = trainer.policy();
-            for &exec in &execs {
+            let trained = trainer.policy();
+            for &(exec, noise) in &settings {
+                let mut p = trained.clone();
+                p.config.noise_scale = noise;
                 let r = evaluate(
                     &p,
                     std::slice::from_ref(&task),
@@ -121,7 +133,7 @@ fn main() -> anyhow::Result<()> {
                     &|_, _| {},
                 )?;
                 println!(
-                    "step {} loss {:.4} train {:.0}s exec {exec} | chunk error {:.1} mm | SR {:.2} score {:.3} stages {:?}",
+                    "step {} loss {:.4} train {:.0}s exec {exec} noise {noise} | chunk error {:.1} mm | SR {:.2} score {:.3} stages {:?}",
                     trainer.step,
                     acc / n as f64,
                     train_s,
@@ -132,6 +144,8 @@ fn main() -> anyhow::Result<()> {
                 );
             }
             if env("DIAG", 0) == 1 {
+                let mut p = trained.clone();
+                p.config.noise_scale = settings[0].1;
                 diagnose(&p, &task, execs[0])?;
             }
             acc = 0.0;
@@ -179,9 +193,9 @@ fn diagnose(policy: &foresight_policy::Policy, task: &str, exec: usize) -> anyho
     let p = std::sync::Arc::new(policy.clone());
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
     for seed in 0..10u64 {
-        let mut env = foresight_sim::Sim::new();
+        let mut sim = foresight_sim::Sim::new();
         let ep = foresight_actor::rollout::run_episode_with(
-            &mut env,
+            &mut sim,
             &mut || Ok((p.clone(), 0)),
             task,
             900_000 + seed,
@@ -205,6 +219,42 @@ fn diagnose(policy: &foresight_policy::Policy, task: &str, exec: usize) -> anyho
             .iter()
             .map(|s| (s.obs[123].powi(2) + s.obs[124].powi(2)).sqrt() * 1000.0)
             .fold(f32::INFINITY, f32::min);
+        // when a gripper took or lost hold, and where the active object was then
+        let mut timeline = String::new();
+        for w in ep.steps.windows(2) {
+            let (a, b) = (&w[0].obs, &w[1].obs);
+            for (arm, i) in [("L", 5), ("R", 11)] {
+                if a[i] != b[i] {
+                    timeline.push_str(&format!(
+                        " {arm}{}@{}({:.0},{:.0},{:.0})",
+                        if b[i] > 0.5 { "+" } else { "-" },
+                        ep.steps.iter().position(|s| std::ptr::eq(s, &w[1])).unwrap_or(0),
+                        b[123] * 1000.0,
+                        b[124] * 1000.0,
+                        b[125] * 1000.0
+                    ));
+                }
+            }
+        }
+        println!("    holds:{timeline}");
+        if env("DIAG_TRACE", 0) == 1 {
+            // the last hold of the episode, every 2nd step: TCP z of the holding arm and the
+            // active object's offset from its destination (mm), and the executed grip command
+            let arm = if ep.steps.iter().rev().any(|s| s.obs[5] > 0.5) { 0 } else { 1 };
+            for (t, s) in ep.steps.iter().enumerate().step_by(2) {
+                if s.obs[arm * 6 + 5] > 0.5 || (t > 0 && ep.steps[t - 1].obs[arm * 6 + 5] > 0.5) {
+                    println!(
+                        "      t{t} arm{arm} z {:.0} dest-active ({:.0}, {:.0}, {:.0}) grip {:.1} act z {:.0}",
+                        s.obs[arm * 6 + 2] * 1000.0,
+                        s.obs[123] * 1000.0,
+                        s.obs[124] * 1000.0,
+                        s.obs[125] * 1000.0,
+                        s.action[arm * 5 + 4],
+                        s.action[arm * 5 + 2] * 1000.0
+                    );
+                }
+            }
+        }
         println!(
             "  diag seed {seed}: {} steps, done {:?}, held L/R {}/{}, grip L/R {:.2}/{:.2}, dest-active ({:.0}, {:.0}, {:.0}) mm, closest xy {:.0} mm",
             ep.len(),

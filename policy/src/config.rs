@@ -184,6 +184,10 @@ pub struct PolicyConfig {
     /// start of the chunk (openpi's delta actions); see `anchors.rs`.
     #[config(default = "Vec::new()")]
     pub action_anchors: Vec<[usize; 2]>,
+    /// Scale of the sampler's noise x0 (the sampling temperature; 1 = the trained prior N(0, I),
+    /// 0 = the deterministic flow from x0 = 0). Inference only.
+    #[config(default = 1.0)]
+    pub noise_scale: f64,
     #[config(default = 0)]
     pub seed: u64,
 }
@@ -249,6 +253,13 @@ impl PolicyConfig {
                 "policy config: Beta time sampling needs alpha, beta > 0".into(),
             )?;
         }
+        check(
+            self.noise_scale.is_finite() && self.noise_scale >= 0.0,
+            format!(
+                "policy config: `noise_scale` must be a finite number >= 0, got {}",
+                self.noise_scale
+            ),
+        )?;
         check(
             (0.0..1.0).contains(&self.ema_decay),
             format!(
@@ -380,6 +391,7 @@ mod tests {
         let m = v.as_object_mut().unwrap();
         for key in [
             "action_anchors",
+            "noise_scale",
             "ema_decay",
             "warmup_steps",
             "decay_steps",

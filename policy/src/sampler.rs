@@ -146,9 +146,14 @@ impl Policy {
         self.config.horizon * self.config.token_dim()
     }
 
-    /// Standard normal noise for `k` candidates.
+    /// Noise for `k` candidates: standard normal times the config's `noise_scale`.
     pub fn draw_noise(&self, rng: &mut impl Rng, k: usize) -> Vec<f32> {
-        standard_noise(rng, k * self.endpoint_len())
+        let mut noise = standard_noise(rng, k * self.endpoint_len());
+        let scale = self.config.noise_scale as f32;
+        if scale != 1.0 {
+            noise.iter_mut().for_each(|v| *v *= scale);
+        }
+        noise
     }
 
     fn encode(&self, obs: &[f32], task: usize, k: usize) -> anyhow::Result<Tensor<2>> {
