@@ -42,7 +42,7 @@ impl Default for ActorConfig {
             remote_timeout_s: 10.0,
             tasks: Vec::new(),
             k: 5,
-            execute_steps: 8,
+            execute_steps: crate::rollout::DEFAULT_EXECUTE_STEPS,
             spool_dir: PathBuf::from("runs/actor/spool"),
             max_episodes: 0,
             weights_timeout_s: 0.0,

@@ -9,6 +9,10 @@ use rand::Rng;
 use std::sync::Arc;
 use std::time::Instant;
 
+/// Steps of each chosen chunk executed before the next decision, by default: 4 of H = 16
+/// (measured against 8 on suite v2's learning curves, docs/benchmarks.md).
+pub const DEFAULT_EXECUTE_STEPS: usize = 4;
+
 /// How the actor samples and executes chunks.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RolloutSettings {

@@ -24,32 +24,38 @@ pub struct ModelSettings {
     pub seed: u64,
     /// Decay of the weights' EMA that acts (0: the raw weights).
     pub ema_decay: f64,
-    /// Learning-rate warm-up steps, then cosine decay over `decay_steps` (0: constant) to
-    /// `min_lr_ratio * learning_rate`.
+    /// Learning-rate warm-up steps, then cosine decay over `decay_steps` (0: over the rest of
+    /// the offline phase) to `min_lr_ratio * learning_rate`, where online training stays
+    /// (`min_lr_ratio = 1` keeps the rate constant).
     pub warmup_steps: u64,
     pub decay_steps: u64,
     pub min_lr_ratio: f64,
+    /// The sampler's noise scale (temperature) for actors and evaluation.
+    pub noise_scale: f64,
 }
 
 impl Default for ModelSettings {
-    /// The policy's own defaults.
+    /// The policy's own defaults, but for the recipe chosen on suite v2's measured learning
+    /// curves (docs/benchmarks.md): an MLP trunk 256 wide at learning rate 1e-3 with a 200-step
+    /// warm-up and cosine decay, sampled at noise scale 0.5.
     fn default() -> Self {
         let p = foresight_policy::PolicyConfig::new(1, 1, vec![String::new()]);
         ModelSettings {
-            backbone: p.backbone,
+            backbone: foresight_policy::Backbone::Mlp,
             horizon: p.horizon,
-            d_model: p.d_model,
+            d_model: 256,
             depth: p.depth,
             heads: p.heads,
             loss_mode: p.loss_mode,
-            learning_rate: p.learning_rate,
+            learning_rate: 1e-3,
             tau: p.tau,
             nfe: p.nfe,
             seed: p.seed,
             ema_decay: p.ema_decay,
-            warmup_steps: p.warmup_steps,
-            decay_steps: p.decay_steps,
+            warmup_steps: 200,
+            decay_steps: 0,
             min_lr_ratio: p.min_lr_ratio,
+            noise_scale: 0.5,
         }
     }
 }
@@ -99,7 +105,7 @@ impl Default for LearnerConfig {
             run_dir: PathBuf::from("runs/learner"),
             init_checkpoint: None,
             offline_steps: 2000,
-            batch_size: 64,
+            batch_size: 128,
             online_fraction: 0.5,
             publish_every: 25,
             checkpoint_every: 100,

@@ -136,8 +136,13 @@ pub fn policy_config(
         .with_seed(m.seed)
         .with_ema_decay(m.ema_decay)
         .with_warmup_steps(m.warmup_steps)
-        .with_decay_steps(m.decay_steps)
+        .with_decay_steps(if m.decay_steps > 0 {
+            m.decay_steps
+        } else {
+            cfg.offline_steps.saturating_sub(m.warmup_steps)
+        })
         .with_min_lr_ratio(m.min_lr_ratio)
+        .with_noise_scale(m.noise_scale)
         .with_normalization(NormalizationMode::Quantile)
 }
 

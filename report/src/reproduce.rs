@@ -224,7 +224,7 @@ impl ReproduceConfig {
             eval_tasks: foresight_sim::TASKS.iter().map(|t| t.to_string()).collect(),
             trials: 100,
             k: 5,
-            execute_steps: 8,
+            execute_steps: foresight_actor::rollout::DEFAULT_EXECUTE_STEPS,
             stage_task: foresight_sim::TASKS[0].to_string(),
             holdout_every: 10,
             calibration_frames: 8000,
@@ -1077,8 +1077,10 @@ pub fn run(
         }
     }
     let first = &train[0].steps[0];
+    // every method's schedule decays over its own step budget
     let learner = LearnerConfig {
         model: cfg.model.clone(),
+        offline_steps: cfg.steps,
         ..LearnerConfig::default()
     };
     let specs = foresight_sim::TASKS

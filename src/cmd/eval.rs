@@ -17,7 +17,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 5)]
     pub k: usize,
     /// Steps of each chunk executed before deciding again.
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = foresight_actor::rollout::DEFAULT_EXECUTE_STEPS)]
     pub execute_steps: usize,
     /// Tasks (default: all five).
     #[arg(long = "task")]

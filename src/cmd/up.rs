@@ -36,7 +36,7 @@ pub struct UpArgs {
     #[arg(long, default_value_t = 5)]
     pub k: usize,
     /// Steps of each chosen chunk executed before the next decision (actors and evaluation).
-    #[arg(long, default_value_t = 8)]
+    #[arg(long, default_value_t = foresight_actor::rollout::DEFAULT_EXECUTE_STEPS)]
     pub execute_steps: usize,
     /// Dataset directory (generated with the default composition if absent).
     #[arg(long, default_value = "data/dataset")]
