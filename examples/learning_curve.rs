@@ -1,4 +1,5 @@
-//! The offline learning curve of one task: train on its scripted demonstrations (and, with
+//! The offline learning curve of one task (or, with TASK=all, of one policy for all five): train
+//! on its scripted demonstrations (and, with
 //! `AUTO`, autonomous rollouts), evaluate the policy every `EVERY` steps in the simulator.
 //! How many offline steps a backbone needs before it completes stages is what `foresight up`'s
 //! budget has to be weighed against (docs/benchmarks.md).
@@ -56,10 +57,17 @@ fn main() -> anyhow::Result<()> {
         .flat_map(|&e| noises.iter().map(move |&n| (e, n)))
         .collect();
     let t0 = Instant::now();
-    let mut eps: Vec<Episode> = (0..n_exp)
-        .map(|s| foresight_sim::expert_episode(&task, s))
-        .chain((0..n_auto).map(|s| foresight_sim::autonomous_episode(&task, 1_000_000 + s)))
-        .collect();
+    // TASK=all trains one policy on every task's episodes and evaluates each task
+    let train_tasks: Vec<String> = if task == "all" {
+        foresight_sim::TASKS.iter().map(|t| t.to_string()).collect()
+    } else {
+        vec![task.clone()]
+    };
+    let mut eps: Vec<Episode> = Vec::new();
+    for t in &train_tasks {
+        eps.extend((0..n_exp).map(|s| foresight_sim::expert_episode(t, s)));
+        eps.extend((0..n_auto).map(|s| foresight_sim::autonomous_episode(t, 1_000_000 + s)));
+    }
     for e in &mut eps {
         foresight_labeler::label_in_place(e, None)?;
     }
@@ -99,8 +107,13 @@ fn main() -> anyhow::Result<()> {
             foresight_policy::Backbone::Transformer
         });
     // held-out expert episodes (seeds the training set does not use) for the chunk error
-    let held: Vec<Episode> = (0..10)
-        .map(|s| foresight_sim::expert_episode(&task, 500_000 + s))
+    let held: Vec<Vec<Episode>> = train_tasks
+        .iter()
+        .map(|t| {
+            (0..10)
+                .map(|s| foresight_sim::expert_episode(t, 500_000 + s))
+                .collect()
+        })
         .collect();
     let norm = foresight_learner::offline::fit_normalizer(&eps, &cfg)?;
     let data = foresight_learner::offline::chunk_dataset(&cfg, &norm, &eps)?;
@@ -122,7 +135,7 @@ fn main() -> anyhow::Result<()> {
                 p.config.noise_scale = noise;
                 let r = evaluate(
                     &p,
-                    std::slice::from_ref(&task),
+                    &train_tasks,
                     trials,
                     RolloutSettings {
                         k,
@@ -132,18 +145,20 @@ fn main() -> anyhow::Result<()> {
                     &foresight_sim::Sim::new,
                     &|_, _| {},
                 )?;
-                println!(
-                    "step {} loss {:.4} train {:.0}s exec {exec} noise {noise} | chunk error {:.1} mm | SR {:.2} score {:.3} stages {:?}",
-                    trainer.step,
-                    acc / n as f64,
-                    train_s,
-                    chunk_error_mm(&p, &held, &task, exec)?,
-                    r[0].success_rate,
-                    r[0].stage_score,
-                    r[0].stage_completion
-                );
+                for ((t, r), held) in train_tasks.iter().zip(&r).zip(&held) {
+                    println!(
+                        "step {} loss {:.4} train {:.0}s {t} exec {exec} noise {noise} | chunk error {:.1} mm | SR {:.2} score {:.3} stages {:?}",
+                        trainer.step,
+                        acc / n as f64,
+                        train_s,
+                        chunk_error_mm(&p, held, t, exec)?,
+                        r.success_rate,
+                        r.stage_score,
+                        r.stage_completion
+                    );
+                }
             }
-            if env("DIAG", 0) == 1 {
+            if env("DIAG", 0) == 1 && train_tasks.len() == 1 {
                 let mut p = trained.clone();
                 p.config.noise_scale = settings[0].1;
                 diagnose(&p, &task, execs[0])?;
