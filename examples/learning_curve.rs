@@ -236,14 +236,14 @@ fn diagnose(policy: &foresight_policy::Policy, task: &str, exec: usize) -> anyho
             .fold(f32::INFINITY, f32::min);
         // when a gripper took or lost hold, and where the active object was then
         let mut timeline = String::new();
-        for w in ep.steps.windows(2) {
+        for (t, w) in ep.steps.windows(2).enumerate() {
             let (a, b) = (&w[0].obs, &w[1].obs);
             for (arm, i) in [("L", 5), ("R", 11)] {
                 if a[i] != b[i] {
                     timeline.push_str(&format!(
                         " {arm}{}@{}({:.0},{:.0},{:.0})",
                         if b[i] > 0.5 { "+" } else { "-" },
-                        ep.steps.iter().position(|s| std::ptr::eq(s, &w[1])).unwrap_or(0),
+                        t + 1,
                         b[123] * 1000.0,
                         b[124] * 1000.0,
                         b[125] * 1000.0
@@ -255,7 +255,11 @@ fn diagnose(policy: &foresight_policy::Policy, task: &str, exec: usize) -> anyho
         if env("DIAG_TRACE", 0) == 1 {
             // the last hold of the episode, every 2nd step: TCP z of the holding arm and the
             // active object's offset from its destination (mm), and the executed grip command
-            let arm = if ep.steps.iter().rev().any(|s| s.obs[5] > 0.5) { 0 } else { 1 };
+            let arm = if ep.steps.iter().rev().any(|s| s.obs[5] > 0.5) {
+                0
+            } else {
+                1
+            };
             for (t, s) in ep.steps.iter().enumerate().step_by(2) {
                 if s.obs[arm * 6 + 5] > 0.5 || (t > 0 && ep.steps[t - 1].obs[arm * 6 + 5] > 0.5) {
                     println!(
