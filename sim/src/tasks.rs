@@ -684,7 +684,10 @@ impl Task for PickTrash {
 // ---------------------------------------------------------------------------------------------
 // Set-Paper-Roll
 
-const ROLL_IN: f32 = 0.02;
+/// Inner half width of the paper roll. Suite v2 calibration: 0.03 (v1: 0.02), so the roll clears
+/// the 7 mm post within 23 mm instead of 13 mm, about twice the measured chunk error
+/// (docs/results.md).
+const ROLL_IN: f32 = 0.03;
 const ROLL_T: f32 = 0.008;
 const ROLL_HH: f32 = 0.045;
 const POST_H: f32 = 0.007;
@@ -768,7 +771,7 @@ impl SetPaperRoll {
     pub fn inserted(&self, w: &World) -> bool {
         w.is_free(self.roll)
             && w.up(self.roll) > 0.95
-            && self.horiz_to_post(w) < 0.013
+            && self.horiz_to_post(w) < ROLL_IN - POST_H
             && w.pos(self.roll).z - ROLL_HH < HOLDER_BASE + 0.01
     }
 }
@@ -927,13 +930,16 @@ const LB_IN: [f32; 2] = [0.085, 0.085];
 const LB_WALL: f32 = 0.045;
 const BOWL_T: f32 = 0.006;
 const PEANUT_R: f32 = 0.011;
+/// Bread pieces for the last stage (suite v1: 3). Suite v2 calibration: 2, so the chain is six
+/// pick-and-place operations and a pour instead of seven and a pour (docs/results.md).
+const BREAD: usize = 2;
 
 pub struct TransferFood {
     pub small: usize,
     pub large: usize,
     /// first two start on the table, last two in the small bowl
     pub peanuts: [usize; 4],
-    pub bread: [usize; 3],
+    pub bread: [usize; BREAD],
     small_home: Vector,
     best0: Status,
     small_grasped: bool,
@@ -982,22 +988,18 @@ impl TransferFood {
         }
         let bread_pts = scatter(
             rng,
-            3,
+            BREAD,
             (-0.15, 0.15),
             (0.15, 0.33),
             0.07,
             &[([lx, ly], 0.14)],
         );
-        let sizes = [
-            [0.02, 0.015, 0.012],
-            [0.025, 0.017, 0.01],
-            [0.018, 0.018, 0.016],
-        ];
-        let mut bread = [0; 3];
+        let sizes = [[0.02, 0.015, 0.012], [0.025, 0.017, 0.01]];
+        let mut bread = [0; BREAD];
         for (i, b) in bread.iter_mut().enumerate() {
             let h = sizes[i];
             *b = w.add(
-                ["bread_1", "bread_2", "bread_3"][i],
+                ["bread_1", "bread_2"][i],
                 dyn_body(yaw_pose(
                     bread_pts[i][0],
                     bread_pts[i][1],
@@ -1088,7 +1090,7 @@ impl Task for TransferFood {
         };
         let nb = self.bread.iter().filter(|&&b| self.in_large(w, b)).count();
         let s2 = match nb {
-            3 => Status::Done,
+            BREAD => Status::Done,
             0 => Status::None,
             _ => Status::Partial,
         };
@@ -1152,9 +1154,9 @@ impl Task for TransferFood {
                 destination,
             }
         } else {
-            let i = (0..3)
+            let i = (0..BREAD)
                 .find(|&i| !self.in_large(w, self.bread[i]))
-                .unwrap_or(2);
+                .unwrap_or(BREAD - 1);
             let (ox, oy) = spread(i, 0.035);
             Focus {
                 active: w.pos(self.bread[i]),
@@ -1273,6 +1275,11 @@ impl Task for TransferFood {
 
 const COVER_H: [f32; 3] = [0.055, 0.085, 0.004];
 const ERASER_H: [f32; 3] = [0.03, 0.015, 0.015];
+/// A centred eraser grasp: TCP within this horizontal distance (m) of the eraser's centre.
+/// Suite v2 calibration: 0.02 (v1: 0.012), about twice the measured chunk error.
+const ERASER_GRASP_TOL: f32 = 0.02;
+/// The eraser wipes while its lowest point is below this height (m). Suite v2: 0.008 (v1: 0.004).
+const WIPE_HEIGHT: f32 = 0.008;
 pub const MARK_ROWS: usize = 3;
 pub const MARK_COLS: usize = 5;
 
@@ -1378,7 +1385,7 @@ impl Task for WipeWhiteboard {
                     grasped: Some(o),
                 } if o == self.eraser => {
                     let d = w.grippers[RIGHT].pos - w.pos(o);
-                    let ok = (d.x * d.x + d.y * d.y).sqrt() < 0.012 && w.up(o) > 0.9;
+                    let ok = (d.x * d.x + d.y * d.y).sqrt() < ERASER_GRASP_TOL && w.up(o) > 0.9;
                     let s = if ok { Status::Done } else { Status::Partial };
                     self.eraser_grasp = self.eraser_grasp.max(s);
                 }
@@ -1387,7 +1394,7 @@ impl Task for WipeWhiteboard {
         }
         // wiping: the eraser face down on the board sweeps the cells under its footprint
         let ep = w.pose(self.eraser);
-        if w.up(self.eraser) > 0.9 && w.aabb(self.eraser).mins.z < 0.004 {
+        if w.up(self.eraser) > 0.9 && w.aabb(self.eraser).mins.z < WIPE_HEIGHT {
             let cp = w.pose(cover);
             let cover_down = cp.translation.z < 0.02;
             for i in 0..self.wiped.len() {

@@ -31,7 +31,8 @@ pub const GRIP_RATE: f32 = 0.34;
 /// (a held object drops on the step after the next), a stray open step among closes does nothing.
 pub const RELEASE_DEBOUNCE: u32 = 2;
 /// A closing gripper grasps an object whose surface is within this distance (m) of its TCP.
-pub const REACH: f32 = 0.015;
+/// Suite v2 calibration: 0.02 (v1: 0.015), about twice the measured chunk error.
+pub const REACH: f32 = 0.02;
 /// Palm half extents and its offset above the TCP.
 const PALM_HALF: [f32; 3] = [0.015, 0.025, 0.008];
 const PALM_OFFSET_Z: f32 = 0.035;

@@ -146,8 +146,8 @@ fn roll_on_holder_vs_beside() {
     put(&mut s, roll, hp + Vector::new(0.0, 0.0, 0.0565));
     settle(&mut s, 10);
     assert_eq!(status(&mut s)[2], Status::Done, "over the post");
-    // dropped onto the post 2.5 cm off-centre, the tube catches on the post and is not inserted
-    put(&mut s, roll, hp + Vector::new(0.025, 0.0, 0.2));
+    // dropped onto the post 3.2 cm off-centre, the tube catches on the post and is not inserted
+    put(&mut s, roll, hp + Vector::new(0.032, 0.0, 0.2));
     settle(&mut s, 40);
     assert_ne!(
         status(&mut s)[2],
@@ -183,7 +183,7 @@ fn peanuts_and_bread_in_bowls() {
     );
     assert_eq!(status(&mut s)[1], Status::None, "nothing poured yet");
     let lp = s.world().unwrap().pose(large);
-    for (i, name) in ["bread_1", "bread_2", "bread_3"].iter().enumerate() {
+    for (i, name) in ["bread_1", "bread_2"].iter().enumerate() {
         let b = obj(&s, name);
         put(
             &mut s,
@@ -191,7 +191,7 @@ fn peanuts_and_bread_in_bowls() {
             lp.transform_point(Vector::new(-0.05 + 0.05 * i as f32, 0.0, 0.03)),
         );
         settle(&mut s, 10);
-        let want = if i < 2 { Status::Partial } else { Status::Done };
+        let want = if i < 1 { Status::Partial } else { Status::Done };
         assert_eq!(status(&mut s)[2], want, "{} bread in the large bowl", i + 1);
     }
     // all peanuts into the large bowl completes the pour
