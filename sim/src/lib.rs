@@ -15,7 +15,7 @@
 //! - `grip`: > 0 closes, <= 0 opens; the grip state moves by 0.34 per step (3 steps to close).
 //!   Opening starts only after [`world::RELEASE_DEBOUNCE`] consecutive open commands, so a release
 //!   takes three open steps and a single stray one does nothing. A gripper that finishes closing
-//!   with an object's surface within 1.5 cm of its TCP holds it.
+//!   with an object's surface within 2 cm of its TCP holds it.
 //! - A non-finite coordinate holds its current value.
 //!
 //! The TCP and wrist targets are anchored to observation entries 0-3 and 6-9
