@@ -327,6 +327,67 @@ pub fn load_trainer(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Resu
     Ok(trainer)
 }
 
+/// Why a network of `config` cannot start from `base`'s weights and normalizer, or `None`
+/// when it can: the shapes (backbone, dims, horizon, width, depth, heads, tasks), the task names,
+/// the action anchors and the normalization mode must all be the same.
+pub fn fine_tune_mismatch(base: &PolicyConfig, config: &PolicyConfig) -> Option<String> {
+    if base.shape_signature() != config.shape_signature() {
+        return Some(format!(
+            "the base network is {}, the requested one {}",
+            base.shape_signature(),
+            config.shape_signature()
+        ));
+    }
+    if base.tasks != config.tasks {
+        return Some(format!(
+            "the base knows the tasks {:?}, the requested policy {:?}",
+            base.tasks, config.tasks
+        ));
+    }
+    if base.action_anchors != config.action_anchors {
+        return Some(format!(
+            "the base learns actions relative to the anchors {:?}, the requested policy {:?}",
+            base.action_anchors, config.action_anchors
+        ));
+    }
+    if base.normalization != config.normalization {
+        return Some(format!(
+            "the base normalizes with {:?}, the requested policy with {:?}",
+            base.normalization, config.normalization
+        ));
+    }
+    None
+}
+
+/// A fresh trainer of `config` (its own loss mode, seed, learning-rate schedule and optimizer,
+/// at step 0) whose weights start as `base`'s acting weights and which keeps `base`'s normalizer
+/// (the weights are tied to it). The EMA copies (the weights' EMA and an EMA baseline) start at
+/// the same weights, so the trainer's policy acts exactly as `base` before any step. Shapes,
+/// tasks, anchors and normalization mode must match ([`fine_tune_mismatch`]).
+pub fn fine_tune_trainer(config: PolicyConfig, base: &Policy) -> anyhow::Result<Trainer> {
+    if let Some(why) = fine_tune_mismatch(&base.config, &config) {
+        bail!("cannot fine-tune from this base policy: {why}");
+    }
+    let bytes = model_bytes(&base.model)?;
+    let mut trainer = Trainer::new(config, base.normalizer.clone())?;
+    let config = trainer.config.clone();
+    let device = trainer.device.clone();
+    trainer.model = load_model(
+        &config,
+        bytes.clone(),
+        &device.clone().autodiff(),
+        "base policy",
+    )?;
+    let plain = load_model(&config, bytes, &device, "base policy")?;
+    if trainer.ema.is_some() {
+        trainer.ema = Some(plain.clone());
+    }
+    if trainer.ema_weights.is_some() {
+        trainer.ema_weights = Some(plain);
+    }
+    Ok(trainer)
+}
+
 /// The weights an actor receives: config, normalizer and model in one self-describing blob.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WeightsBlob {

@@ -33,7 +33,7 @@ pub mod trainer;
 pub mod transitions;
 
 pub use batch::{Batch, ChunkDataset};
-pub use checkpoint::{WeightsBlob, load_policy, load_trainer, save_checkpoint};
+pub use checkpoint::{WeightsBlob, fine_tune_trainer, load_policy, load_trainer, save_checkpoint};
 pub use config::{
     Backbone, BaselineSource, LossMode, NormalizationMode, PolicyConfig, TimeSampling,
 };
