@@ -200,13 +200,52 @@ pub fn train_method(
     batch_size: usize,
     progress: Progress,
 ) -> anyhow::Result<TrainedMethod> {
+    train_method_from(
+        method,
+        config,
+        normalizer,
+        episodes,
+        settings,
+        steps,
+        critic_steps,
+        batch_size,
+        None,
+        progress,
+    )
+}
+
+/// [`train_method`], with the flow (ForesightFlow itself, IDQL's actor, FQL's BC teacher)
+/// fine-tuned from `base` when given: its weights and its normalizer (then `normalizer` must be
+/// the base's, the chunks are normalized with it). The critics and FQL's student start fresh.
+#[allow(clippy::too_many_arguments)]
+pub fn train_method_from(
+    method: Method,
+    config: &PolicyConfig,
+    normalizer: &Normalizer,
+    episodes: &[Episode],
+    settings: &BaselineSettings,
+    steps: u64,
+    critic_steps: u64,
+    batch_size: usize,
+    base: Option<&foresight_policy::Policy>,
+    progress: Progress,
+) -> anyhow::Result<TrainedMethod> {
     anyhow::ensure!(batch_size > 0, "batch_size must be >= 1");
     let flow_config = match method {
         Method::ForesightFlow => config.clone(),
         Method::Idql | Method::Fql => config.clone().with_loss_mode(LossMode::Bc),
     };
+    if let Some(b) = base {
+        anyhow::ensure!(
+            b.normalizer == *normalizer,
+            "fine-tuning from a base policy: the data must be normalized with the base's normalizer"
+        );
+    }
     let data = chunk_dataset(&flow_config, normalizer, episodes)?;
-    let mut flow = Trainer::new(flow_config.clone(), normalizer.clone())?;
+    let mut flow = match base {
+        Some(b) => foresight_policy::fine_tune_trainer(flow_config.clone(), b)?,
+        None => Trainer::new(flow_config.clone(), normalizer.clone())?,
+    };
     let transitions = || -> anyhow::Result<TransitionDataset> {
         let mut t = TransitionDataset::new(&flow_config, normalizer.clone(), settings.gamma);
         for ep in episodes {
@@ -327,14 +366,38 @@ pub fn run_offline(
     );
     let first = &episodes[0].steps[0];
     let config = crate::service::policy_config(cfg, first.obs.len(), first.action.len(), env);
-    let normalizer = fit_normalizer(&episodes, &config)?;
+    // With an init checkpoint (a base policy) the flow fine-tunes from it, with its normalizer.
+    let base = match &cfg.init_checkpoint {
+        Some(dir) => {
+            let b = foresight_policy::load_policy(dir, None).map_err(|e| {
+                anyhow::anyhow!("loading the init checkpoint {}: {e}", dir.display())
+            })?;
+            if let Some(why) = foresight_policy::checkpoint::fine_tune_mismatch(
+                &b.config,
+                &config.clone().with_loss_mode(LossMode::Bc),
+            ) {
+                anyhow::bail!(
+                    "the init checkpoint {} does not fit this run: {why}; pretrain a matching base \
+                     with `foresight pretrain --out {}` or unset init_checkpoint",
+                    dir.display(),
+                    dir.display()
+                );
+            }
+            Some(b)
+        }
+        None => None,
+    };
+    let normalizer = match &base {
+        Some(b) => b.normalizer.clone(),
+        None => fit_normalizer(&episodes, &config)?,
+    };
     let critic_steps = if cfg.baselines.critic_steps == 0 {
         cfg.offline_steps
     } else {
         cfg.baselines.critic_steps
     };
     let t0 = Instant::now();
-    let trained = train_method(
+    let trained = train_method_from(
         cfg.method,
         &config,
         &normalizer,
@@ -343,6 +406,7 @@ pub fn run_offline(
         cfg.offline_steps,
         critic_steps,
         cfg.batch_size,
+        base.as_ref(),
         &mut |phase, step, loss| {
             if step % 500 == 0 {
                 tracing::info!(

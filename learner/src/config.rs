@@ -69,7 +69,9 @@ pub struct LearnerConfig {
     pub dataset_dir: PathBuf,
     /// Replay store and checkpoints live here.
     pub run_dir: PathBuf,
-    /// Start from this checkpoint when `run_dir` has none (e.g. a pretrained policy).
+    /// Fine-tune from this checkpoint when `run_dir` has none (e.g. the base policy of
+    /// `foresight pretrain`): its acting weights and normalizer, with this config's objective,
+    /// seed and schedule from step 0.
     pub init_checkpoint: Option<PathBuf>,
     /// Offline gradient steps before going online, when starting fresh.
     pub offline_steps: u64,

@@ -6,6 +6,7 @@ use crate::ingest::{Ingest, IngestMetrics};
 use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, mixed_batch, pretrain};
 use crate::replay::{ReplayMetrics, ReplayStore};
 use crate::weights::WeightsPublisher;
+use anyhow::Context as _;
 use foresight_actor::policy_weights::{Interface, encode_payload};
 use foresight_common::Episode;
 use foresight_common::metrics::ServiceMetrics;
@@ -166,10 +167,9 @@ pub fn prepare(
     } else {
         Vec::new()
     };
-    let from = foresight_policy::checkpoint::resolve_checkpoint(&ckpt)
-        .or_else(|| cfg.init_checkpoint.clone());
-    let trainer = match from {
-        Some(dir) => {
+    let resume = foresight_policy::checkpoint::resolve_checkpoint(&ckpt);
+    let trainer = match (resume, &cfg.init_checkpoint) {
+        (Some(dir), _) => {
             let t = load_trainer(&dir, None)?;
             anyhow::ensure!(
                 t.config.action_anchors == env.action_anchors,
@@ -182,7 +182,24 @@ pub fn prepare(
             tracing::info!("resumed from {} at step {}", dir.display(), t.step);
             t
         }
-        None => {
+        (None, Some(init)) => {
+            // Fine-tuning: the learner's own objective, seed and schedule from step 0, on the
+            // base's weights and with its normalizer (the weights are tied to it).
+            let base = foresight_policy::load_policy(init, None)
+                .with_context(|| format!("loading the init checkpoint {}", init.display()))?;
+            let (obs_dim, action_dim) = match episodes.first().and_then(|e| e.steps.first()) {
+                Some(s) => (s.obs.len(), s.action.len()),
+                None => (base.config.obs_dim, base.config.action_dim),
+            };
+            let config = policy_config(cfg, obs_dim, action_dim, env);
+            let t = crate::pretrain::fine_tune(config, &base, init)?;
+            tracing::info!(
+                "fine-tuning from {} (its weights and normalizer)",
+                init.display()
+            );
+            t
+        }
+        (None, None) => {
             anyhow::ensure!(
                 !episodes.is_empty(),
                 "no checkpoint in {} and no dataset at {}: generate one with `foresight dataset generate`",
