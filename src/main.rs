@@ -30,6 +30,9 @@ enum Command {
     /// Reproduce the paper's tables and figures on the embedded suite: train BC, filtered BC and
     /// ForesightFlow (coupled, decoupled), evaluate, analyse, write reports/<name>/report.md.
     Reproduce(cmd::reproduce::ReproduceArgs),
+    /// Pretrain the base policy every method fine-tunes from: BC on a separate set of scripted
+    /// expert demonstrations, cached in --out (default data/base-v2) with base.json.
+    Pretrain(cmd::pretrain::PretrainArgs),
     /// Generate or inspect episode datasets (MCAP).
     #[command(subcommand)]
     Dataset(cmd::dataset::DatasetCommand),
@@ -49,6 +52,7 @@ fn main() -> anyhow::Result<()> {
         Command::Up(a) => cmd::up::run(a),
         Command::Eval(a) => cmd::eval::run(a),
         Command::Reproduce(a) => cmd::reproduce::run(a),
+        Command::Pretrain(a) => cmd::pretrain::run(a),
         Command::Dataset(c) => cmd::dataset::run(c),
         Command::Router(a) => cmd::router::run(a),
         Command::Labeler(a) => cmd::labeler::run(a),

@@ -5,6 +5,7 @@ pub mod dataset;
 pub mod eval;
 pub mod labeler;
 pub mod learner;
+pub mod pretrain;
 pub mod reproduce;
 pub mod router;
 pub mod up;
