@@ -250,6 +250,22 @@ pub fn render(r: &Results, written: &[&str]) -> String {
         c.seeds,
         seeds.join(", ")
     );
+    match &r.base {
+        Some(b) => {
+            let _ = writeln!(
+                s,
+                "| base | every method fine-tunes from the base policy `{}` (its weights and normalizer; IDQL's and FQL's flows too): {} |",
+                b.dir.display(),
+                b.summary
+            );
+        }
+        None => {
+            let _ = writeln!(
+                s,
+                "| base | none: every method trains from scratch (`--no-base`) |"
+            );
+        }
+    }
     let _ = writeln!(
         s,
         "| evaluation | {} trials per task, setting and training seed ({} per task pooled), tasks {}, execute {} steps of each chunk; the same fixed trial seeds for every training seed |",

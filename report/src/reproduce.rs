@@ -16,12 +16,13 @@ use foresight_actor::rollout::RolloutSettings;
 use foresight_common::{Environment, Episode, Outcome, StageEventKind};
 use foresight_learner::config::{LearnerConfig, ModelSettings};
 use foresight_learner::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, pretrain};
+use foresight_learner::pretrain::{BaseInfo, PretrainProgress, PretrainSettings, ensure_base};
 use foresight_learner::service::{EnvInterface, policy_config};
 use foresight_policy::{AnyPolicy, ChunkDataset, LossMode, Policy, PolicyConfig, Trainer};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
@@ -163,6 +164,16 @@ pub struct ReproduceConfig {
     pub batch_size: usize,
     /// The backbone and objective settings (the learner's defaults unless overridden).
     pub model: ModelSettings,
+    /// The base policy every flow method fine-tunes from (`foresight pretrain`; ensured first:
+    /// reused when its `base.json` matches, trained otherwise); `None` trains from scratch.
+    /// With a base, the methods keep its normalizer.
+    #[serde(default)]
+    pub base: Option<PathBuf>,
+    /// Gradient steps and expert demonstrations per task of that base.
+    #[serde(default = "default_base_steps")]
+    pub base_steps: u64,
+    #[serde(default = "default_base_experts")]
+    pub base_experts: usize,
     /// Tasks evaluated (and analysed).
     pub eval_tasks: Vec<String>,
     /// Evaluation trials per task and setting.
@@ -201,6 +212,14 @@ fn one_seed() -> usize {
     1
 }
 
+fn default_base_steps() -> u64 {
+    foresight_learner::pretrain::DEFAULT_BASE_STEPS
+}
+
+fn default_base_experts() -> usize {
+    foresight_learner::pretrain::DEFAULT_BASE_EXPERTS
+}
+
 fn default_threads() -> usize {
     std::thread::available_parallelism()
         .map(|n| n.get())
@@ -221,6 +240,9 @@ impl ReproduceConfig {
             seeds: 3,
             batch_size: learner.batch_size,
             model: learner.model,
+            base: Some(PathBuf::from(foresight_learner::pretrain::DEFAULT_BASE_DIR)),
+            base_steps: default_base_steps(),
+            base_experts: default_base_experts(),
             eval_tasks: foresight_sim::TASKS.iter().map(|t| t.to_string()).collect(),
             trials: 100,
             k: 5,
@@ -288,7 +310,24 @@ impl ReproduceConfig {
             "ranking needs K >= 2"
         );
         anyhow::ensure!(self.potential_samples >= 1 && self.curve_stride >= 1);
+        anyhow::ensure!(
+            self.base.is_none() || (self.base_steps >= 1 && self.base_experts >= 1),
+            "the base needs steps and experts >= 1 (or no base: --no-base)"
+        );
         Ok(())
+    }
+
+    /// What the base of this run is trained from: the run's model settings (with BC) and batch,
+    /// `base_steps` steps on `base_experts` demonstrations of every task.
+    pub fn base_settings(&self) -> PretrainSettings {
+        PretrainSettings {
+            steps: self.base_steps,
+            experts_per_task: self.base_experts,
+            batch_size: self.batch_size,
+            model: self.model.clone(),
+            threads: self.threads,
+            ..PretrainSettings::default()
+        }
     }
 }
 
@@ -464,6 +503,20 @@ pub struct Curve {
     pub completions: Vec<u32>,
 }
 
+/// The base policy the flow methods fine-tuned from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BaseRun {
+    pub dir: PathBuf,
+    /// Whether this run pretrained it (false: the cached one).
+    pub trained: bool,
+    /// Seconds this run spent on it (pretraining, or checking the cache).
+    pub seconds: f64,
+    /// Its `base.json`.
+    pub info: BaseInfo,
+    /// "pretrained N steps in S s (...)" or "cached at DIR (...)".
+    pub summary: String,
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DatasetSummary {
     pub episodes: usize,
@@ -506,6 +559,9 @@ pub struct Results {
     /// The Table 4 analogue, when a separate-critic baseline ran.
     #[serde(default)]
     pub efficiency: Vec<Efficiency>,
+    /// The base policy every flow method fine-tuned from; `None`: from scratch.
+    #[serde(default)]
+    pub base: Option<BaseRun>,
 }
 
 /// One row of the Table 4 analogue: size, training compute and decision latency of a method.
@@ -570,6 +626,30 @@ fn new_trainer(
     Trainer::new(config, data_norm.clone())
 }
 
+/// The base policy a run fine-tunes from, and where it came from (for error messages).
+#[derive(Clone, Copy)]
+pub struct Init<'a> {
+    pub policy: &'a Policy,
+    pub dir: &'a Path,
+}
+
+/// The trainer a flow method starts from: fresh (`init` = `None`), or on the base's weights and
+/// normalizer with `config`'s loss mode, seed and schedule (`foresight_learner::pretrain::
+/// fine_tune`).
+pub fn method_trainer(
+    config: PolicyConfig,
+    normalizer: &foresight_policy::Normalizer,
+    init: Option<Init>,
+) -> anyhow::Result<Trainer> {
+    match init {
+        None => new_trainer(config, normalizer),
+        Some(b) => {
+            let _guard = INIT.lock().unwrap_or_else(|e| e.into_inner());
+            foresight_learner::pretrain::fine_tune(config, b.policy, b.dir)
+        }
+    }
+}
+
 /// Where training run `seed` of `method` keeps its checkpoint: `checkpoints/<method>` for seed
 /// 0 (the policy of the single-policy analyses), `checkpoints/<method>-seed<i>` for the others.
 pub fn checkpoint_dir(cfg: &ReproduceConfig, method: Method, seed: usize) -> PathBuf {
@@ -606,7 +686,8 @@ fn training_jobs(cfg: &ReproduceConfig) -> Vec<(Method, usize)> {
 }
 
 /// Trains one method for `steps` steps (the learner's offline `pretrain` loop) from training
-/// seed `seed`; returns the policy and its run record. IDQL and FQL plug in here.
+/// seed `seed`, fine-tuning from `init` when given; returns the policy and its run record. IDQL
+/// and FQL plug in here.
 #[allow(clippy::too_many_arguments)]
 fn train_method(
     method: Method,
@@ -615,6 +696,7 @@ fn train_method(
     normalizer: &foresight_policy::Normalizer,
     data: &ChunkDataset,
     episodes: &[Episode],
+    init: Option<Init>,
     cfg: &ReproduceConfig,
     hooks: &Hooks,
 ) -> anyhow::Result<(AnyPolicy, TrainRun)> {
@@ -628,12 +710,13 @@ fn train_method(
             base,
             normalizer,
             episodes,
+            init,
             cfg,
             hooks,
         );
     }
     let config = base.clone().with_loss_mode(method.loss_mode());
-    let mut trainer = new_trainer(config, normalizer)?;
+    let mut trainer = method_trainer(config, normalizer, init)?;
     let label = train_label(cfg, method, seed);
     let tail = (cfg.steps / 10).max(1);
     let mut tail_loss = Vec::new();
@@ -669,9 +752,9 @@ fn train_method(
     Ok((AnyPolicy::ForesightFlow(trainer.policy()), run))
 }
 
-/// IDQL and FQL through the learner's `baselines::train_method` on the same data and backbone:
-/// the BC flow for `cfg.steps`, then the critic (IDQL) or the student and critic (FQL) for as
-/// many steps. Their constructions seed the backend's RNG outside [`INIT`], so their initial
+/// IDQL and FQL through the learner's `baselines::train_method_from` on the same data and
+/// backbone: the BC flow for `cfg.steps` (fine-tuned from the base when there is one), then the
+/// critic (IDQL) or the student and critic (FQL) for as many steps. Their constructions seed the backend's RNG outside [`INIT`], so their initial
 /// weights may interleave with a concurrent construction's.
 #[allow(clippy::too_many_arguments)]
 fn train_separate_critic(
@@ -681,13 +764,14 @@ fn train_separate_critic(
     base: &PolicyConfig,
     normalizer: &foresight_policy::Normalizer,
     episodes: &[Episode],
+    init: Option<Init>,
     cfg: &ReproduceConfig,
     hooks: &Hooks,
 ) -> anyhow::Result<(AnyPolicy, TrainRun)> {
     let label = train_label(cfg, method, seed);
     let total = 2 * cfg.steps;
     let mut done = 0u64;
-    let trained = foresight_learner::baselines::train_method(
+    let trained = foresight_learner::baselines::train_method_from(
         learner_method,
         base,
         normalizer,
@@ -696,6 +780,7 @@ fn train_separate_critic(
         cfg.steps,
         cfg.steps,
         cfg.batch_size,
+        init.map(|b| b.policy),
         &mut |_, _, _| {
             done += 1;
             if done.is_multiple_of(10) || done == total {
@@ -1051,6 +1136,45 @@ pub fn run(
     // A dataset of another suite version has other actions and observations: refuse it.
     foresight_sim::dataset::check_suite_version(&cfg.dataset)?;
     let dataset_suite_version = foresight_sim::dataset::dataset_suite_version(&cfg.dataset)?;
+    let specs = foresight_sim::TASKS
+        .iter()
+        .map(|t| foresight_sim::spec(t))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let env = EnvInterface::from_specs(&specs)?;
+
+    // 0. The base policy every flow method fine-tunes from: reused when cached, else pretrained.
+    let base_run = match &cfg.base {
+        Some(dir) => {
+            (hooks.log)(&format!("base policy {}", dir.display()));
+            let b = ensure_base(dir, &cfg.base_settings(), &env, &|p| match p {
+                PretrainProgress::Generate(d, t) => {
+                    (hooks.progress)("base experts", d as u64, t as u64)
+                }
+                PretrainProgress::Train(s, t) => {
+                    if s.step % 10 == 0 || s.step == t {
+                        (hooks.progress)("pretrain base", s.step, t)
+                    }
+                }
+            })?;
+            let summary = b.summary();
+            (hooks.log)(&format!("base: {summary}"));
+            let policy = b.policy()?;
+            Some((
+                BaseRun {
+                    dir: dir.clone(),
+                    trained: b.trained,
+                    seconds: b.seconds,
+                    info: b.info,
+                    summary,
+                },
+                policy,
+            ))
+        }
+        None => None,
+    };
+    if base_run.is_some() {
+        mark("base", &mut phases);
+    }
     (hooks.log)(&format!("loading and labeling {}", cfg.dataset.display()));
     let (episodes, unlabeled) = load_labeled_dataset(&cfg.dataset, &|d, t| {
         (hooks.progress)("load dataset", d as u64, t as u64)
@@ -1083,13 +1207,29 @@ pub fn run(
         offline_steps: cfg.steps,
         ..LearnerConfig::default()
     };
-    let specs = foresight_sim::TASKS
-        .iter()
-        .map(|t| foresight_sim::spec(t))
-        .collect::<anyhow::Result<Vec<_>>>()?;
-    let env = EnvInterface::from_specs(&specs)?;
     let base = policy_config(&learner, first.obs.len(), first.action.len(), &env);
-    let normalizer = fit_normalizer(&train, &base)?;
+    // With a base policy every method keeps its normalizer (its weights are tied to it).
+    let init = base_run.as_ref().map(|(b, policy)| Init {
+        policy,
+        dir: b.dir.as_path(),
+    });
+    let normalizer = match init {
+        Some(b) => {
+            if let Some(why) =
+                foresight_policy::checkpoint::fine_tune_mismatch(&b.policy.config, &base)
+            {
+                anyhow::bail!(
+                    "the base policy {} does not fit this run: {why}; delete it (reproduce then \
+                     pretrains a matching one), pretrain one with `foresight pretrain --out {}` \
+                     and the same model settings, or run with --no-base",
+                    b.dir.display(),
+                    b.dir.display()
+                );
+            }
+            b.policy.normalizer.clone()
+        }
+        None => fit_normalizer(&train, &base)?,
+    };
     let data = chunk_dataset(&base, &normalizer, &train)?;
     anyhow::ensure!(
         !data.is_empty(),
@@ -1134,7 +1274,8 @@ pub fn run(
                 loop {
                     let i = next.fetch_add(1, Ordering::Relaxed);
                     let Some(&(m, seed)) = jobs.get(i) else { break };
-                    match train_method(m, seed, &base, &normalizer, &data, &train, cfg, hooks) {
+                    match train_method(m, seed, &base, &normalizer, &data, &train, init, cfg, hooks)
+                    {
                         Ok(r) => trained.lock().unwrap().push(r),
                         Err(e) => errors.lock().unwrap().push(e),
                     }
@@ -1344,5 +1485,6 @@ pub fn run(
         phases,
         wall_s: start.elapsed().as_secs_f64(),
         efficiency,
+        base: base_run.map(|(b, _)| b),
     })
 }

@@ -169,10 +169,20 @@ fn tiny_reproduction_writes_the_report() {
         json["evaluation"][0]["per_seed"].as_array().unwrap().len(),
         2
     );
-    // Every method's checkpoint loads back for `foresight eval`.
+    // Every method's checkpoint loads back for `foresight eval`, and each kept the base's
+    // normalizer (it fine-tuned from the base, pretrained by this run).
+    let base = results.base.as_ref().expect("a base policy");
+    assert!(base.trained, "{base:?}");
+    assert_eq!(base.info.steps, 5);
+    assert_eq!(base.info.experts_per_task, 1);
+    let base_policy = foresight_policy::load_policy(&base.dir, None).unwrap();
     for t in &results.training {
-        foresight_policy::load_policy(&t.checkpoint, None).unwrap();
+        let p = foresight_policy::load_policy(&t.checkpoint, None).unwrap();
+        assert_eq!(p.normalizer, base_policy.normalizer, "{:?}", t.method);
     }
+    let md = std::fs::read_to_string(cfg.out_dir.join("report.md")).unwrap();
+    assert!(md.contains("| base | every method fine-tunes from the base policy"));
+    assert!(md.contains("pretrained 5 steps in"), "{md}");
 }
 
 #[test]

@@ -62,6 +62,7 @@ fn idql_and_fql_join_the_reproduction() {
         assert!(md.contains(heading), "report lacks `{heading}`");
     }
     // Each checkpoint loads back as its own kind of policy and decides.
+    let base = foresight_policy::load_policy(&results.base.as_ref().unwrap().dir, None).unwrap();
     let obs = vec![0.0f32; obs_dim(&results)];
     for t in &results.training {
         let policy = load_any_policy(&t.checkpoint).unwrap();
@@ -73,6 +74,13 @@ fn idql_and_fql_join_the_reproduction() {
         let mut rng = rand::rng();
         let d = policy.decide_chunk(&obs, 0, 2, &mut rng).unwrap();
         assert!(d.chunk.iter().all(|a| a.is_finite()));
+        // Every flow (IDQL's actor, FQL's teacher and student too) kept the base's normalizer.
+        let normalizer = match &policy {
+            foresight_policy::AnyPolicy::ForesightFlow(p) => &p.normalizer,
+            foresight_policy::AnyPolicy::Idql(p) => &p.flow.normalizer,
+            foresight_policy::AnyPolicy::Fql(p) => &p.normalizer,
+        };
+        assert_eq!(*normalizer, base.normalizer, "{:?}", t.method);
     }
 }
 

@@ -57,6 +57,20 @@ pub struct ReproduceArgs {
     /// Worker threads (default: one per core).
     #[arg(long)]
     pub threads: Option<usize>,
+    /// The base policy every flow method fine-tunes from (weights and normalizer), as
+    /// `foresight pretrain` makes it; pretrained first when absent or made with other settings
+    /// (steps, experts, batch, model), reused otherwise.
+    #[arg(long, default_value = foresight_learner::pretrain::DEFAULT_BASE_DIR)]
+    pub base: PathBuf,
+    /// Train every method from scratch instead of fine-tuning from the base.
+    #[arg(long, conflicts_with = "base")]
+    pub no_base: bool,
+    /// Gradient steps of the base (default: 24000).
+    #[arg(long)]
+    pub base_steps: Option<u64>,
+    /// Expert demonstrations per task of the base (default: 200).
+    #[arg(long)]
+    pub base_expert: Option<usize>,
 }
 
 fn git(args: &[&str]) -> Option<String> {
@@ -130,6 +144,13 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     if let Some(v) = args.threads {
         cfg.threads = v.max(1);
     }
+    cfg.base = (!args.no_base).then(|| args.base.clone());
+    if let Some(v) = args.base_steps {
+        cfg.base_steps = v;
+    }
+    if let Some(v) = args.base_expert {
+        cfg.base_experts = v;
+    }
     cfg.validate()?;
 
     if !cfg.dataset.exists() {
@@ -143,11 +164,20 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     foresight_sim::dataset::check_suite_version(&cfg.dataset)?;
 
     println!(
-        "foresight reproduce{}: {} methods ({}) x {} seeds x {} steps, batch {}; eval {} trials x \
+        "foresight reproduce{}: {}; {} methods ({}) x {} seeds x {} steps, batch {}; eval {} trials x \
          {} tasks per seed (FF at K = {} and K = 1, baselines at K = 1); stage ablation on {}; \
          calibration on {} held-out frames; ranking {} obs/task, K = {}, NFE 1 vs {}; timing {} \
          steps per variant; output {}",
         if cfg.quick { " --quick" } else { "" },
+        match &cfg.base {
+            Some(b) => format!(
+                "fine-tuning from the base {} ({} steps, {} experts per task)",
+                b.display(),
+                cfg.base_steps,
+                cfg.base_experts
+            ),
+            None => "from scratch (no base)".to_string(),
+        },
         cfg.methods.len(),
         cfg.methods
             .iter()

@@ -44,6 +44,19 @@ pub struct UpArgs {
     /// Run directory (default: runs/up-<unix time>).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
+    /// The base policy the offline phase fine-tunes from (`foresight pretrain`; pretrained
+    /// first when absent or made with other settings, reused otherwise).
+    #[arg(long, default_value = foresight_learner::pretrain::DEFAULT_BASE_DIR)]
+    pub base: PathBuf,
+    /// Train the offline policy from scratch instead of fine-tuning from the base.
+    #[arg(long, conflicts_with = "base")]
+    pub no_base: bool,
+    /// Gradient steps of the base.
+    #[arg(long, default_value_t = foresight_learner::pretrain::DEFAULT_BASE_STEPS)]
+    pub base_steps: u64,
+    /// Expert demonstrations per task of the base.
+    #[arg(long, default_value_t = foresight_learner::pretrain::DEFAULT_BASE_EXPERTS)]
+    pub base_expert: usize,
 }
 
 fn free_port() -> anyhow::Result<u16> {
@@ -229,9 +242,31 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     learner_cfg.run_dir = run_dir.join("learner");
     learner_cfg.offline_steps = args.offline_steps;
     learner_cfg.metrics.listen = String::new();
+    let base_line = if args.no_base {
+        "none (trained from scratch, `--no-base`)".to_string()
+    } else {
+        println!("\n[2/5] base policy {}", args.base.display());
+        let settings = foresight_learner::pretrain::PretrainSettings {
+            steps: args.base_steps,
+            experts_per_task: args.base_expert,
+            batch_size: learner_cfg.batch_size,
+            model: learner_cfg.model.clone(),
+            ..Default::default()
+        };
+        let base = super::pretrain::with_bars(&args.base, &settings, false)?;
+        println!("base: {}", base.summary());
+        learner_cfg.init_checkpoint = Some(args.base.clone());
+        format!("`{}`, {}", args.base.display(), base.summary())
+    };
     println!(
-        "\n[2/5] offline pretraining ({} steps, batch {})",
-        args.offline_steps, learner_cfg.batch_size
+        "\n[2/5] offline {} ({} steps, batch {})",
+        if args.no_base {
+            "pretraining"
+        } else {
+            "fine-tuning from the base"
+        },
+        args.offline_steps,
+        learner_cfg.batch_size
     );
     let bar = ProgressBar::new(args.offline_steps).with_style(
         ProgressStyle::with_template(
@@ -312,18 +347,25 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             run_dir.join("labeler-hold").display().to_string(),
         ],
     )?;
-    start_peer(
-        "learner",
-        "learner",
-        vec![
-            s("--dataset-dir"),
-            args.dataset.display().to_string(),
-            s("--run-dir"),
-            learner_cfg.run_dir.display().to_string(),
-            s("--offline-steps"),
-            args.offline_steps.to_string(),
-        ],
-    )?;
+    let mut learner_args = vec![
+        s("--dataset-dir"),
+        args.dataset.display().to_string(),
+        s("--run-dir"),
+        learner_cfg.run_dir.display().to_string(),
+        s("--offline-steps"),
+        args.offline_steps.to_string(),
+    ];
+    if let Some(init) = &learner_cfg.init_checkpoint {
+        // It resumes from the checkpoint just written; the base only matters without one.
+        learner_args.extend([
+            s("--set"),
+            format!(
+                "init_checkpoint={}",
+                super::toml_string(&init.display().to_string())
+            ),
+        ]);
+    }
+    start_peer("learner", "learner", learner_args)?;
     for i in 0..args.actors {
         let mut extra = vec![
             s("--instance"),
@@ -421,12 +463,18 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
 
     let table = comparison(&before, &after);
     let report = format!(
-        "# foresight up\n\nEmbedded suite v{}, dataset {} suite {dataset_suite}; {} evaluation \
-         trials per task before and after, K = {}, {} steps of each chunk executed, the same trial \
-         seeds before and after.\n\nbefore (offline policy):\n\n{}\nafter {} min online with {} \
-         actors:\n\n{}\nchange:\n\n{}",
+        "# foresight up\n\nEmbedded suite v{}, dataset {} suite {dataset_suite}; base policy \
+         {base_line}; offline phase {} steps{}; {} evaluation trials per task before and after, \
+         K = {}, {} steps of each chunk executed, the same trial seeds before and after.\n\n\
+         before (offline policy):\n\n{}\nafter {} min online with {} actors:\n\n{}\nchange:\n\n{}",
         foresight_sim::SUITE_VERSION,
         args.dataset.display(),
+        args.offline_steps,
+        if args.no_base {
+            " from scratch"
+        } else {
+            " fine-tuned from the base (its weights and normalizer)"
+        },
         args.eval_trials,
         args.k,
         args.execute_steps,

@@ -1,5 +1,6 @@
 //! The tiny reproduction the pipeline tests run: a 4-episode dataset of one task and the
-//! smallest settings that still exercise every analysis, with two training seeds.
+//! smallest settings that still exercise every analysis, with two training seeds, every method
+//! fine-tuned from a tiny base policy.
 
 use foresight_report::{Hooks, Provenance, ReproduceConfig, Results};
 use foresight_sim::{DatasetConfig, generate_dataset};
@@ -44,6 +45,10 @@ pub fn tiny_config(root: &Path, name: &str) -> ReproduceConfig {
     cfg.timing_baseline_nfe = 3;
     cfg.curve_stride = 40;
     cfg.threads = 2;
+    // A tiny base every method fine-tunes from: one demonstration per task, a few steps.
+    cfg.base = Some(root.join("base"));
+    cfg.base_steps = 5;
+    cfg.base_experts = 1;
     cfg
 }
 
