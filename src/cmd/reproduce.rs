@@ -18,7 +18,7 @@ pub struct ReproduceArgs {
     /// Report name: output goes to `reports/<name>/` (default: `quick` or `full`).
     #[arg(long)]
     pub name: Option<String>,
-    /// Gradient steps per method (default: 1500 quick, 5000 full).
+    /// Gradient steps per method (default: 2000 quick, 6000 full).
     #[arg(long)]
     pub steps: Option<u64>,
     /// Training seeds per method (default: 3): each trains from its own init and sampling seed
