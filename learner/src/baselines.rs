@@ -185,40 +185,14 @@ fn timed_phase(
     })
 }
 
-/// Trains `method` on `episodes` from scratch: `config` is the ForesightFlow policy config of
-/// the run (its loss mode is used for ForesightFlow; the baselines' flows use BC), `steps` the
-/// flow's gradient steps, `critic_steps` the critic's (IDQL) or student + critic's (FQL).
-#[allow(clippy::too_many_arguments)]
-pub fn train_method(
-    method: Method,
-    config: &PolicyConfig,
-    normalizer: &Normalizer,
-    episodes: &[Episode],
-    settings: &BaselineSettings,
-    steps: u64,
-    critic_steps: u64,
-    batch_size: usize,
-    progress: Progress,
-) -> anyhow::Result<TrainedMethod> {
-    train_method_from(
-        method,
-        config,
-        normalizer,
-        episodes,
-        settings,
-        steps,
-        critic_steps,
-        batch_size,
-        None,
-        progress,
-    )
-}
-
-/// [`train_method`], with the flow (ForesightFlow itself, IDQL's actor, FQL's BC teacher)
+/// Trains `method` on `episodes`: `config` is the ForesightFlow policy config of the run (its
+/// loss mode is used for ForesightFlow; the baselines' flows use BC), `steps` the flow's
+/// gradient steps, `critic_steps` the critic's (IDQL) or student + critic's (FQL). The flow
+/// (ForesightFlow itself, IDQL's actor, FQL's BC teacher) starts from scratch, or is
 /// fine-tuned from `base` when given: its weights and its normalizer (then `normalizer` must be
 /// the base's, the chunks are normalized with it). The critics and FQL's student start fresh.
 #[allow(clippy::too_many_arguments)]
-pub fn train_method_from(
+pub fn train_method(
     method: Method,
     config: &PolicyConfig,
     normalizer: &Normalizer,
@@ -397,7 +371,7 @@ pub fn run_offline(
         cfg.baselines.critic_steps
     };
     let t0 = Instant::now();
-    let trained = train_method_from(
+    let trained = train_method(
         cfg.method,
         &config,
         &normalizer,

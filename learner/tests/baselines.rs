@@ -90,6 +90,7 @@ fn every_method_trains_saves_loads_and_decides() {
             3,
             2,
             8,
+            None,
             &mut |phase, step, loss| {
                 assert!(loss.is_finite(), "{phase} step {step}: loss {loss}");
                 seen.push(phase.to_string());

@@ -752,7 +752,7 @@ fn train_method(
     Ok((AnyPolicy::ForesightFlow(trainer.policy()), run))
 }
 
-/// IDQL and FQL through the learner's `baselines::train_method_from` on the same data and
+/// IDQL and FQL through the learner's `baselines::train_method` on the same data and
 /// backbone: the BC flow for `cfg.steps` (fine-tuned from the base when there is one), then the
 /// critic (IDQL) or the student and critic (FQL) for as many steps. Their constructions seed the backend's RNG outside [`INIT`], so their initial
 /// weights may interleave with a concurrent construction's.
@@ -771,7 +771,7 @@ fn train_separate_critic(
     let label = train_label(cfg, method, seed);
     let total = 2 * cfg.steps;
     let mut done = 0u64;
-    let trained = foresight_learner::baselines::train_method_from(
+    let trained = foresight_learner::baselines::train_method(
         learner_method,
         base,
         normalizer,
