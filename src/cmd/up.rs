@@ -221,14 +221,14 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     // 1. The offline dataset.
     if !args.dataset.exists() {
         println!(
-            "\n[1/5] generating the default dataset in {}",
+            "\n[1/6] generating the default dataset in {}",
             args.dataset.display()
         );
         super::dataset::generate_default(&args.dataset)?;
     } else {
         // A dataset of another suite version has other actions and observations: refuse it.
         foresight_sim::dataset::check_suite_version(&args.dataset)?;
-        println!("\n[1/5] dataset {} present", args.dataset.display());
+        println!("\n[1/6] dataset {} present", args.dataset.display());
     }
     let dataset_suite = foresight_sim::dataset::dataset_suite_version(&args.dataset)?
         .map_or("unknown".to_string(), |v| format!("v{v}"));
@@ -245,7 +245,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     let base_line = if args.no_base {
         "none (trained from scratch, `--no-base`)".to_string()
     } else {
-        println!("\n[2/5] base policy {}", args.base.display());
+        println!("\n[2/6] base policy {}", args.base.display());
         let settings = foresight_learner::pretrain::PretrainSettings {
             steps: args.base_steps,
             experts_per_task: args.base_expert,
@@ -259,7 +259,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         format!("`{}`, {}", args.base.display(), base.summary())
     };
     println!(
-        "\n[2/5] offline {} ({} steps, batch {})",
+        "\n[3/6] offline {} ({} steps, batch {})",
         if args.no_base {
             "pretraining"
         } else {
@@ -302,7 +302,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         execute_steps: args.execute_steps,
     };
     println!(
-        "\n[3/5] evaluating the offline policy ({} trials per task, K = {})",
+        "\n[4/6] evaluating the offline policy ({} trials per task, K = {})",
         args.eval_trials, args.k
     );
     let before = run_eval(
@@ -322,7 +322,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     // router. Each listens on its own port and connects to every service started before it
     // (a peer retries in the background, so the order of start-up does not matter).
     println!(
-        "\n[4/5] online improvement: labeler, learner, {} actors as Zenoh peers for {} min",
+        "\n[5/6] online improvement: labeler, learner, {} actors as Zenoh peers for {} min",
         args.actors, args.minutes
     );
     let s = |v: &str| v.to_string();
@@ -445,7 +445,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     let ckpt = learner_cfg.checkpoint_dir();
     let improved = foresight_policy::load_policy(&ckpt, None)?;
     println!(
-        "\n[5/5] evaluating the improved policy ({})",
+        "\n[6/6] evaluating the improved policy ({})",
         ckpt.display()
     );
     let after = run_eval(
