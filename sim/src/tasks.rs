@@ -92,13 +92,21 @@ impl Style {
     }
 }
 
-/// Fixed drop points for the `i`-th of several objects put into one container (x, y in the
-/// container frame, m): spread so that they do not land on each other.
-fn spread(i: usize, r: f32) -> (f32, f32) {
+/// Where the `i`-th of several objects put into `container` is dropped (world): fixed points
+/// `r` apart from the centre, so that they do not land on each other, `z` above its origin. The
+/// expert's place target and the observation's destination both come from here.
+fn drop_point(w: &World, container: usize, i: usize, r: f32, z: f32) -> Vector {
     const PATTERN: [(f32, f32); 4] = [(-0.7, -0.7), (0.7, 0.7), (0.7, -0.7), (-0.7, 0.7)];
     let (x, y) = PATTERN[i % PATTERN.len()];
-    (x * r, y * r)
+    w.pose(container)
+        .transform_point(Vector::new(x * r, y * r, z))
 }
+
+/// Drop points (radius, height) of the balls in the bin, the peanuts in the small bowl and the
+/// bread in the large bowl.
+const BALL_DROP: (f32, f32) = (0.025, BIN_WALL + 0.05);
+const PEANUT_DROP: (f32, f32) = (0.015, 0.045);
+const BREAD_DROP: (f32, f32) = (0.035, 0.07);
 
 fn u(rng: &mut ChaCha8Rng, lo: f32, hi: f32) -> f32 {
     rng.random_range(lo..hi)
@@ -577,14 +585,10 @@ impl Task for PickTrash {
                 destination: lid.handle_at(1.8),
             },
             (true, Some(i)) => {
-                let (ox, oy) = spread(i, 0.025);
+                let (r, z) = BALL_DROP;
                 Focus {
                     active: w.pos(self.balls[i]),
-                    destination: w.pose(self.bin).transform_point(Vector::new(
-                        ox,
-                        oy,
-                        BIN_WALL + 0.05,
-                    )),
+                    destination: drop_point(w, self.bin, i, r, z),
                 }
             }
             (true, None) => Focus {
@@ -631,7 +635,6 @@ impl Task for PickTrash {
         let bin = self.bin;
         let mut balls = Vec::new();
         for (i, &b) in self.balls.iter().enumerate() {
-            let (ox, oy) = spread(i, 0.025);
             balls.push(Skill::pick(
                 RIGHT,
                 b,
@@ -640,10 +643,7 @@ impl Task for PickTrash {
             ));
             balls.push(Skill::place(
                 RIGHT,
-                tgt(move |w: &World| {
-                    w.pose(bin)
-                        .transform_point(Vector::new(ox, oy, BIN_WALL + 0.05))
-                }),
+                tgt(move |w: &World| drop_point(w, bin, i, BALL_DROP.0, BALL_DROP.1)),
                 0.0,
                 0.04,
             ));
@@ -1136,12 +1136,10 @@ impl Task for TransferFood {
         let loose_peanut = (0..2).find(|&i| !self.in_small(w, self.peanuts[i]));
         if self.best0 < Status::Done && !self.small_grasped {
             let i = loose_peanut.unwrap_or(1);
-            let (ox, oy) = spread(i, 0.015);
+            let (r, z) = PEANUT_DROP;
             Focus {
                 active: w.pos(self.peanuts[i]),
-                destination: w
-                    .pose(self.small)
-                    .transform_point(Vector::new(ox, oy, 0.045)),
+                destination: drop_point(w, self.small, i, r, z),
             }
         } else if !bread_touched && (!poured || w.held_by(self.small).is_some()) {
             let destination = if poured {
@@ -1157,12 +1155,10 @@ impl Task for TransferFood {
             let i = (0..BREAD)
                 .find(|&i| !self.in_large(w, self.bread[i]))
                 .unwrap_or(BREAD - 1);
-            let (ox, oy) = spread(i, 0.035);
+            let (r, z) = BREAD_DROP;
             Focus {
                 active: w.pos(self.bread[i]),
-                destination: w
-                    .pose(self.large)
-                    .transform_point(Vector::new(ox, oy, 0.07)),
+                destination: drop_point(w, self.large, i, r, z),
             }
         }
     }
@@ -1183,7 +1179,6 @@ impl Task for TransferFood {
         let peanuts = self.peanuts;
         let mut b0 = Vec::new();
         for (i, &p) in self.peanuts[..2].iter().enumerate() {
-            let (ox, oy) = spread(i, 0.015);
             b0.push(Skill::pick(
                 RIGHT,
                 p,
@@ -1192,7 +1187,7 @@ impl Task for TransferFood {
             ));
             b0.push(Skill::place(
                 RIGHT,
-                tgt(move |w: &World| w.pose(small).transform_point(Vector::new(ox, oy, 0.045))),
+                tgt(move |w: &World| drop_point(w, small, i, PEANUT_DROP.0, PEANUT_DROP.1)),
                 0.0,
                 0.05,
             ));
@@ -1232,7 +1227,6 @@ impl Task for TransferFood {
         ];
         let mut b2 = Vec::new();
         for (i, &b) in self.bread.iter().enumerate() {
-            let (ox, oy) = spread(i, 0.035);
             b2.push(Skill::pick(
                 LEFT,
                 b,
@@ -1241,7 +1235,7 @@ impl Task for TransferFood {
             ));
             b2.push(Skill::place(
                 LEFT,
-                tgt(move |w: &World| w.pose(large).transform_point(Vector::new(ox, oy, 0.07))),
+                tgt(move |w: &World| drop_point(w, large, i, BREAD_DROP.0, BREAD_DROP.1)),
                 0.0,
                 0.05,
             ));
