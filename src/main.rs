@@ -44,6 +44,9 @@ enum Command {
     Actor(cmd::actor::ActorArgs),
     /// Run the learner: pretrain offline, then improve online from the actors' episodes.
     Learner(cmd::learner::LearnerArgs),
+    /// Make the signing keys of the learner and the labeler (docs/security.md).
+    #[command(subcommand)]
+    Keys(cmd::keys::KeysCommand),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -58,5 +61,6 @@ fn main() -> anyhow::Result<()> {
         Command::Labeler(a) => cmd::labeler::run(a),
         Command::Actor(a) => cmd::actor::run(a),
         Command::Learner(a) => cmd::learner::run(a),
+        Command::Keys(c) => cmd::keys::run(c),
     }
 }

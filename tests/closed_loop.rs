@@ -276,12 +276,22 @@ fn closed_loop_ingests_from_both_actors_survives_kills_and_loses_nothing() {
         (metric(learner_m, "foresight_replay_episodes") >= more).then_some(())
     })
     .expect("ingest resumes");
+    let mut finished = Vec::new();
     for a in [a0, a1] {
         let mut a = a;
         let _ = Command::new("kill")
             .arg("-TERM")
             .arg(a.child.id().to_string())
             .status();
+        // "foresight actor <id>: stopped after <n> finished episodes"
+        let line = a.wait_line("finished episodes", Duration::from_secs(60));
+        let n: usize = line
+            .split("stopped after ")
+            .nth(1)
+            .and_then(|r| r.split(' ').next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("bad stop line: {line}"));
+        finished.push(n);
         wait_for(Duration::from_secs(60), || {
             a.child.try_wait().ok().flatten()
         })
@@ -306,7 +316,10 @@ fn closed_loop_ingests_from_both_actors_survives_kills_and_loses_nothing() {
     unique.sort();
     unique.dedup();
     assert_eq!(unique.len(), stored.len(), "an episode was stored twice");
-    for i in 0..2 {
+    let actor_of: Vec<String> = (0..store.len())
+        .map(|i| store.get(i).unwrap().actor_id)
+        .collect();
+    for (i, &finished) in finished.iter().enumerate() {
         let actor = format!("a{i}");
         let spool = foresight_actor::Spool::open(
             &c.dir.path().join(format!("spool{i}")),
@@ -316,25 +329,29 @@ fn closed_loop_ingests_from_both_actors_survives_kills_and_loses_nothing() {
         )
         .unwrap();
         let spooled = spool.pending_ids();
-        // Ids are `<actor>-<start time>-<n>` with n counting the episodes this run finished:
-        // every n from 0 to the last must be stored or, not yet acked, still spooled.
-        let mut seen: Vec<u64> = stored
+        // Ids are random (uuid v4): every episode the actor says it finished must be stored
+        // or, not yet acked, still spooled, and none twice.
+        let of_actor: Vec<&String> = stored
             .iter()
-            .chain(&spooled)
-            .filter(|id| id.starts_with(&format!("{actor}-")))
-            .map(|id| id.rsplit('-').next().unwrap().parse().unwrap())
+            .zip(&actor_of)
+            .filter(|(_, a)| **a == actor)
+            .map(|(id, _)| id)
             .collect();
-        seen.sort();
-        assert!(!seen.is_empty(), "{actor} finished no episode");
-        let last = *seen.last().unwrap();
+        assert!(!of_actor.is_empty(), "nothing of {actor} was stored");
+        let mut all: Vec<&String> = of_actor.iter().copied().chain(&spooled).collect();
+        all.sort();
+        all.dedup();
         assert_eq!(
-            seen,
-            (0..=last).collect::<Vec<_>>(),
-            "{actor}: an episode went missing (stored {stored:?}, spooled {spooled:?})"
+            all.len(),
+            finished,
+            "{actor}: finished {} episodes, stored or spooled {} (stored {of_actor:?}, spooled \
+             {spooled:?})",
+            finished,
+            all.len()
         );
         assert!(
-            stored.iter().any(|id| id.starts_with(&format!("{actor}-"))),
-            "nothing of {actor} was stored"
+            all.iter().all(|id| uuid::Uuid::parse_str(id).is_ok()),
+            "episode ids are uuids: {all:?}"
         );
     }
 }

@@ -54,7 +54,14 @@ fn spool_child() {
         Some(SpoolMetrics::new(&base)),
     )
     .unwrap();
-    let sender = SpoolSender::start(&session, &z.keys().unwrap(), spool, &base).unwrap();
+    let sender = SpoolSender::start(
+        &session,
+        &z.keys().unwrap(),
+        spool,
+        &base,
+        learner_verifier(),
+    )
+    .unwrap();
     for i in 0..n {
         sender
             .put(&sim_episode(&format!("e{i}"), "a0", 50, true))
@@ -128,6 +135,7 @@ fn spool_survives_sigkill_and_redelivers_exactly_once() {
         store.clone(),
         "learner",
         IngestMetrics::new(&base),
+        ingest_guard(&replay_dir.path().join("quarantine"), &keys, &base),
     )
     .unwrap();
 
@@ -142,7 +150,8 @@ fn spool_survives_sigkill_and_redelivers_exactly_once() {
     )
     .unwrap();
     assert_eq!(spool.len(), N, "restart finds every pending episode");
-    let sender = SpoolSender::start(&actor_session, &keys, spool, &abase).unwrap();
+    let sender =
+        SpoolSender::start(&actor_session, &keys, spool, &abase, learner_verifier()).unwrap();
     assert!(
         sender.wait_empty(Duration::from_secs(60)),
         "spool not drained: {} left",

@@ -3,8 +3,10 @@
 mod support;
 
 use foresight_common::config::ZenohConfig;
-use foresight_common::metrics::{sample_value, scrape};
-use foresight_common::protocol::{EpisodeAck, Keys, LabeledEpisode, RawEpisode, WireMessage};
+use foresight_common::metrics::{key_pattern, sample_value, scrape};
+use foresight_common::protocol::{
+    EpisodeAck, Keys, LabeledEpisode, RawEpisode, SignedMessage, WireMessage,
+};
 use std::net::SocketAddr;
 use std::time::Duration;
 use support::*;
@@ -113,6 +115,8 @@ fn raw_episode_is_labeled_and_arrives() {
     };
     let got = c.publish_until_labeled(&c.keys.raw_episode("actor-0"), &raw.encode(), "ep-net-1");
     assert_eq!(got.actor_id, "actor-0");
+    got.verify_with(&foresight_common::signing::Verifier::of(&labeler_key()))
+        .expect("labeled episodes carry the labeler's signature");
     let labels = got.episode.labels.clone().expect("labels attached");
     assert_eq!(labels.source, "sim_events");
     assert_eq!(labels.stage_of_step, vec![0, 0, 0, 1, 1, 1]);
@@ -138,8 +142,10 @@ fn malformed_payloads_are_counted_dropped_and_the_labeler_stays_up() {
     let bad_key = c.keys.raw_episode("intruder");
     let ack = EpisodeAck {
         learner_id: "x".into(),
+        actor_id: "intruder".into(),
         episode_ids: vec![],
         replay_len: 0,
+        signature: Default::default(),
     };
     let mut future = RawEpisode {
         actor_id: "actor-0".into(),
@@ -177,7 +183,7 @@ fn malformed_payloads_are_counted_dropped_and_the_labeler_stays_up() {
                     "foresight_refused_messages_total",
                     &[
                         ("service", "labeler"),
-                        ("key", &bad_key),
+                        ("key", &key_pattern(&bad_key)),
                         ("reason", reason),
                     ],
                 )

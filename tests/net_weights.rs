@@ -7,7 +7,7 @@ mod support;
 use foresight_actor::{Offer, WeightsDecoder, WeightsListener, WeightsMetrics, WeightsReceiver};
 use foresight_common::config::ZenohConfig;
 use foresight_common::metrics::ServiceMetrics;
-use foresight_common::protocol::{WeightsMsg, WireMessage};
+use foresight_common::protocol::{SignedMessage, WeightsMsg, WireMessage};
 use foresight_learner::WeightsPublisher;
 use std::process::Command;
 use std::sync::Arc;
@@ -36,7 +36,7 @@ impl WeightsDecoder for Floats {
 
 fn weights(version: u64, value: f32) -> WeightsMsg {
     let payload = [value; 16].iter().flat_map(|v| v.to_le_bytes()).collect();
-    WeightsMsg::new(version, version * 10, "test-cfg".into(), payload)
+    WeightsMsg::new(version, version * 10, "test-cfg".into(), payload).signed(&learner_key())
 }
 
 fn wait_version(r: &WeightsReceiver<Floats>, v: u64, timeout: Duration) -> bool {
@@ -56,7 +56,11 @@ fn versions_reach_actors_and_late_actor_gets_latest_at_once() {
 
     let actor = z.open().unwrap();
     let base = ServiceMetrics::new("actor");
-    let early = Arc::new(WeightsReceiver::new(Floats, WeightsMetrics::new(&base)));
+    let early = Arc::new(WeightsReceiver::new(
+        Floats,
+        WeightsMetrics::new(&base),
+        learner_verifier(),
+    ));
     let _l1 =
         WeightsListener::start(&actor, &keys, early.clone(), Duration::from_millis(200)).unwrap();
 
@@ -99,6 +103,7 @@ fn versions_reach_actors_and_late_actor_gets_latest_at_once() {
     let late = Arc::new(WeightsReceiver::new(
         Floats,
         WeightsMetrics::new(&ServiceMetrics::new("actor")),
+        learner_verifier(),
     ));
     let started = Instant::now();
     let _l2 = WeightsListener::start(

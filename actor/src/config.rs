@@ -30,6 +30,13 @@ pub struct ActorConfig {
     pub weights_timeout_s: f64,
     /// Period of the status message, in seconds.
     pub status_period_s: f64,
+    /// The learner's public key file (`foresight keys init DIR` makes `DIR/learner.pub`):
+    /// weights and acks not signed by it are refused. Required to run.
+    pub learner_public_key: Option<PathBuf>,
+    /// Byte quota of the spool: at it, the actor pauses rollouts until acks drain it.
+    pub spool_max_bytes: u64,
+    /// Resend window: bytes of spooled episodes published per second at most.
+    pub resend_bytes_per_s: u64,
     pub zenoh: ZenohConfig,
     pub metrics: MetricsConfig,
 }
@@ -47,6 +54,9 @@ impl Default for ActorConfig {
             max_episodes: 0,
             weights_timeout_s: 0.0,
             status_period_s: 2.0,
+            learner_public_key: None,
+            spool_max_bytes: crate::spool::DEFAULT_SPOOL_MAX_BYTES,
+            resend_bytes_per_s: crate::spool::DEFAULT_RESEND_BYTES_PER_S,
             zenoh: ZenohConfig::default(),
             metrics: MetricsConfig {
                 listen: "0.0.0.0:9103".into(),
@@ -73,6 +83,12 @@ impl ServiceConfig for ActorConfig {
         }
         if self.execute_steps == 0 {
             return Err("execute_steps is 0; execute at least 1 step of each chunk".into());
+        }
+        if self.spool_max_bytes == 0 || self.resend_bytes_per_s == 0 {
+            return Err(
+                "spool_max_bytes and resend_bytes_per_s must be >= 1 (defaults 1 GiB, 16 MiB)"
+                    .into(),
+            );
         }
         if !self.status_period_s.is_finite() || self.status_period_s <= 0.0 {
             return Err(format!(

@@ -32,6 +32,8 @@ pub struct ActorMetrics {
     pub staleness: IntGauge,
     /// `foresight_actor_env_steps_total`.
     pub env_steps: prometheus::IntCounter,
+    /// `foresight_actor_paused_seconds_total`: time rollouts waited for a full spool.
+    pub paused_seconds: prometheus::Counter,
 }
 
 impl ActorMetrics {
@@ -61,6 +63,17 @@ impl ActorMetrics {
                 "foresight_actor_env_steps_total",
                 "Environment control steps",
             ),
+            paused_seconds: {
+                let c = prometheus::Counter::new(
+                    "foresight_actor_paused_seconds_total",
+                    "Seconds rollouts were paused because the spool was at its byte quota",
+                )
+                .expect("valid metric");
+                base.registry
+                    .register(Box::new(c.clone()))
+                    .expect("registered once");
+                c
+            },
             base: base.clone(),
         }
     }
@@ -83,13 +96,14 @@ impl PolicySource for FromReceiver {
     }
 }
 
-/// Runs the actor until `stop` is set or `max_episodes` are done.
+/// Runs the actor until `stop` is set or `max_episodes` are done; returns how many episodes it
+/// finished (each is stored by the learner or still in the spool).
 pub fn run(
     cfg: ActorConfig,
     env: &mut dyn Environment,
     base: ServiceMetrics,
     stop: Arc<AtomicBool>,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<u64> {
     use zenoh::Wait;
     let actor_id = cfg.actor_id();
     let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
@@ -106,20 +120,35 @@ pub fn run(
         tasks: env.tasks(),
         action_anchors: spec.action_anchors.clone(),
     };
+    let learner = foresight_common::signing::load_verifier(
+        cfg.learner_public_key.as_deref(),
+        "actor.learner_public_key",
+        "FORESIGHT_ACTOR__LEARNER_PUBLIC_KEY",
+    )
+    .map_err(anyhow::Error::msg)?;
     let metrics = ActorMetrics::new(&base);
 
     let session = cfg.zenoh.open()?;
-    let spool = Spool::open(
+    let mut spool = Spool::open(
         &cfg.spool_dir,
         &actor_id,
         Backoff::default(),
         Some(SpoolMetrics::new(&base)),
     )?;
+    spool.set_quota(cfg.spool_max_bytes);
     let pending = spool.len();
-    let sender = SpoolSender::start(&session, &keys, spool, &base)?;
+    let sender = SpoolSender::start_with(
+        &session,
+        &keys,
+        spool,
+        &base,
+        learner.clone(),
+        cfg.resend_bytes_per_s,
+    )?;
     let receiver = Arc::new(WeightsReceiver::new(
         PolicyDecoder { interface },
         WeightsMetrics::new(&base),
+        learner,
     ));
     let _listener = WeightsListener::start(
         &session,
@@ -140,7 +169,7 @@ pub fn run(
     let waited = Instant::now();
     while receiver.current().is_none() {
         if stop.load(Ordering::Relaxed) {
-            return Ok(());
+            return Ok(0);
         }
         if cfg.weights_timeout_s > 0.0 && waited.elapsed().as_secs_f64() > cfg.weights_timeout_s {
             anyhow::bail!(
@@ -151,7 +180,6 @@ pub fn run(
         std::thread::sleep(Duration::from_millis(20));
     }
 
-    // Episode ids stay unique across restarts: the start time is part of them.
     let run_start = unix_ms();
     let mut rng = ChaCha8Rng::seed_from_u64(
         run_start ^ foresight_common::protocol::sha256(actor_id.as_bytes())[0] as u64,
@@ -168,9 +196,31 @@ pub fn run(
     let mut next_status = Instant::now();
     let mut done = 0u64;
     while !stop.load(Ordering::Relaxed) && (cfg.max_episodes == 0 || done < cfg.max_episodes) {
+        if sender.is_full() {
+            // Backpressure: no new episode until acks bring the spool under its quota.
+            let paused = Instant::now();
+            tracing::warn!(
+                "spool at its quota ({} bytes >= spool_max_bytes {}); rollouts paused until the \
+                 learner acks",
+                sender.bytes(),
+                cfg.spool_max_bytes
+            );
+            while !stop.load(Ordering::Relaxed)
+                && !sender.wait_not_full(&stop, Duration::from_secs(1))
+            {}
+            metrics
+                .paused_seconds
+                .inc_by(paused.elapsed().as_secs_f64());
+            tracing::info!("rollouts resumed after {:?}", paused.elapsed());
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
+        }
         let task = &tasks[(done as usize) % tasks.len()];
         let seed = rand::Rng::random::<u64>(&mut rng);
-        let id = format!("{actor_id}-{run_start}-{done}");
+        // Random 128-bit ids (uuid v4): unique across actors and restarts, and not guessable
+        // from earlier ones.
+        let id = uuid::Uuid::new_v4().to_string();
         let latency = metrics.decision_latency.clone();
         let episode = run_episode(
             env,
@@ -224,7 +274,11 @@ pub fn run(
     }
     // Give the sender a moment to deliver what is spooled; what is not acked stays on disk.
     sender.wait_empty(Duration::from_secs(10));
+    tracing::info!(
+        "actor `{actor_id}` stops: {done} episodes finished, {} not yet acked (kept in the spool)",
+        sender.depth()
+    );
     sender.stop();
     let _ = session.close().wait();
-    Ok(())
+    Ok(done)
 }

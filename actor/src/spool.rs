@@ -8,13 +8,24 @@
 //!
 //! On restart [`Spool::open`] finds every pending file and sends them all again. A file that
 //! can't be read back is renamed `*.bad`, logged and counted, never deleted.
+//!
+//! Bounded (docs/security.md):
+//! - a byte quota ([`Spool::set_quota`], `spool_max_bytes`): at or over it [`Spool::is_full`]
+//!   is true and `foresight_spool_full` is 1, and the actor pauses rollouts until acks bring
+//!   it under. A finished episode is always written (the quota may be passed by one episode),
+//!   so nothing is lost;
+//! - a resend window: at most `resend_bytes_per_s` bytes are published per second, read
+//!   outside the spool lock, so a learner back after an outage is not flooded;
+//! - an ack is acted on only when it carries a valid signature by the pinned learner key and
+//!   names this actor; anything else is refused and counted, and deletes nothing.
 
 use foresight_common::durable::{remove_durable, remove_temp_files, write_atomic};
 use foresight_common::episode::Episode;
 use foresight_common::metrics::ServiceMetrics;
 use foresight_common::protocol::{
-    EpisodeAck, Keys, RawEpisode, WireMessage, hex, sha256, validate_key_chunk,
+    EpisodeAck, Keys, RawEpisode, SignedMessage, WireMessage, hex, sha256, validate_key_chunk,
 };
+use foresight_common::signing::Verifier;
 use prometheus::{IntCounter, IntGauge};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -66,6 +77,10 @@ pub struct SpoolMetrics {
     pub acked: IntCounter,
     /// `foresight_spool_bad_files_total`: spool files that could not be read back.
     pub bad_files: IntCounter,
+    /// `foresight_spool_bytes`: bytes of the episodes waiting for an ack.
+    pub bytes: IntGauge,
+    /// `foresight_spool_full`: 1 while the spool is at its byte quota (rollouts paused).
+    pub full: IntGauge,
 }
 
 impl SpoolMetrics {
@@ -91,6 +106,14 @@ impl SpoolMetrics {
                 "foresight_spool_bad_files_total",
                 "Spool files that could not be read back (renamed *.bad, kept)",
             ),
+            bytes: m.int_gauge(
+                "foresight_spool_bytes",
+                "Bytes of the episodes on disk waiting for an ack",
+            ),
+            full: m.int_gauge(
+                "foresight_spool_full",
+                "1 while the spool is at its byte quota and the actor pauses rollouts",
+            ),
         }
     }
 }
@@ -112,9 +135,13 @@ pub enum SpoolError {
 #[derive(Debug, Clone)]
 struct Pending {
     path: PathBuf,
+    bytes: u64,
     attempts: u32,
     next_attempt: Instant,
 }
+
+/// The default spool byte quota (1 GiB).
+pub const DEFAULT_SPOOL_MAX_BYTES: u64 = 1 << 30;
 
 /// The on-disk spool of one actor.
 pub struct Spool {
@@ -124,6 +151,8 @@ pub struct Spool {
     pending: BTreeMap<String, Pending>,
     metrics: Option<SpoolMetrics>,
     rng: u64,
+    bytes: u64,
+    max_bytes: u64,
 }
 
 fn file_for(dir: &Path, id: &str) -> PathBuf {
@@ -161,10 +190,12 @@ impl Spool {
                 .and_then(|b| RawEpisode::decode(&key, &b).map_err(|e| e.to_string()));
             match decoded {
                 Ok(raw) => {
+                    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
                     pending.insert(
                         raw.episode.id.clone(),
                         Pending {
                             path,
+                            bytes,
                             attempts: 0,
                             next_attempt: now,
                         },
@@ -192,6 +223,7 @@ impl Spool {
         }
         let seed =
             now.elapsed().as_nanos() as u64 ^ std::process::id() as u64 ^ 0x9e37_79b9_7f4a_7c15;
+        let bytes = pending.values().map(|p| p.bytes).sum();
         let spool = Spool {
             dir: dir.to_path_buf(),
             actor_id: actor_id.to_string(),
@@ -199,14 +231,34 @@ impl Spool {
             pending,
             metrics,
             rng: seed | 1,
+            bytes,
+            max_bytes: DEFAULT_SPOOL_MAX_BYTES,
         };
         spool.update_depth();
         Ok(spool)
     }
 
+    /// Sets the byte quota (at least 1).
+    pub fn set_quota(&mut self, max_bytes: u64) {
+        self.max_bytes = max_bytes.max(1);
+        self.update_depth();
+    }
+
+    /// Bytes of the pending episodes.
+    pub fn bytes(&self) -> u64 {
+        self.bytes
+    }
+
+    /// True at or over the byte quota: the actor should not start another episode.
+    pub fn is_full(&self) -> bool {
+        self.bytes >= self.max_bytes
+    }
+
     fn update_depth(&self) {
         if let Some(m) = &self.metrics {
             m.depth.set(self.pending.len() as i64);
+            m.bytes.set(self.bytes as i64);
+            m.full.set(self.is_full() as i64);
         }
     }
 
@@ -249,14 +301,17 @@ impl Spool {
         };
         msg.validate().map_err(SpoolError::Invalid)?;
         let path = file_for(&self.dir, &episode.id);
-        write_atomic(&path, &msg.encode()).map_err(|source| SpoolError::Io {
+        let bytes = msg.encode();
+        write_atomic(&path, &bytes).map_err(|source| SpoolError::Io {
             path: path.display().to_string(),
             source,
         })?;
+        self.bytes += bytes.len() as u64;
         self.pending.insert(
             episode.id.clone(),
             Pending {
                 path,
+                bytes: bytes.len() as u64,
                 attempts: 0,
                 next_attempt: Instant::now(),
             },
@@ -269,40 +324,60 @@ impl Spool {
     /// A file that vanished or can't be read any more is dropped from the pending set with an
     /// error log (it was acked by another process or the disk failed).
     pub fn take_due(&mut self, now: Instant) -> Vec<(String, Vec<u8>)> {
-        let due: Vec<String> = self
-            .pending
-            .iter()
-            .filter(|(_, p)| p.next_attempt <= now)
-            .map(|(id, _)| id.clone())
-            .collect();
+        let due = self.take_due_window(now, u64::MAX);
+        let mut out = Vec::with_capacity(due.len());
+        for (id, path) in due {
+            match std::fs::read(&path) {
+                Ok(bytes) => out.push((id, bytes)),
+                Err(e) => self.unreadable(&id, &path, &e, now),
+            }
+        }
+        out
+    }
+
+    /// Like [`Spool::take_due`], but at most `max_bytes` of episodes (at least one when any is
+    /// due), returned as paths to read outside the spool lock; the rest stay due.
+    pub fn take_due_window(&mut self, now: Instant, max_bytes: u64) -> Vec<(String, PathBuf)> {
+        let mut due = Vec::new();
+        let mut total = 0u64;
+        for (id, p) in &self.pending {
+            if p.next_attempt > now {
+                continue;
+            }
+            if !due.is_empty() && total.saturating_add(p.bytes) > max_bytes {
+                break;
+            }
+            total = total.saturating_add(p.bytes);
+            due.push(id.clone());
+        }
         let mut out = Vec::with_capacity(due.len());
         for id in due {
             let u = self.uniform();
             let Some(p) = self.pending.get_mut(&id) else {
                 continue;
             };
-            match std::fs::read(&p.path) {
-                Ok(bytes) => {
-                    if let Some(m) = &self.metrics {
-                        m.sends.inc();
-                        if p.attempts > 0 {
-                            m.retries.inc();
-                        }
-                    }
-                    p.next_attempt = now + self.backoff.delay(p.attempts, u);
-                    p.attempts = p.attempts.saturating_add(1);
-                    out.push((id, bytes));
-                }
-                Err(e) => {
-                    tracing::error!(
-                        "spool file {} of episode `{id}` can't be read: {e}",
-                        p.path.display()
-                    );
-                    p.next_attempt = now + self.backoff.max;
+            if let Some(m) = &self.metrics {
+                m.sends.inc();
+                if p.attempts > 0 {
+                    m.retries.inc();
                 }
             }
+            p.next_attempt = now + self.backoff.delay(p.attempts, u);
+            p.attempts = p.attempts.saturating_add(1);
+            out.push((id, p.path.clone()));
         }
         out
+    }
+
+    /// A due file could not be read: retried after the longest backoff.
+    fn unreadable(&mut self, id: &str, path: &Path, e: &std::io::Error, now: Instant) {
+        tracing::error!(
+            "spool file {} of episode `{id}` can't be read: {e}",
+            path.display()
+        );
+        if let Some(p) = self.pending.get_mut(id) {
+            p.next_attempt = now + self.backoff.max;
+        }
     }
 
     /// When the next episode is due, if any is pending.
@@ -324,7 +399,9 @@ impl Spool {
             path: p.path.display().to_string(),
             source,
         })?;
-        self.pending.remove(id);
+        if let Some(p) = self.pending.remove(id) {
+            self.bytes = self.bytes.saturating_sub(p.bytes);
+        }
         if let Some(m) = &self.metrics {
             m.acked.inc();
         }
@@ -337,7 +414,11 @@ struct Shared {
     spool: Mutex<Spool>,
     wake: Condvar,
     stop: AtomicBool,
+    resend_bytes_per_s: u64,
 }
+
+/// The default resend window: bytes published per second at most (16 MiB).
+pub const DEFAULT_RESEND_BYTES_PER_S: u64 = 16 << 20;
 
 /// A spool with its sender running over Zenoh: `put` episodes, the sender does the rest.
 pub struct SpoolSender {
@@ -347,13 +428,34 @@ pub struct SpoolSender {
 }
 
 impl SpoolSender {
-    /// Starts sending `spool`'s episodes on `session` and listening for acks. `base` counts
-    /// refused ack payloads.
+    /// Starts sending `spool`'s episodes on `session` and listening for acks signed by
+    /// `learner`, publishing at most [`DEFAULT_RESEND_BYTES_PER_S`]. `base` counts refused
+    /// ack payloads.
     pub fn start(
         session: &zenoh::Session,
         keys: &Keys,
         spool: Spool,
         base: &ServiceMetrics,
+        learner: Verifier,
+    ) -> anyhow::Result<Self> {
+        Self::start_with(
+            session,
+            keys,
+            spool,
+            base,
+            learner,
+            DEFAULT_RESEND_BYTES_PER_S,
+        )
+    }
+
+    /// [`SpoolSender::start`] with a resend window of `resend_bytes_per_s`.
+    pub fn start_with(
+        session: &zenoh::Session,
+        keys: &Keys,
+        spool: Spool,
+        base: &ServiceMetrics,
+        learner: Verifier,
+        resend_bytes_per_s: u64,
     ) -> anyhow::Result<Self> {
         use zenoh::Wait;
         let actor = spool.actor_id().to_string();
@@ -361,6 +463,7 @@ impl SpoolSender {
             spool: Mutex::new(spool),
             wake: Condvar::new(),
             stop: AtomicBool::new(false),
+            resend_bytes_per_s: resend_bytes_per_s.max(1),
         });
         let ack_key = keys.ack(&actor);
         let ack_sub = {
@@ -370,17 +473,38 @@ impl SpoolSender {
                 .declare_subscriber(&ack_key)
                 .callback(move |sample| {
                     let key = sample.key_expr().as_str().to_string();
-                    match EpisodeAck::decode(&key, &sample.payload().to_bytes()) {
-                        Ok(ack) => {
-                            let mut spool = shared.spool.lock().expect("spool lock");
-                            for id in &ack.episode_ids {
-                                if let Err(e) = spool.ack(id) {
-                                    tracing::error!("cannot delete acked episode `{id}`: {e}");
-                                }
-                            }
-                        }
-                        Err(e) => base.refuse(&key, e.reason(), &e),
+                    let ack = match EpisodeAck::decode(&key, &sample.payload().to_bytes()) {
+                        Ok(ack) => ack,
+                        Err(e) => return base.refuse(&key, e.reason(), &e),
+                    };
+                    if let Err(e) = ack.verify_with(&learner) {
+                        return base.refuse(
+                            &key,
+                            e.reason(),
+                            &format!(
+                                "ack of {} episodes on `{key}`: {e}; nothing deleted",
+                                ack.episode_ids.len()
+                            ),
+                        );
                     }
+                    let mut spool = shared.spool.lock().expect("spool lock");
+                    if ack.actor_id != spool.actor_id() {
+                        return base.refuse(
+                            &key,
+                            "actor_mismatch",
+                            &format!(
+                                "ack on `{key}` is for actor `{}`; nothing deleted",
+                                ack.actor_id
+                            ),
+                        );
+                    }
+                    for id in &ack.episode_ids {
+                        if let Err(e) = spool.ack(id) {
+                            tracing::error!("cannot delete acked episode `{id}`: {e}");
+                        }
+                    }
+                    drop(spool);
+                    shared.wake.notify_all();
                 })
                 .wait()
                 .map_err(|e| anyhow::anyhow!("cannot subscribe to {ack_key}: {e}"))?
@@ -410,6 +534,36 @@ impl SpoolSender {
     /// Episodes waiting for an ack.
     pub fn depth(&self) -> usize {
         self.shared.spool.lock().expect("spool lock").len()
+    }
+
+    /// Bytes waiting for an ack.
+    pub fn bytes(&self) -> u64 {
+        self.shared.spool.lock().expect("spool lock").bytes()
+    }
+
+    /// True while the spool is at its byte quota.
+    pub fn is_full(&self) -> bool {
+        self.shared.spool.lock().expect("spool lock").is_full()
+    }
+
+    /// Waits until the spool is under its quota, `stop` is set or `timeout` passes; returns
+    /// whether it is under its quota.
+    pub fn wait_not_full(&self, stop: &AtomicBool, timeout: Duration) -> bool {
+        let end = Instant::now() + timeout;
+        let mut spool = self.shared.spool.lock().expect("spool lock");
+        while spool.is_full() && !stop.load(Ordering::Relaxed) {
+            let left = end.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            spool = self
+                .shared
+                .wake
+                .wait_timeout(spool, left.min(Duration::from_millis(100)))
+                .expect("spool lock")
+                .0;
+        }
+        !spool.is_full()
     }
 
     /// Ids waiting for an ack.
@@ -452,11 +606,22 @@ impl Drop for SpoolSender {
 fn send_loop(shared: &Shared, session: &zenoh::Session, raw_key: &str) {
     use zenoh::Wait;
     use zenoh::qos::CongestionControl;
+    // The resend window: at most `resend_bytes_per_s` per one-second window.
+    let mut window = (Instant::now(), 0u64);
     while !shared.stop.load(Ordering::Relaxed) {
+        let now = Instant::now();
+        if now.duration_since(window.0) >= Duration::from_secs(1) {
+            window = (now, 0);
+        }
+        let budget = shared.resend_bytes_per_s.saturating_sub(window.1);
+        if budget == 0 {
+            let left = (window.0 + Duration::from_secs(1)).saturating_duration_since(now);
+            std::thread::sleep(left.min(Duration::from_millis(100)));
+            continue;
+        }
         let due = {
             let mut spool = shared.spool.lock().expect("spool lock");
-            let now = Instant::now();
-            let due = spool.take_due(now);
+            let due = spool.take_due_window(now, budget);
             if due.is_empty() {
                 let wait = spool
                     .next_due()
@@ -468,7 +633,18 @@ fn send_loop(shared: &Shared, session: &zenoh::Session, raw_key: &str) {
             }
             due
         };
-        for (id, bytes) in due {
+        for (id, path) in due {
+            // Read outside the lock; a file acked meanwhile is simply gone.
+            let bytes = match std::fs::read(&path) {
+                Ok(b) => b,
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+                Err(e) => {
+                    let mut spool = shared.spool.lock().expect("spool lock");
+                    spool.unreadable(&id, &path, &e, Instant::now());
+                    continue;
+                }
+            };
+            window.1 = window.1.saturating_add(bytes.len() as u64);
             if let Err(e) = session
                 .put(raw_key, bytes)
                 .congestion_control(CongestionControl::Block)
@@ -572,6 +748,35 @@ mod tests {
         let sent = s.take_due(Instant::now());
         assert_eq!(sent.len(), 1);
         assert_eq!(sent[0].0, "e2");
+    }
+
+    #[test]
+    fn quota_marks_full_and_acks_drain_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let m = SpoolMetrics::new(&ServiceMetrics::new("actor"));
+        let mut s = Spool::open(dir.path(), "a0", fast(), Some(m.clone())).unwrap();
+        s.put(&episode("q0")).unwrap();
+        let one = s.bytes();
+        assert!(one > 0);
+        s.set_quota(2 * one + 1);
+        s.put(&episode("q1")).unwrap();
+        assert!(!s.is_full());
+        s.put(&episode("q2")).unwrap();
+        assert!(s.is_full(), "three episodes exceed a quota of two");
+        assert_eq!(m.full.get(), 1);
+        assert_eq!(m.bytes.get() as u64, 3 * one);
+        // The window: one episode's bytes take one episode, the rest stay due.
+        let t = Instant::now();
+        assert_eq!(s.take_due_window(t, one).len(), 1);
+        assert_eq!(s.take_due_window(t, 2 * one).len(), 2);
+        assert!(s.take_due_window(t, u64::MAX).is_empty());
+        s.ack("q0").unwrap();
+        s.ack("q1").unwrap();
+        assert!(!s.is_full());
+        assert_eq!(m.full.get(), 0);
+        drop(s);
+        let s = Spool::open(dir.path(), "a0", fast(), None).unwrap();
+        assert_eq!(s.bytes(), one, "bytes counted again on open");
     }
 
     #[test]

@@ -1,16 +1,19 @@
 //! Receiving policy weights: validate, then swap.
 //!
-//! A [`WeightsMsg`] is accepted only when it decodes, its sha256 matches the payload, its model
+//! A [`WeightsMsg`] is accepted only when it decodes, carries a valid signature by the pinned
+//! learner key (reasons `unsigned`, `unknown_signer`, `bad_signature`: checked first, so a
+//! forged version, however high, changes nothing), its sha256 matches the payload, its model
 //! config hash is the actor's, it is newer than the current version, and the policy's own
-//! decode and check ([`WeightsDecoder`], e.g. "every value finite") succeeds. Anything else is
-//! refused: the old weights stay, the refusal is counted in
-//! `foresight_refused_messages_total{service="actor",key,reason}` and logged.
+//! decode and check ([`WeightsDecoder`]: shapes, normalizer sizes, config limits, every value
+//! finite) succeeds. Anything else is refused: the old weights stay, the refusal is counted in
+//! `foresight_refused_messages_total{service="actor",key,reason}` and logged (rate-limited).
 //!
 //! The actor loop calls [`WeightsReceiver::current`] between chunks, so a swap never happens
 //! in the middle of a chunk.
 
 use foresight_common::metrics::ServiceMetrics;
-use foresight_common::protocol::{Keys, WeightsMsg, WireMessage};
+use foresight_common::protocol::{Keys, SignedMessage, WeightsMsg, WireMessage};
+use foresight_common::signing::Verifier;
 use prometheus::{IntCounter, IntGauge};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -32,8 +35,9 @@ pub enum Offer {
     Accepted { version: u64 },
     /// Not newer than the current version; ignored (not a refusal).
     Stale { current: u64, offered: u64 },
-    /// Refused for `reason` (`checksum`, `config_hash`, `policy_check`, or a decode reason
-    /// such as `malformed`); the old weights stay.
+    /// Refused for `reason` (`unsigned`, `unknown_signer`, `bad_signature`, `checksum`,
+    /// `config_hash`, `policy_check`, or a decode reason such as `malformed`); the old weights
+    /// stay.
     Refused {
         reason: &'static str,
         detail: String,
@@ -96,14 +100,17 @@ impl WeightsMetrics {
 /// Validates offered weights and holds the current ones.
 pub struct WeightsReceiver<D: WeightsDecoder> {
     decoder: D,
+    learner: Verifier,
     current: Mutex<Option<Current<D::Model>>>,
     metrics: WeightsMetrics,
 }
 
 impl<D: WeightsDecoder> WeightsReceiver<D> {
-    pub fn new(decoder: D, metrics: WeightsMetrics) -> Self {
+    /// A receiver that accepts weights signed by `learner` only.
+    pub fn new(decoder: D, metrics: WeightsMetrics, learner: Verifier) -> Self {
         WeightsReceiver {
             decoder,
+            learner,
             current: Mutex::new(None),
             metrics,
         }
@@ -138,6 +145,16 @@ impl<D: WeightsDecoder> WeightsReceiver<D> {
 
     /// Offers decoded weights received on `key`.
     pub fn offer(&self, key: &str, msg: &WeightsMsg) -> Offer {
+        if let Err(e) = msg.verify_with(&self.learner) {
+            return self.refuse(
+                key,
+                e.reason(),
+                format!(
+                    "weights version {} on `{key}`: {e}; keeping the current weights",
+                    msg.version
+                ),
+            );
+        }
         if let Some(current) = self.version()
             && msg.version <= current
         {
@@ -329,15 +346,26 @@ mod tests {
         }
     }
 
-    fn msg(version: u64, values: &[f32]) -> WeightsMsg {
+    use foresight_common::signing::Signer;
+
+    fn learner() -> Signer {
+        Signer::from_seed([8; 32])
+    }
+
+    fn unsigned(version: u64, values: &[f32]) -> WeightsMsg {
         let payload = values.iter().flat_map(|v| v.to_le_bytes()).collect();
         WeightsMsg::new(version, version * 100, "cfg-a".into(), payload)
+    }
+
+    fn msg(version: u64, values: &[f32]) -> WeightsMsg {
+        unsigned(version, values).signed(&learner())
     }
 
     fn receiver() -> WeightsReceiver<F32Decoder> {
         WeightsReceiver::new(
             F32Decoder,
             WeightsMetrics::new(&ServiceMetrics::new("actor")),
+            Verifier::of(&learner()),
         )
     }
 
@@ -375,14 +403,24 @@ mod tests {
 
         let mut bad_sum = msg(2, &[9.0]);
         bad_sum.payload[0] ^= 1;
-        let mut wrong_cfg = msg(3, &[9.0]);
+        let mut wrong_cfg = unsigned(3, &[9.0]);
         wrong_cfg.model_config_hash = "cfg-b".into();
+        let wrong_cfg = wrong_cfg.signed(&learner());
         let nan = msg(4, &[1.0, f32::NAN]);
+        // The forged high version of the issue: unsigned, signed by another key, or a real
+        // signature with the version raised.
+        let forged = unsigned(1_000_000_000_000, &[0.7]);
+        let rogue = unsigned(1_000_000_000_000, &[0.7]).signed(&Signer::from_seed([9; 32]));
+        let mut raised = msg(6, &[0.7]);
+        raised.version = 1_000_000_000_000;
         let cases = [
             (r.offer(k, &bad_sum), "checksum"),
             (r.offer(k, &wrong_cfg), "config_hash"),
             (r.offer(k, &nan), "policy_check"),
             (r.offer_bytes(k, b"not weights"), "not_foresight"),
+            (r.offer_bytes(k, &forged.encode()), "unsigned"),
+            (r.offer(k, &rogue), "unknown_signer"),
+            (r.offer(k, &raised), "bad_signature"),
         ];
         for (offer, want) in cases {
             match offer {

@@ -305,6 +305,17 @@ pub struct LabelerConfig {
     pub dedup_cache: usize,
     /// Period of the status message, in seconds.
     pub status_period_s: f64,
+    /// The labeler's ed25519 secret key file (`foresight keys init DIR` makes
+    /// `DIR/labeler.key`); every labeled episode is signed with it and the learner refuses
+    /// any other. Required to run.
+    pub signing_key: Option<PathBuf>,
+    /// Where raw episodes refused for their content are kept for inspection (never labeled);
+    /// default `<hold_dir>/quarantine`.
+    pub quarantine_dir: Option<PathBuf>,
+    /// Byte cap of the quarantine directory.
+    pub quarantine_max_bytes: u64,
+    /// Bounds every raw episode must keep (docs/security.md).
+    pub limits: crate::validate::EpisodeLimits,
     pub zenoh: ZenohConfig,
     pub metrics: MetricsConfig,
 }
@@ -318,11 +329,24 @@ impl Default for LabelerConfig {
             rescan_s: 5.0,
             dedup_cache: 4096,
             status_period_s: 2.0,
+            signing_key: None,
+            quarantine_dir: None,
+            quarantine_max_bytes: crate::quarantine::DEFAULT_QUARANTINE_BYTES,
+            limits: crate::validate::EpisodeLimits::default(),
             zenoh: ZenohConfig::default(),
             metrics: MetricsConfig {
                 listen: "0.0.0.0:9102".into(),
             },
         }
+    }
+}
+
+impl LabelerConfig {
+    /// `quarantine_dir`, or `<hold_dir>/quarantine`.
+    pub fn quarantine_dir(&self) -> PathBuf {
+        self.quarantine_dir
+            .clone()
+            .unwrap_or_else(|| self.hold_dir.join("quarantine"))
     }
 }
 
@@ -340,7 +364,7 @@ impl ServiceConfig for LabelerConfig {
                 self.status_period_s
             ));
         }
-        Ok(())
+        self.limits.validate()
     }
 }
 

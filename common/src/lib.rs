@@ -8,6 +8,9 @@ pub mod episode;
 pub mod mcap_episode;
 pub mod metrics;
 pub mod protocol;
+pub mod quarantine;
+pub mod signing;
+pub mod validate;
 
 pub use env::{EnvSpec, Environment, Observation, StepResult};
 pub use episode::{

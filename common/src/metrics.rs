@@ -4,16 +4,68 @@
 //! Every metric is named `foresight_<what>` and every service has
 //! `foresight_refused_messages_total{service,key,reason}`, counting payloads it refused
 //! (the `reason` of a [`crate::protocol::DecodeError`], or a service-specific one such as
-//! `checksum`).
+//! `checksum`). Its `key` label is the key's pattern ([`key_pattern`]:
+//! `<ns>/episodes/raw/*`, not each actor's key), so a sender inventing keys cannot grow the
+//! number of series; and refusals are logged at most [`REFUSAL_LOGS_PER_WINDOW`] times per
+//! [`REFUSAL_LOG_WINDOW`], with a count of the rest.
 
 use prometheus::{
     Encoder, Gauge, GaugeVec, Histogram, HistogramOpts, HistogramVec, IntCounter, IntCounterVec,
     IntGauge, IntGaugeVec, Opts, Registry, TextEncoder,
 };
+use std::collections::{HashMap, HashSet};
 use std::net::SocketAddr;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Refusals logged per window; the rest are counted and summarized once the window ends.
+pub const REFUSAL_LOGS_PER_WINDOW: u32 = 10;
+/// The refusal log window.
+pub const REFUSAL_LOG_WINDOW: Duration = Duration::from_secs(10);
+/// Distinct values a label fed from message content may take per metric
+/// ([`ServiceMetrics::bounded_label`]); later new values are counted as `other`.
+pub const MAX_LABEL_VALUES: usize = 64;
+
+/// The `key` label of a refusal: the key's pattern, with the per-sender chunk (actor id,
+/// version, instance) replaced by `*`; a key of no known shape is `other` (a short plain name
+/// such as `replay` stays as it is).
+pub fn key_pattern(key: &str) -> String {
+    let chunks: Vec<&str> = key.split('/').collect();
+    let pattern = |i: usize, tail: &str| format!("{}/{tail}", chunks[..i].join("/"));
+    for i in 0..chunks.len() {
+        let rest = &chunks[i..];
+        match rest {
+            ["episodes", kind @ ("raw" | "labeled"), _] => {
+                return pattern(i, &format!("episodes/{kind}/*"));
+            }
+            ["ack", _] => return pattern(i, "ack/*"),
+            ["weights", "latest"] => return key.to_string(),
+            ["weights", "v", _] => return pattern(i, "weights/v/*"),
+            ["status", _, _] => return pattern(i, "status/*/*"),
+            ["env", _, ..] => return pattern(i, "env/*/**"),
+            _ => {}
+        }
+    }
+    let plain = !key.is_empty()
+        && key.len() <= 32
+        && key
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    if plain {
+        key.to_string()
+    } else {
+        "other".into()
+    }
+}
+
+#[derive(Debug)]
+struct LogLimit {
+    window_start: Instant,
+    logged: u32,
+    suppressed: u64,
+}
 
 /// The metrics registry of one service process.
 #[derive(Clone)]
@@ -24,6 +76,8 @@ pub struct ServiceMetrics {
     pub refused: IntCounterVec,
     /// `foresight_up{service}`: 1 while the service runs.
     pub up: IntGaugeVec,
+    log_limit: Arc<Mutex<LogLimit>>,
+    label_values: Arc<Mutex<HashMap<String, HashSet<String>>>>,
 }
 
 fn register<C: prometheus::core::Collector + Clone + 'static>(
@@ -68,22 +122,77 @@ impl ServiceMetrics {
             registry,
             refused,
             up,
+            log_limit: Arc::new(Mutex::new(LogLimit {
+                window_start: Instant::now(),
+                logged: 0,
+                suppressed: 0,
+            })),
+            label_values: Arc::default(),
         }
     }
 
-    /// Counts one refused payload on `key` for `reason`, and logs it at warn level.
+    /// Counts one refused payload on `key` (under its [`key_pattern`]) for `reason`, and logs
+    /// it at warn level, rate-limited.
     pub fn refuse(&self, key: &str, reason: &str, detail: &dyn std::fmt::Display) {
         self.refused
-            .with_label_values(&[self.service.as_str(), key, reason])
+            .with_label_values(&[self.service.as_str(), &key_pattern(key), reason])
             .inc();
-        tracing::warn!(service = %self.service, key, reason, "refused message: {detail}");
+        if let Some(suppressed) = self.may_log() {
+            if suppressed > 0 {
+                tracing::warn!(
+                    service = %self.service,
+                    "{suppressed} more refused messages were not logged in the last {:?} \
+                     (see foresight_refused_messages_total)",
+                    REFUSAL_LOG_WINDOW
+                );
+            }
+            tracing::warn!(service = %self.service, key, reason, "refused message: {detail}");
+        }
     }
 
-    /// How many payloads on `key` were refused for `reason` so far.
+    /// `Some(suppressed since the last window)` when a refusal may be logged now.
+    fn may_log(&self) -> Option<u64> {
+        let mut l = self.log_limit.lock().unwrap_or_else(|e| e.into_inner());
+        let now = Instant::now();
+        let mut carried = 0;
+        if now.duration_since(l.window_start) >= REFUSAL_LOG_WINDOW {
+            carried = l.suppressed;
+            *l = LogLimit {
+                window_start: now,
+                logged: 0,
+                suppressed: 0,
+            };
+        }
+        if l.logged < REFUSAL_LOGS_PER_WINDOW {
+            l.logged += 1;
+            Some(carried)
+        } else {
+            l.suppressed += 1;
+            None
+        }
+    }
+
+    /// How many payloads on `key` (its pattern) were refused for `reason` so far.
     pub fn refused_count(&self, key: &str, reason: &str) -> u64 {
         self.refused
-            .with_label_values(&[self.service.as_str(), key, reason])
+            .with_label_values(&[self.service.as_str(), &key_pattern(key), reason])
             .get()
+    }
+
+    /// `value` as a label of `metric` when it is one of the first [`MAX_LABEL_VALUES`]
+    /// distinct values seen for it, else `other`: for labels fed from message content (a task
+    /// name), so that no sender can grow the number of series.
+    pub fn bounded_label(&self, metric: &str, value: &str) -> String {
+        let mut m = self.label_values.lock().unwrap_or_else(|e| e.into_inner());
+        let seen = m.entry(metric.to_string()).or_default();
+        if seen.contains(value) {
+            return value.to_string();
+        }
+        if seen.len() < MAX_LABEL_VALUES && value.len() <= 128 {
+            seen.insert(value.to_string());
+            return value.to_string();
+        }
+        "other".into()
     }
 
     pub fn counter(&self, name: &str, help: &str) -> IntCounter {
@@ -355,7 +464,7 @@ mod tests {
                 "foresight_refused_messages_total",
                 &[
                     ("service", "test"),
-                    ("key", "ns/episodes/raw/x"),
+                    ("key", "ns/episodes/raw/*"),
                     ("reason", "malformed")
                 ]
             ),
@@ -373,6 +482,52 @@ mod tests {
         let addr = server.local_addr();
         drop(server);
         assert!(scrape(addr).is_err(), "server stops when dropped");
+    }
+
+    #[test]
+    fn refusal_series_are_bounded_by_key_pattern() {
+        assert_eq!(key_pattern("ns/a/episodes/raw/x-1"), "ns/a/episodes/raw/*");
+        assert_eq!(
+            key_pattern("ns/episodes/labeled/y"),
+            "ns/episodes/labeled/*"
+        );
+        assert_eq!(key_pattern("foresight/ack/actor-3"), "foresight/ack/*");
+        assert_eq!(
+            key_pattern("foresight/weights/latest"),
+            "foresight/weights/latest"
+        );
+        assert_eq!(
+            key_pattern("foresight/weights/v/17"),
+            "foresight/weights/v/*"
+        );
+        assert_eq!(key_pattern("replay"), "replay");
+        assert_eq!(key_pattern("/tmp/spool/abc.ep"), "other");
+        let m = ServiceMetrics::new("labeler");
+        for i in 0..10_000 {
+            m.refuse(
+                &format!("foresight/episodes/raw/a{i}"),
+                "not_foresight",
+                &"junk",
+            );
+        }
+        assert_eq!(
+            m.refused_count("foresight/episodes/raw/zzz", "not_foresight"),
+            10_000
+        );
+        let text = m.render();
+        let series = text
+            .lines()
+            .filter(|l| l.starts_with("foresight_refused_messages_total{"))
+            .count();
+        assert_eq!(series, 1, "{text}");
+        // Logged at most REFUSAL_LOGS_PER_WINDOW times in this window.
+        assert_eq!(m.log_limit.lock().unwrap().suppressed, 10_000 - 10);
+
+        for i in 0..1000 {
+            m.bounded_label("foresight_x_total", &format!("task{i}"));
+        }
+        assert_eq!(m.bounded_label("foresight_x_total", "task3"), "task3");
+        assert_eq!(m.bounded_label("foresight_x_total", "task999"), "other");
     }
 
     #[test]

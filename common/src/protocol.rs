@@ -7,6 +7,7 @@
 //! [`DecodeError`] that names the key, what was wrong and how to fix it.
 
 use crate::episode::{EPISODE_SCHEMA_VERSION, Episode};
+use crate::signing::{Sig, SigError, Signer, Verifier};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -189,48 +190,126 @@ pub trait WireMessage: Serialize + DeserializeOwned {
 
     /// Decode a payload received on `key`, checking header, schema version and content.
     fn decode(key: &str, bytes: &[u8]) -> Result<Self, DecodeError> {
-        let err = |problem| DecodeError {
+        let (version, body) = decode_header(key, Self::KIND, bytes)?;
+        if version != Self::SCHEMA_VERSION {
+            return Err(DecodeError {
+                key: key.to_string(),
+                kind: Self::KIND,
+                problem: DecodeProblem::SchemaVersion {
+                    expected: Self::SCHEMA_VERSION,
+                    found: version,
+                },
+            });
+        }
+        let msg: Self = decode_body(key, Self::KIND, body)?;
+        msg.validate().map_err(|detail| DecodeError {
             key: key.to_string(),
             kind: Self::KIND,
-            problem,
-        };
-        let (header, used): (Header, usize) =
-            bincode::serde::decode_from_slice(bytes, bincode_config())
-                .map_err(|_| err(DecodeProblem::NotForesight { len: bytes.len() }))?;
-        if header.magic != WIRE_MAGIC {
-            return Err(err(DecodeProblem::NotForesight { len: bytes.len() }));
-        }
-        if header.kind != Self::KIND as u8 {
-            let found = MessageKind::from_u8(header.kind)
-                .map(|k| k.as_str().to_string())
-                .unwrap_or_else(|| format!("unknown (kind byte {})", header.kind));
-            return Err(err(DecodeProblem::WrongKind {
-                expected: Self::KIND,
-                found,
-            }));
-        }
-        if header.schema_version != Self::SCHEMA_VERSION {
-            return Err(err(DecodeProblem::SchemaVersion {
-                expected: Self::SCHEMA_VERSION,
-                found: header.schema_version,
-            }));
-        }
-        let body = &bytes[used..];
-        let (msg, read): (Self, usize) = bincode::serde::decode_from_slice(body, bincode_config())
-            .map_err(|e| {
-                err(DecodeProblem::Malformed {
-                    detail: e.to_string(),
-                })
-            })?;
-        if read != body.len() {
-            return Err(err(DecodeProblem::TrailingBytes {
-                extra: body.len() - read,
-            }));
-        }
-        msg.validate()
-            .map_err(|detail| err(DecodeProblem::Invalid { detail }))?;
+            problem: DecodeProblem::Invalid { detail },
+        })?;
         Ok(msg)
     }
+}
+
+/// Checks magic and kind; returns the schema version and the body.
+fn decode_header<'a>(
+    key: &str,
+    kind: MessageKind,
+    bytes: &'a [u8],
+) -> Result<(u32, &'a [u8]), DecodeError> {
+    let err = |problem| DecodeError {
+        key: key.to_string(),
+        kind,
+        problem,
+    };
+    let (header, used): (Header, usize) =
+        bincode::serde::decode_from_slice(bytes, bincode_config())
+            .map_err(|_| err(DecodeProblem::NotForesight { len: bytes.len() }))?;
+    if header.magic != WIRE_MAGIC {
+        return Err(err(DecodeProblem::NotForesight { len: bytes.len() }));
+    }
+    if header.kind != kind as u8 {
+        let found = MessageKind::from_u8(header.kind)
+            .map(|k| k.as_str().to_string())
+            .unwrap_or_else(|| format!("unknown (kind byte {})", header.kind));
+        return Err(err(DecodeProblem::WrongKind {
+            expected: kind,
+            found,
+        }));
+    }
+    Ok((header.schema_version, &bytes[used..]))
+}
+
+/// Decodes a whole body as `T`.
+fn decode_body<T: DeserializeOwned>(
+    key: &str,
+    kind: MessageKind,
+    body: &[u8],
+) -> Result<T, DecodeError> {
+    let err = |problem| DecodeError {
+        key: key.to_string(),
+        kind,
+        problem,
+    };
+    let (msg, read): (T, usize) = bincode::serde::decode_from_slice(body, bincode_config())
+        .map_err(|e| {
+            err(DecodeProblem::Malformed {
+                detail: e.to_string(),
+            })
+        })?;
+    if read != body.len() {
+        return Err(err(DecodeProblem::TrailingBytes {
+            extra: body.len() - read,
+        }));
+    }
+    Ok(msg)
+}
+
+/// A message signed end to end by the service that made it (crate::signing): the learner
+/// signs weights and acks, the labeler labeled episodes.
+pub trait SignedMessage: WireMessage {
+    /// Domain separation: a signature over one kind of message never verifies as another.
+    const DOMAIN: &'static [u8];
+    /// The bytes the signature covers (every field but the signature itself).
+    fn signed_content(&self) -> Vec<u8>;
+    fn sig(&self) -> &Sig;
+    fn sig_mut(&mut self) -> &mut Sig;
+
+    /// Signs the message in place.
+    fn sign_with(&mut self, signer: &Signer) {
+        let content = self.signed_content();
+        *self.sig_mut() = signer.sign(Self::DOMAIN, &content);
+    }
+
+    /// The message signed, by value.
+    fn signed(mut self, signer: &Signer) -> Self
+    where
+        Self: Sized,
+    {
+        self.sign_with(signer);
+        self
+    }
+
+    /// Checks the signature against the pinned keys.
+    fn verify_with(&self, verifier: &Verifier) -> Result<(), SigError> {
+        verifier.verify(self.sig(), Self::DOMAIN, &self.signed_content())
+    }
+}
+
+fn content_bytes<T: Serialize>(value: &T) -> Vec<u8> {
+    bincode::serde::encode_to_vec(value, bincode_config()).expect("encoding into a Vec cannot fail")
+}
+
+/// sha256 of an episode's wire encoding: what labeled-episode signatures cover, and how a
+/// duplicate id with other content is told from a resend.
+pub fn episode_digest(ep: &Episode) -> [u8; 32] {
+    struct Wire<'a>(&'a Episode);
+    impl Serialize for Wire<'_> {
+        fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+            episode_wire::serialize(self.0, s)
+        }
+    }
+    sha256(&content_bytes(&Wire(ep)))
 }
 
 /// Checks an id used as one chunk of a key expression (actor ids, service instance names):
@@ -405,7 +484,7 @@ impl WireMessage for RawEpisode {
     }
 }
 
-/// An episode with its stage labels attached (labeler → learner).
+/// An episode with its stage labels attached (labeler → learner), signed by the labeler.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LabeledEpisode {
     pub actor_id: String,
@@ -414,11 +493,63 @@ pub struct LabeledEpisode {
     pub episode: Episode,
     /// Copied from the [`RawEpisode`].
     pub finished_unix_ms: u64,
+    /// The labeler's signature over actor id, finish time and [`episode_digest`].
+    pub signature: Sig,
+}
+
+/// Schema 2 of [`LabeledEpisode`] (before signatures), still read from replay stores.
+#[derive(Deserialize)]
+struct LabeledEpisodeV2 {
+    actor_id: String,
+    #[serde(with = "episode_wire")]
+    episode: Episode,
+    finished_unix_ms: u64,
+}
+
+impl LabeledEpisode {
+    /// Decodes a record of the learner's own replay store: this schema, or schema 2 written
+    /// before signatures (returned unsigned; the store is local and was verified on ingest).
+    pub fn decode_stored(key: &str, bytes: &[u8]) -> Result<Self, DecodeError> {
+        let (version, body) = decode_header(key, Self::KIND, bytes)?;
+        if version != 2 {
+            return Self::decode(key, bytes);
+        }
+        let old: LabeledEpisodeV2 = decode_body(key, Self::KIND, body)?;
+        let msg = LabeledEpisode {
+            actor_id: old.actor_id,
+            episode: old.episode,
+            finished_unix_ms: old.finished_unix_ms,
+            signature: Sig::default(),
+        };
+        msg.validate().map_err(|detail| DecodeError {
+            key: key.to_string(),
+            kind: Self::KIND,
+            problem: DecodeProblem::Invalid { detail },
+        })?;
+        Ok(msg)
+    }
+}
+
+impl SignedMessage for LabeledEpisode {
+    const DOMAIN: &'static [u8] = b"foresight/labeled_episode/v3";
+    fn signed_content(&self) -> Vec<u8> {
+        content_bytes(&(
+            &self.actor_id,
+            self.finished_unix_ms,
+            episode_digest(&self.episode),
+        ))
+    }
+    fn sig(&self) -> &Sig {
+        &self.signature
+    }
+    fn sig_mut(&mut self) -> &mut Sig {
+        &mut self.signature
+    }
 }
 
 impl WireMessage for LabeledEpisode {
     const KIND: MessageKind = MessageKind::LabeledEpisode;
-    const SCHEMA_VERSION: u32 = 2;
+    const SCHEMA_VERSION: u32 = 3;
 
     fn validate(&self) -> Result<(), String> {
         validate_key_chunk("actor_id", &self.actor_id)?;
@@ -443,17 +574,40 @@ impl WireMessage for LabeledEpisode {
 }
 
 /// The learner has stored these episodes durably (learner → actor); the actor may delete them.
+/// Signed by the learner; an actor acts only on a valid signature for its own id.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeAck {
     pub learner_id: String,
+    /// The actor whose episodes these are (the ack key's actor).
+    pub actor_id: String,
     pub episode_ids: Vec<String>,
     /// Replay store length after storing them.
     pub replay_len: u64,
+    /// The learner's signature over every field above.
+    pub signature: Sig,
 }
 
 impl WireMessage for EpisodeAck {
     const KIND: MessageKind = MessageKind::EpisodeAck;
-    const SCHEMA_VERSION: u32 = 1;
+    const SCHEMA_VERSION: u32 = 2;
+}
+
+impl SignedMessage for EpisodeAck {
+    const DOMAIN: &'static [u8] = b"foresight/episode_ack/v2";
+    fn signed_content(&self) -> Vec<u8> {
+        content_bytes(&(
+            &self.learner_id,
+            &self.actor_id,
+            &self.episode_ids,
+            self.replay_len,
+        ))
+    }
+    fn sig(&self) -> &Sig {
+        &self.signature
+    }
+    fn sig_mut(&mut self) -> &mut Sig {
+        &mut self.signature
+    }
 }
 
 /// A version of the policy weights (learner → actors). `payload` is opaque here: the policy
@@ -472,6 +626,9 @@ pub struct WeightsMsg {
     pub payload: Vec<u8>,
     /// Unix time in milliseconds when the learner published this version.
     pub created_unix_ms: u64,
+    /// The learner's signature over version, train step, config hash, payload digest and
+    /// creation time; actors accept a version only with it.
+    pub signature: Sig,
 }
 
 impl WeightsMsg {
@@ -484,6 +641,7 @@ impl WeightsMsg {
             sha256: sha256(&payload),
             payload,
             created_unix_ms: unix_ms(),
+            signature: Sig::default(),
         }
     }
 
@@ -495,9 +653,28 @@ impl WeightsMsg {
 
 impl WireMessage for WeightsMsg {
     const KIND: MessageKind = MessageKind::Weights;
-    const SCHEMA_VERSION: u32 = 1;
-    // The checksum is checked by the receiver (actor::weights) so that a mismatch is counted
-    // under its own reason.
+    const SCHEMA_VERSION: u32 = 2;
+    // The signature and the checksum are checked by the receiver (actor::weights) so that a
+    // failure is counted under its own reason.
+}
+
+impl SignedMessage for WeightsMsg {
+    const DOMAIN: &'static [u8] = b"foresight/weights/v2";
+    fn signed_content(&self) -> Vec<u8> {
+        content_bytes(&(
+            self.version,
+            self.train_step,
+            &self.model_config_hash,
+            self.sha256,
+            self.created_unix_ms,
+        ))
+    }
+    fn sig(&self) -> &Sig {
+        &self.signature
+    }
+    fn sig_mut(&mut self) -> &mut Sig {
+        &mut self.signature
+    }
 }
 
 /// Periodic status of one service instance, for dashboards and `foresight up`'s progress line.
@@ -700,6 +877,7 @@ mod tests {
             actor_id: "actor-0".into(),
             episode: ep,
             finished_unix_ms: 1,
+            signature: Sig::default(),
         };
         assert_eq!(
             LabeledEpisode::decode("k", &labeled.encode()).unwrap(),
@@ -708,8 +886,10 @@ mod tests {
 
         let ack = EpisodeAck {
             learner_id: "learner".into(),
+            actor_id: "actor-0".into(),
             episode_ids: vec!["e1".into(), "e2".into()],
             replay_len: 2,
+            signature: Sig::default(),
         };
         assert_eq!(EpisodeAck::decode("k", &ack.encode()).unwrap(), ack);
 
@@ -767,8 +947,10 @@ mod tests {
     fn wrong_kind_and_version_are_named() {
         let ack = EpisodeAck {
             learner_id: "l".into(),
+            actor_id: "a".into(),
             episode_ids: vec![],
             replay_len: 0,
+            signature: Sig::default(),
         };
         let e = RawEpisode::decode("k", &ack.encode()).unwrap_err();
         assert_eq!(e.reason(), "wrong_kind");
@@ -777,13 +959,13 @@ mod tests {
         // Rewrite the schema version in the header: magic (5 bytes: 0xfc + u32), kind (1 byte),
         // then the version as a varint (1 byte for small values).
         let mut bytes = ack.encode();
-        assert_eq!(bytes[6], 1);
+        assert_eq!(bytes[6], 2);
         bytes[6] = 9;
         let e = EpisodeAck::decode("foresight/ack/a", &bytes).unwrap_err();
         assert_eq!(
             e.problem,
             DecodeProblem::SchemaVersion {
-                expected: 1,
+                expected: 2,
                 found: 9
             }
         );
@@ -830,6 +1012,7 @@ mod tests {
             actor_id: "a".into(),
             episode: episode("e3"),
             finished_unix_ms: 1,
+            signature: Sig::default(),
         };
         let e = LabeledEpisode::decode("k", &unlabeled.encode()).unwrap_err();
         assert!(e.to_string().contains("no labels"), "{e}");
@@ -839,8 +1022,10 @@ mod tests {
     fn huge_length_prefix_is_refused_without_allocating() {
         let ack = EpisodeAck {
             learner_id: "l".into(),
+            actor_id: "a".into(),
             episode_ids: vec![],
             replay_len: 0,
+            signature: Sig::default(),
         };
         let mut bytes = ack.encode();
         // Header is 7 bytes; the body starts with the learner id's length (varint 1 = 0x01).
@@ -849,6 +1034,109 @@ mod tests {
         bytes.extend_from_slice(&u64::MAX.to_le_bytes());
         let e = EpisodeAck::decode("k", &bytes).unwrap_err();
         assert_eq!(e.reason(), "malformed");
+    }
+
+    #[test]
+    fn signatures_cover_every_field_and_kind() {
+        let learner = Signer::from_seed([3; 32]);
+        let v = Verifier::of(&learner);
+        let w = WeightsMsg::new(7, 70, "cfg".into(), vec![1, 2, 3]).signed(&learner);
+        w.verify_with(&v).unwrap();
+        let w2 = WeightsMsg::decode("k", &w.encode()).unwrap();
+        w2.verify_with(&v).unwrap();
+        let mut forged = w.clone();
+        forged.version = 1_000_000_000_000;
+        assert_eq!(forged.verify_with(&v), Err(SigError::BadSignature));
+        let mut forged = w.clone();
+        forged.sha256 = sha256(b"other payload");
+        assert_eq!(forged.verify_with(&v), Err(SigError::BadSignature));
+        let unsigned = WeightsMsg::new(8, 0, "cfg".into(), vec![]);
+        assert_eq!(unsigned.verify_with(&v), Err(SigError::Unsigned));
+
+        let ack = EpisodeAck {
+            learner_id: "learner".into(),
+            actor_id: "a0".into(),
+            episode_ids: vec!["e1".into()],
+            replay_len: 1,
+            signature: Sig::default(),
+        }
+        .signed(&learner);
+        ack.verify_with(&v).unwrap();
+        let mut other = ack.clone();
+        other.actor_id = "a1".into();
+        assert_eq!(other.verify_with(&v), Err(SigError::BadSignature));
+        let mut other = ack.clone();
+        other.episode_ids.push("e2".into());
+        assert_eq!(other.verify_with(&v), Err(SigError::BadSignature));
+
+        let mut ep = episode("e9");
+        ep.labels = Some(StageLabels {
+            stage_of_step: vec![0, 0, 1],
+            y: vec![0.0, 0.0, 0.0],
+            source: "sim_events".into(),
+        });
+        let labeler = Signer::from_seed([4; 32]);
+        let l = LabeledEpisode {
+            actor_id: "a0".into(),
+            episode: ep,
+            finished_unix_ms: 5,
+            signature: Sig::default(),
+        }
+        .signed(&labeler);
+        let back = LabeledEpisode::decode("k", &l.encode()).unwrap();
+        back.verify_with(&Verifier::of(&labeler)).unwrap();
+        assert_eq!(
+            back.verify_with(&v).unwrap_err().reason(),
+            "unknown_signer",
+            "a labeled episode signed by another key than the labeler's"
+        );
+        let mut relabeled = back.clone();
+        relabeled.episode.labels.as_mut().unwrap().y = vec![1.0; 3];
+        assert_eq!(
+            relabeled.verify_with(&Verifier::of(&labeler)),
+            Err(SigError::BadSignature),
+            "failure relabeled as success"
+        );
+        // The same signature bytes don't verify as another kind of message.
+        let mut as_ack = ack.clone();
+        as_ack.signature = back.signature.clone();
+        assert!(as_ack.verify_with(&Verifier::of(&labeler)).is_err());
+    }
+
+    #[test]
+    fn stored_labeled_episodes_of_schema_2_still_read() {
+        #[derive(Serialize)]
+        struct V2<'a> {
+            actor_id: &'a str,
+            #[serde(with = "episode_wire")]
+            episode: Episode,
+            finished_unix_ms: u64,
+        }
+        let mut ep = episode("old");
+        ep.labels = Some(StageLabels {
+            stage_of_step: vec![0, 0, 1],
+            y: vec![1.0, 1.0, 0.0],
+            source: "sim_events".into(),
+        });
+        let header = Header {
+            magic: WIRE_MAGIC,
+            kind: MessageKind::LabeledEpisode as u8,
+            schema_version: 2,
+        };
+        let mut bytes = content_bytes(&header);
+        bytes.extend(content_bytes(&V2 {
+            actor_id: "a0",
+            episode: ep.clone(),
+            finished_unix_ms: 3,
+        }));
+        assert_eq!(
+            LabeledEpisode::decode("k", &bytes).unwrap_err().reason(),
+            "schema_version",
+            "the network takes the signed schema only"
+        );
+        let back = LabeledEpisode::decode_stored("replay", &bytes).unwrap();
+        assert_eq!(back.episode, ep);
+        assert!(back.signature.is_unsigned());
     }
 
     #[test]

@@ -8,7 +8,13 @@
 //!   since no ack comes for it.
 //! - Idempotent by episode id: a duplicate raw episode (an actor retrying because the ack has
 //!   not reached it yet) is answered by republishing the labeled episode from a bounded cache,
-//!   which the learner deduplicates.
+//!   which the learner deduplicates. The same id with other content is not a resend: it is
+//!   quarantined (`duplicate_conflict`) and not labeled.
+//! - Every raw episode passes [`check_episode`] against the configured limits before it is
+//!   labeled (so `num_stages = 2^28` is refused before any allocation); one that fails is
+//!   quarantined to `quarantine_dir`, counted by reason, and never labeled or acked.
+//! - Every labeled episode is signed with the labeler's key (`signing_key`); the learner
+//!   accepts labeled episodes signed by that key only.
 
 use crate::annotation::AnnotationDir;
 use crate::label::{LabelOutcome, label_in_place};
@@ -16,8 +22,12 @@ use foresight_common::config::LabelerConfig;
 use foresight_common::durable::{remove_durable, remove_temp_files, write_atomic};
 use foresight_common::metrics::{ServiceMetrics, latency_buckets};
 use foresight_common::protocol::{
-    Keys, LabeledEpisode, RawEpisode, StatusMsg, WireMessage, hex, sha256, unix_ms,
+    Keys, LabeledEpisode, RawEpisode, SignedMessage, StatusMsg, WireMessage, episode_digest, hex,
+    sha256, unix_ms,
 };
+use foresight_common::quarantine::Quarantine;
+use foresight_common::signing::{Sig, Signer};
+use foresight_common::validate::{EpisodeLimits, check_episode};
 use prometheus::{Histogram, IntCounter, IntCounterVec, IntGauge};
 use std::collections::{HashMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -107,6 +117,9 @@ pub enum Handled {
     NotHeld { episode_id: String, error: String },
     /// Not a valid raw episode; counted and dropped.
     Refused { reason: &'static str },
+    /// Decoded, but its content is out of bounds (or conflicts with an episode of the same id
+    /// seen before); counted and kept in the quarantine directory.
+    Quarantined { reason: &'static str },
 }
 
 /// The labeler's state, without any networking: feed it payloads, publish what it returns.
@@ -116,7 +129,11 @@ pub struct LabelerCore {
     hold_dir: PathBuf,
     cache_cap: usize,
     cache_order: VecDeque<String>,
-    cache: HashMap<String, Publish>,
+    /// Episode id -> (digest of the raw episode, what was published for it).
+    cache: HashMap<String, ([u8; 32], Publish)>,
+    limits: EpisodeLimits,
+    signer: Signer,
+    quarantine: Quarantine,
     pub metrics: LabelerMetrics,
 }
 
@@ -125,7 +142,12 @@ fn hold_path(dir: &Path, episode_id: &str) -> PathBuf {
 }
 
 impl LabelerCore {
-    pub fn new(cfg: &LabelerConfig, metrics: LabelerMetrics) -> anyhow::Result<Self> {
+    /// The labeler's state for `cfg`, signing with `signer` (the key of `cfg.signing_key`).
+    pub fn new(
+        cfg: &LabelerConfig,
+        metrics: LabelerMetrics,
+        signer: Signer,
+    ) -> anyhow::Result<Self> {
         let keys = cfg.zenoh.keys().map_err(anyhow::Error::msg)?;
         std::fs::create_dir_all(&cfg.hold_dir).map_err(|e| {
             anyhow::anyhow!(
@@ -135,6 +157,11 @@ impl LabelerCore {
             )
         })?;
         remove_temp_files(&cfg.hold_dir)?;
+        let quarantine = Quarantine::open(
+            &cfg.quarantine_dir(),
+            cfg.quarantine_max_bytes,
+            &metrics.base,
+        )?;
         let core = LabelerCore {
             keys,
             annotations: cfg.annotation_dir.as_ref().map(AnnotationDir::new),
@@ -142,6 +169,9 @@ impl LabelerCore {
             cache_cap: cfg.dedup_cache.max(1),
             cache_order: VecDeque::new(),
             cache: HashMap::new(),
+            limits: cfg.limits.clone(),
+            signer,
+            quarantine,
             metrics,
         };
         core.metrics.held.set(core.held_files()?.len() as i64);
@@ -180,7 +210,32 @@ impl LabelerCore {
                 return Handled::Refused { reason: e.reason() };
             }
         };
-        if let Some(p) = self.cache.get(&raw.episode.id) {
+        if let Some(actor) = self.keys.actor_of_key(key)
+            && actor != raw.actor_id
+        {
+            let detail = format!(
+                "raw episode on `{key}` says it is from actor `{}`; an actor publishes on its \
+                 own key only",
+                raw.actor_id
+            );
+            self.metrics.base.refuse(key, "actor_mismatch", &detail);
+            return Handled::Refused {
+                reason: "actor_mismatch",
+            };
+        }
+        if let Err(bad) = check_episode(&raw.episode, &self.limits, None, false) {
+            return self.quarantine(key, bad.reason, &bad.detail, payload);
+        }
+        let digest = episode_digest(&raw.episode);
+        if let Some((seen, p)) = self.cache.get(&raw.episode.id) {
+            if *seen != digest {
+                let detail = format!(
+                    "episode `{}` arrived again with other content; kept aside, the first one \
+                     stands",
+                    raw.episode.id
+                );
+                return self.quarantine(key, "duplicate_conflict", &detail, payload);
+            }
             self.metrics.duplicates.inc();
             return Handled::Duplicate(p.clone());
         }
@@ -197,11 +252,22 @@ impl LabelerCore {
                     }
                     self.metrics.held.set(self.held_count() as i64);
                 }
-                self.remember(id, p.clone());
+                self.remember(id, digest, p.clone());
                 Handled::Labeled(p)
             }
             Err((raw, reason, label)) => self.hold(&raw, payload, reason, &label),
         }
+    }
+
+    fn quarantine(&self, key: &str, reason: &'static str, detail: &str, payload: &[u8]) -> Handled {
+        self.quarantine.put(key, reason, detail, payload);
+        self.metrics.base.refuse(key, reason, &detail);
+        Handled::Quarantined { reason }
+    }
+
+    /// Payloads in the quarantine directory.
+    pub fn quarantined_count(&self) -> usize {
+        self.quarantine.count()
     }
 
     /// Labels `raw`; on failure returns it with a short reason and the explanation.
@@ -227,13 +293,26 @@ impl LabelerCore {
                 let ep = &raw.episode;
                 self.metrics
                     .labeled
-                    .with_label_values(&[ep.task.as_str(), source, ep.outcome().as_str()])
+                    .with_label_values(&[
+                        &self
+                            .metrics
+                            .base
+                            .bounded_label("foresight_labeler_episodes_total", &ep.task),
+                        source,
+                        ep.outcome().as_str(),
+                    ])
                     .inc();
                 for (stage, p) in ep.stage_points().iter().enumerate() {
                     if *p >= 1.0 {
                         self.metrics
                             .stage_completed
-                            .with_label_values(&[ep.task.as_str(), &stage.to_string()])
+                            .with_label_values(&[
+                                &self.metrics.base.bounded_label(
+                                    "foresight_labeler_stage_completed_total",
+                                    &ep.task,
+                                ),
+                                &stage.to_string(),
+                            ])
                             .inc();
                     }
                 }
@@ -242,7 +321,9 @@ impl LabelerCore {
                     actor_id: raw.actor_id,
                     episode: raw.episode,
                     finished_unix_ms: raw.finished_unix_ms,
-                };
+                    signature: Sig::default(),
+                }
+                .signed(&self.signer);
                 Ok(Publish {
                     key,
                     payload: msg.encode(),
@@ -304,8 +385,8 @@ impl LabelerCore {
         }
     }
 
-    fn remember(&mut self, id: String, p: Publish) {
-        if self.cache.insert(id.clone(), p).is_none() {
+    fn remember(&mut self, id: String, digest: [u8; 32], p: Publish) {
+        if self.cache.insert(id.clone(), (digest, p)).is_none() {
             self.cache_order.push_back(id);
         }
         while self.cache_order.len() > self.cache_cap {
@@ -342,12 +423,13 @@ impl LabelerCore {
                 }
             };
             let id = raw.episode.id.clone();
+            let digest = episode_digest(&raw.episode);
             if let Ok(p) = self.label(raw) {
                 if let Err(e) = remove_durable(&path) {
                     tracing::warn!("cannot remove held {}: {e}", path.display());
                 }
                 tracing::info!("held episode `{id}` labeled after rescan");
-                self.remember(id, p.clone());
+                self.remember(id, digest, p.clone());
                 out.push(p);
             }
         }
@@ -367,7 +449,17 @@ pub fn run(
     use zenoh::Wait;
     use zenoh::qos::CongestionControl;
 
-    let mut core = LabelerCore::new(&cfg, metrics)?;
+    let signer = foresight_common::signing::load_signer(
+        cfg.signing_key.as_deref(),
+        "labeler.signing_key",
+        "FORESIGHT_LABELER__SIGNING_KEY",
+    )
+    .map_err(anyhow::Error::msg)?;
+    tracing::info!(
+        "labeled episodes are signed with key {}",
+        hex(&signer.public())
+    );
+    let mut core = LabelerCore::new(&cfg, metrics, signer)?;
     let keys = core.keys().clone();
     let session = cfg.zenoh.open()?;
     let sub = session
@@ -406,7 +498,10 @@ pub fn run(
                 let bytes = sample.payload().to_bytes();
                 match core.handle_raw(&key, &bytes) {
                     Handled::Labeled(p) | Handled::Duplicate(p) => publish(&p, &core.metrics),
-                    Handled::Held { .. } | Handled::NotHeld { .. } | Handled::Refused { .. } => {}
+                    Handled::Held { .. }
+                    | Handled::NotHeld { .. }
+                    | Handled::Refused { .. }
+                    | Handled::Quarantined { .. } => {}
                 }
             }
             Ok(None) => {}
@@ -502,11 +597,17 @@ mod tests {
     fn core(dir: &Path, ann: Option<PathBuf>) -> LabelerCore {
         let cfg = LabelerConfig {
             hold_dir: dir.join("hold"),
+            quarantine_dir: Some(dir.join("quarantine")),
             annotation_dir: ann,
             dedup_cache: 2,
             ..Default::default()
         };
-        LabelerCore::new(&cfg, LabelerMetrics::new(ServiceMetrics::new("labeler"))).unwrap()
+        LabelerCore::new(
+            &cfg,
+            LabelerMetrics::new(ServiceMetrics::new("labeler")),
+            Signer::from_seed([5; 32]),
+        )
+        .unwrap()
     }
 
     fn raw(id: &str, events: bool) -> Vec<u8> {
@@ -528,6 +629,10 @@ mod tests {
         };
         assert_eq!(p.key, "foresight/episodes/labeled/a0");
         let l = LabeledEpisode::decode(&p.key, &p.payload).unwrap();
+        l.verify_with(&foresight_common::signing::Verifier::of(
+            &Signer::from_seed([5; 32]),
+        ))
+        .expect("signed by the labeler's key");
         assert_eq!(l.episode.labels.unwrap().y, vec![1.0, 1.0, 0.0, 0.0]);
         assert_eq!(c.handle_raw(key, &raw("e1", true)), Handled::Duplicate(p));
         assert_eq!(c.metrics.duplicates.get(), 1);
@@ -559,6 +664,69 @@ mod tests {
             c.handle_raw("k", &raw("c", true)),
             Handled::Duplicate(_)
         ));
+    }
+
+    #[test]
+    fn out_of_bounds_and_conflicting_episodes_are_quarantined() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = core(dir.path(), None);
+        let key = "foresight/episodes/raw/a0";
+        let bomb = |id: &str| {
+            let mut e = episode(id, true);
+            e.num_stages = 1 << 28;
+            RawEpisode {
+                actor_id: "a0".into(),
+                episode: e,
+                finished_unix_ms: 1,
+            }
+            .encode()
+        };
+        assert_eq!(
+            c.handle_raw(key, &bomb("b1")),
+            Handled::Quarantined {
+                reason: "too_large"
+            }
+        );
+        let mut huge = episode("h1", true);
+        huge.steps[1].obs[0] = 3e38;
+        let huge = RawEpisode {
+            actor_id: "a0".into(),
+            episode: huge,
+            finished_unix_ms: 1,
+        };
+        assert_eq!(
+            c.handle_raw(key, &huge.encode()),
+            Handled::Quarantined {
+                reason: "out_of_range"
+            }
+        );
+        assert_eq!(c.quarantined_count(), 2);
+        assert_eq!(c.metrics.base.refused_count(key, "too_large"), 1);
+
+        // Same id, other content: kept aside, the first labeled episode stands.
+        assert!(matches!(
+            c.handle_raw(key, &raw("d1", true)),
+            Handled::Labeled(_)
+        ));
+        assert_eq!(
+            c.handle_raw(key, &raw("d1", false)),
+            Handled::Quarantined {
+                reason: "duplicate_conflict"
+            }
+        );
+        assert!(matches!(
+            c.handle_raw(key, &raw("d1", true)),
+            Handled::Duplicate(_)
+        ));
+        assert_eq!(c.quarantined_count(), 3);
+
+        // An episode published on another actor's key.
+        assert_eq!(
+            c.handle_raw("foresight/episodes/raw/a9", &raw("x1", true)),
+            Handled::Refused {
+                reason: "actor_mismatch"
+            }
+        );
     }
 
     #[test]

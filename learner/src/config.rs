@@ -19,6 +19,9 @@ pub struct ModelSettings {
     pub heads: usize,
     pub loss_mode: LossMode,
     pub learning_rate: f64,
+    /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the
+    /// base of `reproduce` and `up`); `learning_rate` is then the base's own.
+    pub fine_tune_learning_rate: f64,
     pub tau: f64,
     pub nfe: usize,
     pub seed: u64,
@@ -48,6 +51,7 @@ impl Default for ModelSettings {
             heads: p.heads,
             loss_mode: p.loss_mode,
             learning_rate: 1e-3,
+            fine_tune_learning_rate: 1e-3,
             tau: p.tau,
             nfe: p.nfe,
             seed: p.seed,
@@ -95,6 +99,19 @@ pub struct LearnerConfig {
     pub method: Method,
     /// Settings of the IDQL / FQL critics.
     pub baselines: BaselineSettings,
+    /// The learner's ed25519 secret key file (`foresight keys init DIR` makes
+    /// `DIR/learner.key`): every weights version and every ack is signed with it, and actors
+    /// pin its public key. Required to run online.
+    pub signing_key: Option<PathBuf>,
+    /// The labeler's public key file (`DIR/labeler.pub`): labeled episodes signed by any
+    /// other key are refused. Required to run online.
+    pub labeler_public_key: Option<PathBuf>,
+    /// Where labeled episodes refused for their content are kept (default `run_dir/quarantine`).
+    pub quarantine_dir: Option<PathBuf>,
+    /// Byte cap of the quarantine directory.
+    pub quarantine_max_bytes: u64,
+    /// Bounds every labeled episode must keep before it is stored (docs/security.md).
+    pub limits: foresight_common::validate::EpisodeLimits,
     pub zenoh: ZenohConfig,
     pub metrics: MetricsConfig,
 }
@@ -117,6 +134,11 @@ impl Default for LearnerConfig {
             model: ModelSettings::default(),
             method: Method::ForesightFlow,
             baselines: BaselineSettings::default(),
+            signing_key: None,
+            labeler_public_key: None,
+            quarantine_dir: None,
+            quarantine_max_bytes: foresight_common::quarantine::DEFAULT_QUARANTINE_BYTES,
+            limits: foresight_common::validate::EpisodeLimits::default(),
             zenoh: ZenohConfig::default(),
             metrics: MetricsConfig {
                 listen: "0.0.0.0:9104".into(),
@@ -139,10 +161,23 @@ impl ServiceConfig for LearnerConfig {
                 self.online_fraction
             ));
         }
+        for (key, lr) in [
+            ("model.learning_rate", self.model.learning_rate),
+            (
+                "model.fine_tune_learning_rate",
+                self.model.fine_tune_learning_rate,
+            ),
+        ] {
+            if !(lr.is_finite() && lr > 0.0) {
+                return Err(format!(
+                    "{key} is {lr}; it must be a positive number (the default is 1e-3)"
+                ));
+            }
+        }
         if self.publish_every == 0 || self.checkpoint_every == 0 {
             return Err("publish_every and checkpoint_every must be >= 1".into());
         }
-        Ok(())
+        self.limits.validate()
     }
 }
 
@@ -153,5 +188,12 @@ impl LearnerConfig {
 
     pub fn checkpoint_dir(&self) -> PathBuf {
         self.run_dir.join("checkpoints").join("latest")
+    }
+
+    /// `quarantine_dir`, or `run_dir/quarantine`.
+    pub fn quarantine_dir(&self) -> PathBuf {
+        self.quarantine_dir
+            .clone()
+            .unwrap_or_else(|| self.run_dir.join("quarantine"))
     }
 }

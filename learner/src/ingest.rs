@@ -5,10 +5,26 @@
 //! duplicate (an actor resending because an ack was lost) is acked again and not stored twice.
 //! Payloads that don't decode are counted and dropped; a store error is logged and not acked,
 //! so the actor sends the episode again.
+//!
+//! Before anything is stored (docs/security.md):
+//! - the labeled episode must carry a valid signature by the pinned labeler key (refused and
+//!   counted by reason `unsigned`, `unknown_signer` or `bad_signature` otherwise), and its
+//!   actor id must be the actor of the key it arrived on (`actor_mismatch`);
+//! - it must pass [`check_episode`] against the configured limits and the policy's shape; one
+//!   that fails is quarantined, counted by reason and never acked;
+//! - the same id with other content than the stored copy is kept aside in the quarantine
+//!   (`duplicate_conflict`) and acked, since it is then on disk; the stored copy stands.
+//!
+//! Every ack is signed with the learner's key and names the actor it is for.
 
 use crate::replay::{Appended, ReplayStore};
 use foresight_common::metrics::ServiceMetrics;
-use foresight_common::protocol::{EpisodeAck, Keys, LabeledEpisode, WireMessage, unix_ms};
+use foresight_common::protocol::{
+    EpisodeAck, Keys, LabeledEpisode, SignedMessage, WireMessage, episode_digest, unix_ms,
+};
+use foresight_common::quarantine::Quarantine;
+use foresight_common::signing::{Sig, Signer, Verifier};
+use foresight_common::validate::{EpisodeLimits, EpisodeShape, check_episode};
 use prometheus::{Histogram, IntCounter, IntCounterVec};
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -54,11 +70,75 @@ impl IngestMetrics {
     }
 }
 
+/// What ingest checks before it stores and how it acks.
+pub struct IngestGuard {
+    /// The labeler's pinned public key(s).
+    pub labeler: Verifier,
+    /// The learner's key, for acks.
+    pub signer: Arc<Signer>,
+    pub limits: EpisodeLimits,
+    /// The policy's observation and action lengths and tasks; `None`: sizes are only capped.
+    pub shape: Option<EpisodeShape>,
+    pub quarantine: Arc<Quarantine>,
+    /// The namespace's keys, to check a message's actor against its key.
+    pub keys: Keys,
+}
+
+impl IngestGuard {
+    /// Checks one decoded message received on `key`: `Err((reason, detail, quarantine))`.
+    fn check(&self, key: &str, msg: &LabeledEpisode) -> Result<(), (&'static str, String, bool)> {
+        msg.verify_with(&self.labeler).map_err(|e| {
+            (
+                e.reason(),
+                format!(
+                    "labeled episode `{}` on `{key}`: {e}",
+                    msg.episode.id.chars().take(64).collect::<String>()
+                ),
+                false,
+            )
+        })?;
+        if let Some(actor) = self.keys.actor_of_key(key)
+            && actor != msg.actor_id
+        {
+            return Err((
+                "actor_mismatch",
+                format!(
+                    "labeled episode on `{key}` is for actor `{}`; the labeler publishes each \
+                     actor's episodes on that actor's key",
+                    msg.actor_id
+                ),
+                false,
+            ));
+        }
+        check_episode(&msg.episode, &self.limits, self.shape.as_ref(), true)
+            .map_err(|bad| (bad.reason, bad.detail, true))
+    }
+
+    /// The signed ack of `ids` for `actor`.
+    pub fn ack(
+        &self,
+        learner_id: &str,
+        actor: &str,
+        ids: Vec<String>,
+        replay_len: u64,
+    ) -> EpisodeAck {
+        EpisodeAck {
+            learner_id: learner_id.to_string(),
+            actor_id: actor.to_string(),
+            episode_ids: ids,
+            replay_len,
+            signature: Sig::default(),
+        }
+        .signed(&self.signer)
+    }
+}
+
 /// Stores one decoded batch and returns the acks to publish, per actor.
 pub fn store_batch(
     store: &Mutex<ReplayStore>,
     batch: Vec<(String, Vec<u8>)>,
     metrics: &IngestMetrics,
+    guard: &IngestGuard,
 ) -> BTreeMap<String, Vec<String>> {
     let mut acks: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let mut store = store.lock().expect("replay lock");
@@ -70,6 +150,35 @@ pub fn store_batch(
                 continue;
             }
         };
+        if let Err((reason, detail, quarantine)) = guard.check(&key, &msg) {
+            if quarantine {
+                guard.quarantine.put(&key, reason, &detail, &bytes);
+            }
+            metrics.base.refuse(&key, reason, &detail);
+            continue;
+        }
+        if let Some(i) = store.index_of(&msg.episode.id) {
+            let same = store
+                .get(i)
+                .map(|stored| episode_digest(&stored.episode) == episode_digest(&msg.episode))
+                .unwrap_or(true);
+            if !same {
+                let detail = format!(
+                    "episode `{}` arrived with other content than the stored copy; kept aside, \
+                     the stored one stands",
+                    msg.episode.id
+                );
+                metrics.base.refuse(&key, "duplicate_conflict", &detail);
+                if guard
+                    .quarantine
+                    .put(&key, "duplicate_conflict", &detail, &bytes)
+                    .is_some()
+                {
+                    acks.entry(msg.actor_id).or_default().push(msg.episode.id);
+                }
+                continue;
+            }
+        }
         match store.append(&msg) {
             Ok(a) => {
                 if let Appended::Stored(_) = a {
@@ -109,6 +218,7 @@ impl Ingest {
         store: Arc<Mutex<ReplayStore>>,
         learner_id: &str,
         metrics: IngestMetrics,
+        guard: IngestGuard,
     ) -> anyhow::Result<Self> {
         use zenoh::Wait;
         use zenoh::qos::CongestionControl;
@@ -147,14 +257,10 @@ impl Ingest {
                                 )
                             })
                             .collect();
-                        let acks = store_batch(&store, batch, &metrics);
+                        let acks = store_batch(&store, batch, &metrics, &guard);
                         let replay_len = store.lock().expect("replay lock").len() as u64;
                         for (actor, ids) in acks {
-                            let ack = EpisodeAck {
-                                learner_id: learner_id.clone(),
-                                episode_ids: ids,
-                                replay_len,
-                            };
+                            let ack = guard.ack(&learner_id, &actor, ids, replay_len);
                             match session
                                 .put(keys.ack(&actor), ack.encode())
                                 .congestion_control(CongestionControl::Block)
@@ -186,7 +292,18 @@ impl Drop for Ingest {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::tests_support::labeled;
+    use crate::replay::tests_support::{labeled, labeler_key};
+
+    fn guard(dir: &std::path::Path, m: &ServiceMetrics) -> IngestGuard {
+        IngestGuard {
+            labeler: Verifier::of(&labeler_key()),
+            signer: Arc::new(Signer::from_seed([6; 32])),
+            limits: EpisodeLimits::default(),
+            shape: None,
+            quarantine: Arc::new(Quarantine::open(&dir.join("q"), 1 << 20, m).unwrap()),
+            keys: Keys::default(),
+        }
+    }
 
     #[test]
     fn batch_stores_dedups_acks_and_refuses() {
@@ -194,6 +311,7 @@ mod tests {
         let (store, _) = ReplayStore::open(dir.path(), None).unwrap();
         let store = Mutex::new(store);
         let m = IngestMetrics::new(&ServiceMetrics::new("learner"));
+        let g = guard(dir.path(), &m.base);
         let k = "foresight/episodes/labeled/a0";
         let batch = vec![
             (k.to_string(), labeled("e1", 3).encode()),
@@ -201,7 +319,7 @@ mod tests {
             (k.to_string(), labeled("e1", 3).encode()),
             (k.to_string(), labeled("e2", 3).encode()),
         ];
-        let acks = store_batch(&store, batch, &m);
+        let acks = store_batch(&store, batch, &m, &g);
         assert_eq!(acks["a0"], vec!["e1", "e1", "e2"]);
         assert_eq!(store.lock().unwrap().len(), 2);
         assert_eq!(m.base.refused_count(k, "not_foresight"), 1);
@@ -214,5 +332,81 @@ mod tests {
         assert_eq!(m.ingest_lag.get_sample_count(), 2);
         let now_s = unix_ms() as f64 / 1000.0;
         assert!((m.ingest_lag.get_sample_sum() - 2.0 * now_s).abs() < 10.0);
+    }
+
+    #[test]
+    fn unsigned_forged_and_bad_episodes_are_never_stored_or_acked() {
+        let dir = tempfile::tempdir().unwrap();
+        let (store, _) = ReplayStore::open(dir.path(), None).unwrap();
+        let store = Mutex::new(store);
+        let m = IngestMetrics::new(&ServiceMetrics::new("learner"));
+        let g = guard(dir.path(), &m.base);
+        let k = "foresight/episodes/labeled/a0";
+        let mut unsigned = labeled("u1", 3);
+        unsigned.signature = Sig::default();
+        let rogue = labeled("r1", 3).signed(&Signer::from_seed([66; 32]));
+        let mut relabeled = labeled("f1", 3);
+        relabeled.episode.labels.as_mut().unwrap().y = vec![0.0; 3];
+        let mut nan = labeled("n1", 3);
+        nan.episode.labels.as_mut().unwrap().y[1] = f32::NAN;
+        let nan = nan.signed(&labeler_key());
+        let mut huge = labeled("h1", 3);
+        huge.episode.steps[0].obs[0] = 3e38;
+        let huge = huge.signed(&labeler_key());
+        let batch = vec![
+            (k.to_string(), unsigned.encode()),
+            (k.to_string(), rogue.encode()),
+            (k.to_string(), relabeled.encode()),
+            (k.to_string(), nan.encode()),
+            (k.to_string(), huge.encode()),
+            (
+                "foresight/episodes/labeled/a9".to_string(),
+                labeled("m1", 3).encode(),
+            ),
+        ];
+        let acks = store_batch(&store, batch, &m, &g);
+        assert!(acks.is_empty(), "{acks:?}");
+        assert_eq!(store.lock().unwrap().len(), 0);
+        for reason in [
+            "unsigned",
+            "unknown_signer",
+            "bad_signature",
+            "bad_labels",
+            "out_of_range",
+        ] {
+            assert_eq!(m.base.refused_count(k, reason), 1, "{reason}");
+        }
+        assert_eq!(
+            m.base
+                .refused_count("foresight/episodes/labeled/a9", "actor_mismatch"),
+            1
+        );
+        assert_eq!(
+            g.quarantine.count(),
+            2,
+            "the content failures are kept aside"
+        );
+
+        // Same id, other content: kept aside and acked; the stored copy stands.
+        store_batch(
+            &store,
+            vec![(k.to_string(), labeled("d1", 3).encode())],
+            &m,
+            &g,
+        );
+        let mut other = labeled("d1", 3);
+        other.episode.steps[0].obs[0] = 9.0;
+        let other = other.signed(&labeler_key());
+        let acks = store_batch(&store, vec![(k.to_string(), other.encode())], &m, &g);
+        assert_eq!(acks["a0"], vec!["d1"]);
+        assert_eq!(m.base.refused_count(k, "duplicate_conflict"), 1);
+        assert_eq!(g.quarantine.count(), 3);
+        let s = store.lock().unwrap();
+        assert_eq!(s.len(), 1);
+        assert_eq!(s.get(0).unwrap().episode.steps[0].obs[0], 0.0);
+
+        let ack = g.ack("learner", "a0", vec!["d1".into()], 1);
+        ack.verify_with(&Verifier::of(&Signer::from_seed([6; 32])))
+            .unwrap();
     }
 }

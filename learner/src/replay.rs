@@ -511,7 +511,7 @@ impl ReplayStore {
                 path: self.path(),
                 source,
             })?;
-        LabeledEpisode::decode(&self.path(), &buf).map_err(|err| ReplayError::BadRecord {
+        LabeledEpisode::decode_stored(&self.path(), &buf).map_err(|err| ReplayError::BadRecord {
             path: self.path(),
             index,
             detail: err.to_string(),
@@ -569,10 +569,21 @@ pub mod tests_support {
         EPISODE_SCHEMA_VERSION, Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind,
         StageLabels,
     };
-    use foresight_common::protocol::LabeledEpisode;
+    use foresight_common::protocol::{LabeledEpisode, SignedMessage};
+    use foresight_common::signing::{Sig, Signer};
 
-    /// A successful one-stage labeled episode of `steps` steps from actor `a0`.
+    /// The labeler key [`labeled`] episodes are signed with.
+    pub fn labeler_key() -> Signer {
+        Signer::from_seed([42; 32])
+    }
+
+    /// A successful one-stage labeled episode of `steps` steps from actor `a0`, signed with
+    /// [`labeler_key`].
     pub fn labeled(id: &str, steps: usize) -> LabeledEpisode {
+        unsigned(id, steps).signed(&labeler_key())
+    }
+
+    fn unsigned(id: &str, steps: usize) -> LabeledEpisode {
         LabeledEpisode {
             actor_id: "a0".into(),
             episode: Episode {
@@ -604,6 +615,7 @@ pub mod tests_support {
                 }),
             },
             finished_unix_ms: 1,
+            signature: Sig::default(),
         }
     }
 }

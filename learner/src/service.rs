@@ -1,8 +1,15 @@
 //! The learner service: offline pretraining (or resume), then online decoupled-AWR training on
 //! a mix of offline and replayed online chunks, publishing weight versions as it goes.
+//!
+//! Every weights version is signed with the learner's key (`signing_key`), labeled episodes are
+//! taken only with the labeler's signature (`labeler_public_key`), see [`crate::ingest`]. Bad
+//! data never stops the service: a stored episode the policy can't use is skipped and counted
+//! (at start and online), and a batch that is not finite or whose loss is not finite is skipped
+//! and counted in `foresight_learner_skipped_batches_total{reason}`; after
+//! [`MAX_CONSECUTIVE_SKIPS`] in a row the trainer is restored from its last checkpoint.
 
 use crate::config::LearnerConfig;
-use crate::ingest::{Ingest, IngestMetrics};
+use crate::ingest::{Ingest, IngestGuard, IngestMetrics};
 use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, mixed_batch, pretrain};
 use crate::replay::{ReplayMetrics, ReplayStore};
 use crate::weights::WeightsPublisher;
@@ -10,12 +17,13 @@ use anyhow::Context as _;
 use foresight_actor::policy_weights::{Interface, encode_payload};
 use foresight_common::Episode;
 use foresight_common::metrics::ServiceMetrics;
-use foresight_common::protocol::{StatusMsg, WeightsMsg, WireMessage, unix_ms};
+use foresight_common::protocol::{SignedMessage, StatusMsg, WeightsMsg, WireMessage, unix_ms};
+use foresight_common::validate::{EpisodeShape, check_episode};
 use foresight_policy::{
     ChunkDataset, NormalizationMode, PolicyConfig, StepStats, Trainer, load_trainer,
     save_checkpoint,
 };
-use prometheus::{Gauge, GaugeVec, IntCounter, IntGauge};
+use prometheus::{Gauge, GaugeVec, IntCounter, IntCounterVec, IntGauge};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -41,7 +49,18 @@ pub struct LearnerMetrics {
     pub version: IntGauge,
     /// `foresight_learner_online_episodes`: replayed episodes in the online training set.
     pub online_episodes: IntGauge,
+    /// `foresight_learner_skipped_batches_total{reason}`: batches not trained on
+    /// (`non_finite_batch`, `train_error`).
+    pub skipped_batches: IntCounterVec,
+    /// `foresight_learner_skipped_episodes_total`: stored episodes the policy can't use.
+    pub skipped_episodes: IntCounter,
+    /// `foresight_learner_restores_total`: trainer restored from its checkpoint after
+    /// [`MAX_CONSECUTIVE_SKIPS`] skipped batches in a row.
+    pub restores: IntCounter,
 }
+
+/// Skipped batches in a row after which the trainer is restored from its last checkpoint.
+pub const MAX_CONSECUTIVE_SKIPS: u32 = 20;
 
 impl LearnerMetrics {
     pub fn new(base: &ServiceMetrics) -> Self {
@@ -59,6 +78,19 @@ impl LearnerMetrics {
             ),
             version: base.int_gauge("foresight_learner_weights_version", "Latest published weights version"),
             online_episodes: base.int_gauge("foresight_learner_online_episodes", "Replayed episodes in the online training set"),
+            skipped_batches: base.counter_vec(
+                "foresight_learner_skipped_batches_total",
+                "Batches skipped instead of trained on, by reason (non_finite_batch, train_error)",
+                &["reason"],
+            ),
+            skipped_episodes: base.counter(
+                "foresight_learner_skipped_episodes_total",
+                "Stored episodes skipped because the policy can't use them",
+            ),
+            restores: base.counter(
+                "foresight_learner_restores_total",
+                "Trainer restored from its last checkpoint after repeated skipped batches",
+            ),
             base: base.clone(),
         }
     }
@@ -131,7 +163,11 @@ pub fn policy_config(
         .with_depth(m.depth)
         .with_heads(m.heads)
         .with_loss_mode(m.loss_mode)
-        .with_learning_rate(m.learning_rate)
+        .with_learning_rate(if cfg.init_checkpoint.is_some() {
+            m.fine_tune_learning_rate
+        } else {
+            m.learning_rate
+        })
         .with_tau(m.tau)
         .with_nfe(m.nfe)
         .with_seed(m.seed)
@@ -276,9 +312,38 @@ pub fn run(
         return Ok(());
     }
     let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
+    // Keys first: a missing key is a config error, found before any training.
+    let signer = Arc::new(
+        foresight_common::signing::load_signer(
+            cfg.signing_key.as_deref(),
+            "learner.signing_key",
+            "FORESIGHT_LEARNER__SIGNING_KEY",
+        )
+        .map_err(anyhow::Error::msg)?,
+    );
+    let labeler = foresight_common::signing::load_verifier(
+        cfg.labeler_public_key.as_deref(),
+        "learner.labeler_public_key",
+        "FORESIGHT_LEARNER__LABELER_PUBLIC_KEY",
+    )
+    .map_err(anyhow::Error::msg)?;
+    tracing::info!(
+        "weights and acks are signed with key {}; labeled episodes are taken from {labeler:?}",
+        foresight_common::protocol::hex(&signer.public())
+    );
+    let quarantine = Arc::new(foresight_common::quarantine::Quarantine::open(
+        &cfg.quarantine_dir(),
+        cfg.quarantine_max_bytes,
+        &base,
+    )?);
     let metrics = LearnerMetrics::new(&base);
     let (mut trainer, offline) = prepare(&cfg, &env, Some(&metrics), &mut |_| {})?;
     let interface = Interface::of(&trainer.config);
+    let shape = EpisodeShape {
+        obs_dim: trainer.config.obs_dim,
+        action_dim: trainer.config.action_dim,
+        tasks: trainer.config.tasks.clone(),
+    };
 
     let (store, report) = ReplayStore::open(&cfg.replay_dir(), Some(ReplayMetrics::new(&base)))?;
     tracing::info!("replay store {}: {report:?}", cfg.replay_dir().display());
@@ -290,6 +355,14 @@ pub fn run(
         store.clone(),
         &cfg.instance,
         IngestMetrics::new(&base),
+        IngestGuard {
+            labeler,
+            signer: signer.clone(),
+            limits: cfg.limits.clone(),
+            shape: Some(shape.clone()),
+            quarantine,
+            keys: keys.clone(),
+        },
     )?;
     let publisher = WeightsPublisher::start(&session, &keys, cfg.keep_versions)?;
     let _token = session
@@ -305,12 +378,9 @@ pub fn run(
         *version += 1;
         foresight_common::durable::write_atomic(&version_file, version.to_string().as_bytes())?;
         let payload = encode_payload(&trainer.policy())?;
-        publisher.publish(&WeightsMsg::new(
-            *version,
-            trainer.step,
-            interface.hash(),
-            payload,
-        ))?;
+        publisher.publish(
+            &WeightsMsg::new(*version, trainer.step, interface.hash(), payload).signed(&signer),
+        )?;
         metrics.version.set(*version as i64);
         tracing::info!(
             "published weights version {version} (step {})",
@@ -327,27 +397,36 @@ pub fn run(
         .get("replay_consumed")
         .and_then(|v| v.as_u64())
         .unwrap_or(0) as usize;
+    // A stored episode the policy can't use (a bad record, or one stored before validation)
+    // is skipped and counted: the learner always starts.
+    let usable = |i: usize, s: &ReplayStore, online: &mut ChunkDataset| {
+        let result = s.get(i).map_err(anyhow::Error::from).and_then(|msg| {
+            check_episode(&msg.episode, &cfg.limits, Some(&shape), true)?;
+            online.push(&msg.episode)
+        });
+        if let Err(e) = result {
+            metrics.skipped_episodes.inc();
+            metrics.base.refuse("replay", "unusable_episode", &e);
+        }
+    };
     {
         let s = store.lock().expect("replay lock");
         let upto = consumed.min(s.len());
         for i in 0..upto {
-            online.push(&s.get(i)?.episode)?;
+            usable(i, &s, &mut online);
         }
         consumed = upto;
     }
+    let mut skips_in_a_row = 0u32;
     let started = Instant::now();
     let mut last_status = (Instant::now(), trainer.step);
     while !stop.load(Ordering::Relaxed) && (cfg.max_steps == 0 || trainer.step < cfg.max_steps) {
-        let fresh = {
+        {
             let s = store.lock().expect("replay lock");
-            let new: Vec<_> = (consumed..s.len()).filter_map(|i| s.get(i).ok()).collect();
-            new
-        };
-        for msg in fresh {
-            if let Err(e) = online.push(&msg.episode) {
-                metrics.base.refuse("replay", "unusable_episode", &e);
+            while consumed < s.len() {
+                usable(consumed, &s, &mut online);
+                consumed += 1;
             }
-            consumed += 1;
         }
         metrics.online_episodes.set(online.num_episodes() as i64);
         let batch = mixed_batch(
@@ -361,7 +440,48 @@ pub fn run(
             std::thread::sleep(Duration::from_millis(100));
             continue;
         }
-        let stats = trainer.train_step(&batch)?;
+        let finite = batch.obs.iter().all(|v| v.is_finite())
+            && batch.actions.iter().all(|v| v.is_finite())
+            && batch.y.iter().all(|v| v.is_finite());
+        let stats = if finite {
+            trainer.train_step(&batch).map_err(|e| ("train_error", e))
+        } else {
+            Err((
+                "non_finite_batch",
+                anyhow::anyhow!("the batch holds non-finite values"),
+            ))
+        };
+        let stats = match stats {
+            Ok(s) => {
+                skips_in_a_row = 0;
+                s
+            }
+            Err((reason, e)) => {
+                metrics.skipped_batches.with_label_values(&[reason]).inc();
+                metrics.base.refuse("batch", reason, &e);
+                skips_in_a_row += 1;
+                if skips_in_a_row >= MAX_CONSECUTIVE_SKIPS
+                    && let Some(dir) =
+                        foresight_policy::checkpoint::resolve_checkpoint(&cfg.checkpoint_dir())
+                {
+                    match load_trainer(&dir, None) {
+                        Ok(t) => {
+                            tracing::warn!(
+                                "{skips_in_a_row} batches skipped in a row; trainer restored \
+                                 from {} (step {})",
+                                dir.display(),
+                                t.step
+                            );
+                            trainer = t;
+                            metrics.restores.inc();
+                        }
+                        Err(e) => tracing::error!("cannot restore the trainer: {e:#}"),
+                    }
+                    skips_in_a_row = 0;
+                }
+                continue;
+            }
+        };
         metrics.record(&stats);
         if trainer.step % cfg.publish_every == 0 {
             publish(&trainer, &mut version)?;

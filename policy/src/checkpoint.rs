@@ -388,6 +388,98 @@ pub fn fine_tune_trainer(config: PolicyConfig, base: &Policy) -> anyhow::Result<
     Ok(trainer)
 }
 
+/// Caps on a policy that arrives over the network ([`validate_for_inference`]): far above
+/// the suite's (obs 40, actions 7, H 16, width 256, depth 3, 5 tasks), far below what would
+/// exhaust an actor's memory or time.
+pub const MAX_INTERFACE_DIM: usize = 4096;
+pub const MAX_TASKS: usize = 1024;
+pub const MAX_TASK_NAME: usize = 256;
+pub const MAX_HORIZON: usize = 1024;
+pub const MAX_D_MODEL: usize = 8192;
+pub const MAX_DEPTH: usize = 64;
+pub const MAX_HEADS: usize = 256;
+pub const MAX_MLP_RATIO: usize = 16;
+pub const MAX_NFE: usize = 1024;
+/// Largest `depth * mlp_ratio * d_model^2` (about the trunk's parameter count).
+pub const MAX_TRUNK_PARAMS: u128 = 1 << 31;
+
+/// Everything a received policy's config and normalizer must satisfy before any use: the
+/// config's own rules, the size caps above, and a normalizer of the config's dimensions with
+/// finite statistics (a wrong length would otherwise panic while normalizing). The error names
+/// the field and the bound.
+pub fn validate_for_inference(
+    config: &PolicyConfig,
+    normalizer: &Normalizer,
+) -> anyhow::Result<()> {
+    config.validate()?;
+    let caps = [
+        ("obs_dim", config.obs_dim, MAX_INTERFACE_DIM),
+        ("action_dim", config.action_dim, MAX_INTERFACE_DIM),
+        ("tasks", config.tasks.len(), MAX_TASKS),
+        ("horizon", config.horizon, MAX_HORIZON),
+        ("d_model", config.d_model, MAX_D_MODEL),
+        ("depth", config.depth, MAX_DEPTH),
+        ("heads", config.heads, MAX_HEADS),
+        ("mlp_ratio", config.mlp_ratio, MAX_MLP_RATIO),
+        ("nfe", config.nfe, MAX_NFE),
+        ("baseline_nfe", config.baseline_nfe, MAX_NFE),
+    ];
+    for (name, value, max) in caps {
+        anyhow::ensure!(
+            value <= max,
+            "policy config: `{name}` is {value}, at most {max} is accepted"
+        );
+    }
+    if let Some(t) = config.tasks.iter().find(|t| t.len() > MAX_TASK_NAME) {
+        bail!(
+            "policy config: a task name is {} bytes, at most {MAX_TASK_NAME}",
+            t.len()
+        );
+    }
+    let trunk =
+        config.depth as u128 * config.mlp_ratio.max(1) as u128 * (config.d_model as u128).pow(2);
+    anyhow::ensure!(
+        trunk <= MAX_TRUNK_PARAMS,
+        "policy config: depth {} x mlp_ratio {} x d_model {}^2 = {trunk} trunk parameters, at most \
+         {MAX_TRUNK_PARAMS}",
+        config.depth,
+        config.mlp_ratio,
+        config.d_model
+    );
+    for (what, stats, dim) in [
+        ("obs", &normalizer.obs, config.obs_dim),
+        ("action", &normalizer.action, config.action_dim),
+    ] {
+        for (field, v) in [
+            ("mean", &stats.mean),
+            ("std", &stats.std),
+            ("q01", &stats.q01),
+            ("q99", &stats.q99),
+        ] {
+            anyhow::ensure!(
+                v.len() == dim,
+                "normalizer {what}.{field} has {} values, the config's {what} dimension is {dim}",
+                v.len()
+            );
+            anyhow::ensure!(
+                v.iter().all(|x| x.is_finite()),
+                "normalizer {what}.{field} holds non-finite values"
+            );
+        }
+    }
+    anyhow::ensure!(
+        normalizer.range_floor.is_finite() && normalizer.range_floor > 0.0,
+        "normalizer range_floor is {}; it must be finite and > 0",
+        normalizer.range_floor
+    );
+    anyhow::ensure!(
+        normalizer.obs_clip.is_finite() && normalizer.obs_clip >= 0.0,
+        "normalizer obs_clip is {}; it must be finite and >= 0",
+        normalizer.obs_clip
+    );
+    Ok(())
+}
+
 /// The weights an actor receives: config, normalizer and model in one self-describing blob.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct WeightsBlob {
@@ -430,6 +522,7 @@ impl WeightsBlob {
         let normalizer: Normalizer = serde_json::from_str(&self.normalizer_json)
             .context("weights blob: invalid normalizer")?;
         check_shapes(Path::new("<weights blob>"), &config, expected)?;
+        validate_for_inference(&config, &normalizer).context("weights blob")?;
         let device = cpu_device();
         let model = load_model(&config, self.model, &device, "weights blob")?;
         anyhow::ensure!(all_finite(&model), "weights blob holds non-finite values");

@@ -58,7 +58,8 @@ pub fn run(mut args: ActorArgs) -> anyhow::Result<()> {
         cfg.zenoh.mode
     );
     let stop = super::stop_on_signal();
-    match cfg.remote_name() {
+    let id = cfg.actor_id();
+    let done = match cfg.remote_name() {
         Some(name) => {
             let session = cfg.zenoh.open()?;
             let mut env = foresight_actor::remote_env::RemoteEnv::new(
@@ -70,5 +71,7 @@ pub fn run(mut args: ActorArgs) -> anyhow::Result<()> {
             foresight_actor::service::run(cfg, &mut env, base, stop)
         }
         None => foresight_actor::service::run(cfg, &mut foresight_sim::Sim::new(), base, stop),
-    }
+    }?;
+    println!("foresight actor {id}: stopped after {done} finished episodes");
+    Ok(())
 }

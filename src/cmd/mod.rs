@@ -3,6 +3,7 @@
 pub mod actor;
 pub mod dataset;
 pub mod eval;
+pub mod keys;
 pub mod labeler;
 pub mod learner;
 pub mod pretrain;

@@ -326,6 +326,16 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         args.actors, args.minutes
     );
     let s = |v: &str| v.to_string();
+    // Fresh signing keys for this run: weights, acks and labeled episodes are signed end to end
+    // (docs/security.md). The loopback transport itself stays plain TCP without TLS.
+    let key_dir = run_dir.join("keys");
+    if !key_dir.join("learner.key").exists() {
+        foresight_common::signing::init_keys(&key_dir, false).map_err(anyhow::Error::msg)?;
+    }
+    println!(
+        "signing keys in {}; the loopback transport is plain TCP (no TLS, no ACL)",
+        key_dir.display()
+    );
     let mut endpoints: Vec<String> = Vec::new();
     let mut services: Vec<Service> = Vec::new();
     let mut start_peer = |name: &str, role: &str, extra: Vec<String>| -> anyhow::Result<()> {
@@ -334,6 +344,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         if !endpoints.is_empty() {
             v.extend([s("--peer"), endpoints.join(",")]);
         }
+        v.extend(super::keys::set_flags(role, &key_dir));
         v.extend(extra);
         services.push(spawn(name, &v, &logs, free_port()?)?);
         endpoints.push(endpoint);

@@ -14,6 +14,65 @@ use std::time::{Duration, Instant};
 use foresight_common::episode::{
     EPISODE_SCHEMA_VERSION, Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind,
 };
+use foresight_common::signing::{Signer, Verifier};
+
+/// The learner's signing key in tests (fixed, so that child processes agree on it).
+pub fn learner_key() -> Signer {
+    Signer::from_seed([0x4c; 32])
+}
+
+/// The labeler's signing key in tests: the key `foresight_learner`'s labeled fixtures are
+/// signed with.
+pub fn labeler_key() -> Signer {
+    foresight_learner::replay::tests_support::labeler_key()
+}
+
+/// The learner's public key, as actors pin it.
+pub fn learner_verifier() -> Verifier {
+    Verifier::of(&learner_key())
+}
+
+/// A directory with `learner.key/.pub` and `labeler.key/.pub` of [`learner_key`] and
+/// [`labeler_key`], written once per test process.
+pub fn key_dir() -> &'static Path {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("foresight-test-keys-{}", std::process::id()));
+        learner_key().save(&dir, "learner", true).unwrap();
+        labeler_key().save(&dir, "labeler", true).unwrap();
+        dir
+    })
+}
+
+/// What an in-process learner ingest checks, with the test keys, quarantining into `dir`.
+pub fn ingest_guard(
+    dir: &Path,
+    keys: &foresight_common::protocol::Keys,
+    base: &foresight_common::metrics::ServiceMetrics,
+) -> foresight_learner::ingest::IngestGuard {
+    foresight_learner::ingest::IngestGuard {
+        labeler: Verifier::of(&labeler_key()),
+        signer: std::sync::Arc::new(learner_key()),
+        limits: Default::default(),
+        shape: None,
+        quarantine: std::sync::Arc::new(
+            foresight_common::quarantine::Quarantine::open(dir, 64 << 20, base).unwrap(),
+        ),
+        keys: keys.clone(),
+    }
+}
+
+/// The variables that point every service at the [`key_dir`] keys.
+pub fn key_env() -> Vec<(&'static str, String)> {
+    let d = key_dir();
+    let f = |name: &str| d.join(name).display().to_string();
+    vec![
+        ("FORESIGHT_LEARNER__SIGNING_KEY", f("learner.key")),
+        ("FORESIGHT_LEARNER__LABELER_PUBLIC_KEY", f("labeler.pub")),
+        ("FORESIGHT_LABELER__SIGNING_KEY", f("labeler.key")),
+        ("FORESIGHT_ACTOR__LEARNER_PUBLIC_KEY", f("learner.pub")),
+    ]
+}
 
 /// A directory removed when dropped.
 pub struct TempDir(pub PathBuf);
@@ -87,8 +146,13 @@ impl Proc {
         }
     }
 
-    /// The foresight binary with `args`.
+    /// The foresight binary with `args`, its keys from [`key_env`].
     pub fn foresight(name: &str, args: &[&str]) -> Proc {
+        Proc::spawn(name, Proc::foresight_command(args))
+    }
+
+    /// The command [`Proc::foresight`] runs, to add to it.
+    pub fn foresight_command(args: &[&str]) -> Command {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_foresight"));
         cmd.args(args).env("RUST_LOG", "warn");
         for (k, _) in std::env::vars() {
@@ -96,7 +160,10 @@ impl Proc {
                 cmd.env_remove(k);
             }
         }
-        Proc::spawn(name, cmd)
+        for (k, v) in key_env() {
+            cmd.env(k, v);
+        }
+        cmd
     }
 
     /// A `foresight router` on a free loopback port in namespace `ns`, up and serving; returns
