@@ -56,9 +56,9 @@ pub fn encode_payload(policy: &Policy) -> anyhow::Result<Vec<u8>> {
 
 /// Decodes and validates a payload (hash, shapes, finiteness) for `interface`.
 pub fn decode_payload(bytes: &[u8], interface: &Interface) -> anyhow::Result<Policy> {
-    let (blob, _): (WeightsBlob, usize) =
-        bincode::serde::decode_from_slice(bytes, bincode::config::standard())
-            .map_err(|e| anyhow::anyhow!("weights payload is not a WeightsBlob: {e}"))?;
+    // Bounded: a length prefix can't make this allocate more than a multiple of the payload.
+    let (blob, _): (WeightsBlob, usize) = foresight_common::protocol::decode_limited(bytes)
+        .map_err(|e| anyhow::anyhow!("weights payload is not a WeightsBlob: {e}"))?;
     let policy = blob.into_policy(None)?;
     let got = Interface::of(&policy.config);
     anyhow::ensure!(
@@ -82,5 +82,94 @@ impl WeightsDecoder for PolicyDecoder {
 
     fn decode(&self, msg: &WeightsMsg) -> Result<Policy, String> {
         decode_payload(&msg.payload, &self.interface).map_err(|e| e.to_string())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use foresight_policy::{Normalizer, Trainer};
+    use sha2::{Digest, Sha256};
+
+    fn content_hash(b: &WeightsBlob) -> String {
+        let mut h = Sha256::new();
+        for p in [
+            b.config_json.as_bytes(),
+            b.normalizer_json.as_bytes(),
+            &b.model,
+        ] {
+            h.update((p.len() as u64).to_le_bytes());
+            h.update(p);
+        }
+        format!("{:x}", h.finalize())
+    }
+
+    fn tiny() -> (Policy, Interface) {
+        let config = PolicyConfig::new(2, 3, vec!["t".into()])
+            .with_d_model(8)
+            .with_depth(1)
+            .with_horizon(2);
+        let interface = Interface::of(&config);
+        let policy = Trainer::new(config, Normalizer::identity(3, 2))
+            .unwrap()
+            .policy();
+        (policy, interface)
+    }
+
+    /// Re-encodes `blob` after `f` with a consistent content hash: what a forger with a real
+    /// blob could send.
+    fn forged(
+        blob: &WeightsBlob,
+        f: impl Fn(&mut serde_json::Value, &mut serde_json::Value),
+    ) -> Vec<u8> {
+        let mut b = blob.clone();
+        let mut cfg: serde_json::Value = serde_json::from_str(&b.config_json).unwrap();
+        let mut norm: serde_json::Value = serde_json::from_str(&b.normalizer_json).unwrap();
+        f(&mut cfg, &mut norm);
+        b.config_json = cfg.to_string();
+        b.normalizer_json = norm.to_string();
+        b.content_hash = content_hash(&b);
+        bincode::serde::encode_to_vec(&b, bincode::config::standard()).unwrap()
+    }
+
+    #[test]
+    fn bad_normalizers_and_configs_are_refused_without_panic() {
+        let (policy, interface) = tiny();
+        let bytes = encode_payload(&policy).unwrap();
+        decode_payload(&bytes, &interface).expect("the real blob decodes");
+        let (blob, _): (WeightsBlob, usize) =
+            bincode::serde::decode_from_slice(&bytes, bincode::config::standard()).unwrap();
+        let cases: Vec<(Vec<u8>, &str)> = vec![
+            (
+                forged(&blob, |_, n| n["obs"]["q99"] = serde_json::json!([1.0])),
+                "obs.q99 has 1 values",
+            ),
+            (
+                forged(&blob, |_, n| {
+                    n["action"]["mean"] = serde_json::json!([0.0, 0.0, 0.0, 0.0])
+                }),
+                "action.mean has 4 values",
+            ),
+            (
+                forged(&blob, |_, n| n["range_floor"] = serde_json::json!(-1.0)),
+                "range_floor",
+            ),
+            (
+                forged(&blob, |c, _| c["nfe"] = serde_json::json!(1_000_000)),
+                "`nfe` is 1000000",
+            ),
+            (
+                forged(&blob, |c, _| c["d_model"] = serde_json::json!(1usize << 20)),
+                "`d_model`",
+            ),
+            (
+                forged(&blob, |c, _| c["horizon"] = serde_json::json!(0)),
+                "horizon",
+            ),
+        ];
+        for (bytes, want) in cases {
+            let err = decode_payload(&bytes, &interface).unwrap_err();
+            assert!(format!("{err:#}").contains(want), "{want}: {err:#}");
+        }
     }
 }

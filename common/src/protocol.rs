@@ -240,6 +240,34 @@ fn decode_header<'a>(
     Ok((header.schema_version, &bytes[used..]))
 }
 
+/// How many bytes a body may claim while decoding, per byte of its length: a length prefix
+/// may not make the decoder allocate more than this multiple of what was received (a 12-byte
+/// message claiming a 16 MiB string is refused before the allocation). In-memory episodes are
+/// at most ~24x their encoding (a step with empty vectors: 3 bytes on the wire, 72 in memory).
+const CLAIM_PER_BYTE: usize = 64;
+
+/// `bincode::serde::decode_from_slice` (standard config) with a size limit of
+/// [`CLAIM_PER_BYTE`] times the input (at least 64 KiB, at most [`MAX_MESSAGE_BYTES`]): for
+/// every bincode decode of bytes from the network (e.g. the weights blob inside a payload).
+pub fn decode_limited<T: DeserializeOwned>(
+    bytes: &[u8],
+) -> Result<(T, usize), bincode::error::DecodeError> {
+    use bincode::config::standard;
+    use bincode::serde::decode_from_slice;
+    let need = bytes.len().saturating_mul(CLAIM_PER_BYTE);
+    if need <= 1 << 16 {
+        decode_from_slice(bytes, standard().with_limit::<{ 1 << 16 }>())
+    } else if need <= 1 << 20 {
+        decode_from_slice(bytes, standard().with_limit::<{ 1 << 20 }>())
+    } else if need <= 1 << 24 {
+        decode_from_slice(bytes, standard().with_limit::<{ 1 << 24 }>())
+    } else if need <= 1 << 27 {
+        decode_from_slice(bytes, standard().with_limit::<{ 1 << 27 }>())
+    } else {
+        decode_from_slice(bytes, bincode_config())
+    }
+}
+
 /// Decodes a whole body as `T`.
 fn decode_body<T: DeserializeOwned>(
     key: &str,
@@ -251,12 +279,11 @@ fn decode_body<T: DeserializeOwned>(
         kind,
         problem,
     };
-    let (msg, read): (T, usize) = bincode::serde::decode_from_slice(body, bincode_config())
-        .map_err(|e| {
-            err(DecodeProblem::Malformed {
-                detail: e.to_string(),
-            })
-        })?;
+    let (msg, read): (T, usize) = decode_limited(body).map_err(|e| {
+        err(DecodeProblem::Malformed {
+            detail: e.to_string(),
+        })
+    })?;
     if read != body.len() {
         return Err(err(DecodeProblem::TrailingBytes {
             extra: body.len() - read,
