@@ -559,3 +559,44 @@ fn spool_stops_at_its_quota_and_drains() {
         "every spooled episode stored, once"
     );
 }
+
+/// Row 9: a rogue queryable on the env bridge key beside the real server. The actor used to
+/// take the first reply; now two answers are an error naming the cause.
+#[test]
+fn a_second_env_server_on_the_bridge_key_is_refused() {
+    use foresight_common::Environment;
+    let ns = namespace("se");
+    let (_router, endpoint) = Proc::router(&ns);
+    let (server, _) = client(&endpoint, &ns);
+    let (rogue, _) = client(&endpoint, &ns);
+    let key = format!("{ns}/env/bench/**");
+    let answer = |s: &zenoh::Session| {
+        s.declare_queryable(&key)
+            .callback(|q| {
+                let k = q.key_expr().clone();
+                let _ = q.reply(k, b"{}".to_vec()).wait();
+            })
+            .wait()
+            .unwrap()
+    };
+    let real = answer(&server);
+    let fake = answer(&rogue);
+    let (actor, _) = client(&endpoint, &ns);
+    let mut env =
+        foresight_actor::remote_env::RemoteEnv::new(actor, &ns, "bench", Duration::from_secs(2));
+    let err = wait_for(Duration::from_secs(20), || {
+        let e = env.reset("cube_stack", 1).unwrap_err().to_string();
+        e.contains("2 servers answered").then_some(e)
+    });
+    assert!(err.is_some(), "two answering servers were not refused");
+    drop(fake);
+    let err = wait_for(Duration::from_secs(20), || {
+        let e = env.reset("cube_stack", 1).unwrap_err().to_string();
+        e.contains("malformed").then_some(e)
+    });
+    assert!(
+        err.is_some(),
+        "with one server the call reaches the reply check"
+    );
+    drop(real);
+}

@@ -49,14 +49,30 @@ impl RemoteEnv {
         let key = format!("{}/{op}", self.prefix);
         let mut req = body;
         req["schema_version"] = BRIDGE_SCHEMA_VERSION.into();
+        // Every queryable on the key answers (no consolidation): exactly one environment
+        // server may serve it, so a second (rogue or misconfigured) one is an error instead of
+        // a race for the first reply.
         let replies = self
             .session
             .get(&key)
             .payload(serde_json::to_vec(&req)?)
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
             .timeout(self.timeout)
             .wait()
             .map_err(|e| anyhow::anyhow!("remote env: query {key} failed: {e}"))?;
-        let reply = replies.recv().map_err(|_| {
+        let mut all = Vec::new();
+        while let Ok(r) = replies.recv() {
+            all.push(r);
+        }
+        anyhow::ensure!(
+            all.len() <= 1,
+            "remote env: {} servers answered on {key}; exactly one environment server may serve \
+             it (another process serves the same key: stop it, or restrict the key with zenoh \
+             access control, docs/security.md)",
+            all.len()
+        );
+        let reply = all.pop().ok_or_else(|| {
             anyhow::anyhow!(
                 "remote env: no answer on {key} within {:?}; is the environment server running?",
                 self.timeout
