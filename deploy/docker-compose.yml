@@ -5,7 +5,11 @@
 #   docker compose -f deploy/docker-compose.yml --profile observability up -d   # + Prometheus, Grafana
 #
 # Every service is a Zenoh client of `router`; actors on other machines connect to the router's
-# published port (FORESIGHT_ROUTER_PUBLISH, default 7447 on every interface).
+# published port (FORESIGHT_ROUTER_PUBLISH, default 127.0.0.1:7447; set e.g. 0.0.0.0:7447 to
+# open it to other machines, docs/security.md).
+# Signing keys (docs/security.md): the one-shot `keys` service makes them on the first `up`
+# into one volume per role: the learner's secret key only in keys-learner, the labeler's only in
+# keys-labeler, the public keys in keys-public (mounted by every actor).
 # Metrics: each service serves /metrics on its default port (router 9101, labeler 9102,
 # actor 9103, learner 9104), published on an ephemeral 127.0.0.1 port
 # (`docker compose port learner 9104`, `docker compose port --index 2 actor 9103`).
@@ -18,6 +22,8 @@ x-foresight: &foresight
   restart: unless-stopped
   stop_grace_period: 30s
   networks: [foresight]
+  cap_drop: [ALL]
+  security_opt: ["no-new-privileges:true"]
 
 x-env: &env
   FORESIGHT_ROUTER: tcp/router:7447
@@ -25,6 +31,16 @@ x-env: &env
   RUST_LOG: ${RUST_LOG:-info}
 
 services:
+  # One-shot: the learner's and the labeler's signing keys, made once, kept across `down`/`up`.
+  keys:
+    <<: *foresight
+    restart: "no"
+    command: ["keys", "init", "/keys", "--per-role", "--if-missing"]
+    volumes:
+      - keys-learner:/keys/learner
+      - keys-labeler:/keys/labeler
+      - keys-public:/keys/public
+
   router:
     <<: *foresight
     command: ["router"]
@@ -33,7 +49,7 @@ services:
       FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
       RUST_LOG: ${RUST_LOG:-info}
     ports:
-      - "${FORESIGHT_ROUTER_PUBLISH:-7447}:7447"
+      - "${FORESIGHT_ROUTER_PUBLISH:-127.0.0.1:7447}:7447"
       - "127.0.0.1::9101"
 
   learner:
@@ -46,14 +62,20 @@ services:
       # The offline dataset (`docker compose run --rm dataset` writes it). Without a dataset
       # the learner starts only from a checkpoint in run_dir or learner.init_checkpoint.
       FORESIGHT_LEARNER__DATASET_DIR: /datasets/offline
+      FORESIGHT_LEARNER__SIGNING_KEY: /keys/learner/learner.key
+      FORESIGHT_LEARNER__LABELER_PUBLIC_KEY: /keys/public/labeler.pub
     volumes:
+      - keys-learner:/keys/learner:ro
+      - keys-public:/keys/public:ro
       - learner-state:/data/learner
       - replay:/data/learner/replay
       - checkpoints:/data/learner/checkpoints
       - datasets:/datasets:ro
     ports:
       - "127.0.0.1::9104"
-    depends_on: [router]
+    depends_on:
+      router: {condition: service_started}
+      keys: {condition: service_completed_successfully}
 
   labeler:
     <<: *foresight
@@ -61,13 +83,17 @@ services:
     environment:
       <<: *env
       FORESIGHT_LABELER__ANNOTATION_DIR: /annotations
+      FORESIGHT_LABELER__SIGNING_KEY: /keys/labeler/labeler.key
     volumes:
+      - keys-labeler:/keys/labeler:ro
       # Holds episodes that can't be labeled yet (hold_dir runs/labeler/unlabeled).
       - labeler-state:/data
       - annotations:/annotations:ro
     ports:
       - "127.0.0.1::9102"
-    depends_on: [router]
+    depends_on:
+      router: {condition: service_started}
+      keys: {condition: service_completed_successfully}
 
   # Scalable: no container_name, no fixed host port. The actor id is the container's hostname.
   # Each replica keeps its spool (finished episodes not yet acked by the learner) in its own
@@ -79,9 +105,14 @@ services:
     environment:
       <<: *env
       FORESIGHT_ACTOR__SPOOL_DIR: /data/spool
+      FORESIGHT_ACTOR__LEARNER_PUBLIC_KEY: /keys/public/learner.pub
+    volumes:
+      - keys-public:/keys/public:ro
     ports:
       - "127.0.0.1::9103"
-    depends_on: [router]
+    depends_on:
+      router: {condition: service_started}
+      keys: {condition: service_completed_successfully}
 
   # One-shot: an offline dataset in the `datasets` volume, e.g.
   #   docker compose -f deploy/docker-compose.yml run --rm dataset
@@ -111,7 +142,6 @@ services:
       - --config.file=/etc/prometheus/prometheus.yml
       - --storage.tsdb.path=/prometheus
       - --storage.tsdb.retention.time=30d
-      - --web.enable-lifecycle
     volumes:
       - ./prometheus:/etc/prometheus:ro
       - prometheus-data:/prometheus
@@ -124,8 +154,9 @@ services:
     restart: unless-stopped
     networks: [foresight]
     environment:
-      GF_AUTH_ANONYMOUS_ENABLED: "true"
-      GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
+      # No anonymous viewing. Set GRAFANA_ADMIN_PASSWORD (docs/security.md); a required
+      # variable here would stop every compose command, the cluster's too, when it is unset.
+      GF_AUTH_ANONYMOUS_ENABLED: "false"
       GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
       GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/foresight.json
     volumes:
@@ -140,6 +171,9 @@ networks:
   foresight: {}
 
 volumes:
+  keys-learner: {}
+  keys-labeler: {}
+  keys-public: {}
   datasets: {}
   replay: {}
   checkpoints: {}

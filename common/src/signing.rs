@@ -206,12 +206,26 @@ impl Signer {
     /// Writes `<dir>/<role>.key` (mode 0600) and `<dir>/<role>.pub`; refuses to overwrite an
     /// existing secret key unless `force`.
     pub fn save(&self, dir: &Path, role: &str, force: bool) -> Result<(PathBuf, PathBuf), String> {
+        self.save_split(dir, dir, role, force)
+    }
+
+    /// Writes `<secret_dir>/<role>.key` (mode 0600) and `<public_dir>/<role>.pub`.
+    pub fn save_split(
+        &self,
+        secret_dir: &Path,
+        public_dir: &Path,
+        role: &str,
+        force: bool,
+    ) -> Result<(PathBuf, PathBuf), String> {
         use std::io::Write;
         use std::os::unix::fs::OpenOptionsExt;
-        std::fs::create_dir_all(dir)
-            .map_err(|e| format!("cannot create the key directory {}: {e}", dir.display()))?;
-        let secret = dir.join(format!("{role}.key"));
-        let public = dir.join(format!("{role}.pub"));
+        for dir in [secret_dir, public_dir] {
+            std::fs::create_dir_all(dir)
+                .map_err(|e| format!("cannot create the key directory {}: {e}", dir.display()))?;
+        }
+        let dir = secret_dir;
+        let secret = secret_dir.join(format!("{role}.key"));
+        let public = public_dir.join(format!("{role}.pub"));
         if secret.exists() && !force {
             return Err(format!(
                 "{} exists; keep it, remove it, or pass --force to replace it (receivers pinning \
@@ -374,12 +388,40 @@ impl Verifier {
 
 /// Makes a key pair per signing role in `dir` ([`SIGNING_ROLES`]); returns the files written.
 pub fn init_keys(dir: &Path, force: bool) -> Result<Vec<PathBuf>, String> {
+    init_keys_in(dir, false, force)
+}
+
+/// [`init_keys`]; with `per_role`, each secret key goes to `<dir>/<role>/<role>.key` and the
+/// public keys to `<dir>/public/`, so that a deployment can give each service only its own
+/// directory (compose mounts one volume per directory).
+pub fn init_keys_in(dir: &Path, per_role: bool, force: bool) -> Result<Vec<PathBuf>, String> {
     let mut out = Vec::new();
     for role in SIGNING_ROLES {
-        let (k, p) = Signer::generate()?.save(dir, role, force)?;
+        let (secret, public) = if per_role {
+            (dir.join(role), dir.join("public"))
+        } else {
+            (dir.to_path_buf(), dir.to_path_buf())
+        };
+        let (k, p) = Signer::generate()?.save_split(&secret, &public, role, force)?;
         out.extend([k, p]);
     }
     Ok(out)
+}
+
+/// The secret key files [`init_keys_in`] writes, and whether each exists.
+pub fn existing_keys(dir: &Path, per_role: bool) -> Vec<(PathBuf, bool)> {
+    SIGNING_ROLES
+        .iter()
+        .map(|role| {
+            let p = if per_role {
+                dir.join(role).join(format!("{role}.key"))
+            } else {
+                dir.join(format!("{role}.key"))
+            };
+            let e = p.exists();
+            (p, e)
+        })
+        .collect()
 }
 
 /// Loads the secret key named by config key `key` (e.g. `learner.signing_key`); `None` is an

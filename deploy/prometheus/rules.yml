@@ -55,3 +55,32 @@ groups:
         labels: {severity: warning}
         annotations:
           summary: "actor {{ $labels.instance }} holds {{ $value }} unacked episodes and rising"
+
+      - alert: ForesightSpoolFull
+        # An actor's spool reached spool_max_bytes: it pauses rollouts until acks drain it.
+        expr: foresight_spool_full == 1
+        for: 2m
+        labels: {severity: warning}
+        annotations:
+          summary: "actor {{ $labels.instance }} paused rollouts: its spool is at its byte quota"
+
+      - alert: ForesightForgedMessages
+        # Messages with no, a foreign or a broken signature (docs/security.md): someone who is
+        # not the learner or the labeler publishes on their keys, or keys are out of step.
+        expr: |
+          sum by (service, key, reason) (increase(foresight_refused_messages_total{reason=~"unsigned|unknown_signer|bad_signature|actor_mismatch"}[5m])) > 0
+        labels: {severity: critical}
+        annotations:
+          summary: "{{ $labels.service }} refused {{ $value }} {{ $labels.reason }} messages on {{ $labels.key }}"
+
+      - alert: ForesightEpisodesQuarantined
+        expr: sum by (service, reason) (increase(foresight_quarantined_total[10m])) > 0
+        labels: {severity: warning}
+        annotations:
+          summary: "{{ $labels.service }} quarantined {{ $value }} episodes ({{ $labels.reason }})"
+
+      - alert: ForesightLearnerSkippingBatches
+        expr: sum(increase(foresight_learner_skipped_batches_total[10m])) > 0
+        labels: {severity: warning}
+        annotations:
+          summary: "the learner skipped {{ $value }} non-finite batches in 10 minutes"

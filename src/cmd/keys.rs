@@ -12,20 +12,47 @@ pub enum KeysCommand {
         dir: PathBuf,
         /// Replace existing keys (services pinning the old public keys then refuse the new
         /// signatures until they get the new .pub files; see key rotation in docs/security.md).
-        #[arg(long)]
+        #[arg(long, conflicts_with = "if_missing")]
         force: bool,
+        /// Do nothing when the keys exist already (for a deployment's init step).
+        #[arg(long)]
+        if_missing: bool,
+        /// One directory per role: DIR/learner/learner.key, DIR/labeler/labeler.key and
+        /// DIR/public/{learner,labeler}.pub, so that each service mounts only its own.
+        #[arg(long)]
+        per_role: bool,
     },
 }
 
 pub fn run(cmd: KeysCommand) -> anyhow::Result<()> {
     match cmd {
-        KeysCommand::Init { dir, force } => {
-            let files =
-                foresight_common::signing::init_keys(&dir, force).map_err(anyhow::Error::msg)?;
+        KeysCommand::Init {
+            dir,
+            force,
+            if_missing,
+            per_role,
+        } => {
+            let existing = foresight_common::signing::existing_keys(&dir, per_role);
+            if if_missing && existing.iter().all(|(_, e)| *e) {
+                println!("keys in {} exist; kept", dir.display());
+                return Ok(());
+            }
+            if if_missing && let Some((p, _)) = existing.iter().find(|(_, e)| *e) {
+                anyhow::bail!(
+                    "{} exists but not every role's key does; remove the partial set or run \
+                     `foresight keys init {} --force`",
+                    p.display(),
+                    dir.display()
+                );
+            }
+            let files = foresight_common::signing::init_keys_in(&dir, per_role, force)
+                .map_err(anyhow::Error::msg)?;
             for f in &files {
                 println!("wrote {}", f.display());
             }
-            println!("{}", settings(&dir));
+            if !per_role {
+                println!("{}", settings(&dir));
+            }
             Ok(())
         }
     }
