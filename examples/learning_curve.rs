@@ -15,7 +15,8 @@
 //! Each line also gives the chunk error: the median distance between the planned and the
 //! expert's TCP targets `EXEC` steps into a chunk, on held-out expert states.
 //! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP backbone), EMA (the policy's
-//! `ema_decay`, 0.999), WARMUP (0), DECAY (0: constant LR after the warm-up), MIN_LR (0.1).
+//! `ema_decay`, 0.999), WARMUP (0), DECAY (0: constant LR after the warm-up), MIN_LR (0.1),
+//! DART (the demonstrations' executed, unrecorded noise; default `EXPERT_EXEC_NOISE`).
 use foresight_actor::eval::evaluate;
 use foresight_actor::rollout::RolloutSettings;
 use foresight_common::Episode;
@@ -42,6 +43,7 @@ fn main() -> anyhow::Result<()> {
     let n_exp: u64 = env("EXPERT", 200);
     let n_auto: u64 = env("AUTO", 0);
     let loss: String = env("LOSS", "bc".to_string());
+    let dart: f32 = env("DART", foresight_sim::EXPERT_EXEC_NOISE);
     let execs: Vec<usize> = env("EXEC", "8".to_string())
         .split(',')
         .map(|v| v.trim().parse())
@@ -65,7 +67,7 @@ fn main() -> anyhow::Result<()> {
     };
     let mut eps: Vec<Episode> = Vec::new();
     for t in &train_tasks {
-        eps.extend((0..n_exp).map(|s| foresight_sim::expert_episode(t, s)));
+        eps.extend((0..n_exp).map(|s| foresight_sim::expert_episode_with_noise(t, s, dart)));
         eps.extend((0..n_auto).map(|s| foresight_sim::autonomous_episode(t, 1_000_000 + s)));
     }
     for e in &mut eps {

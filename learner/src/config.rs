@@ -19,6 +19,9 @@ pub struct ModelSettings {
     pub heads: usize,
     pub loss_mode: LossMode,
     pub learning_rate: f64,
+    /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the
+    /// base of `reproduce` and `up`); `learning_rate` is then the base's own.
+    pub fine_tune_learning_rate: f64,
     pub tau: f64,
     pub nfe: usize,
     pub seed: u64,
@@ -48,6 +51,7 @@ impl Default for ModelSettings {
             heads: p.heads,
             loss_mode: p.loss_mode,
             learning_rate: 1e-3,
+            fine_tune_learning_rate: 1e-3,
             tau: p.tau,
             nfe: p.nfe,
             seed: p.seed,
@@ -138,6 +142,19 @@ impl ServiceConfig for LearnerConfig {
                 "online_fraction is {}; it must be in [0, 1]",
                 self.online_fraction
             ));
+        }
+        for (key, lr) in [
+            ("model.learning_rate", self.model.learning_rate),
+            (
+                "model.fine_tune_learning_rate",
+                self.model.fine_tune_learning_rate,
+            ),
+        ] {
+            if !(lr.is_finite() && lr > 0.0) {
+                return Err(format!(
+                    "{key} is {lr}; it must be a positive number (the default is 1e-3)"
+                ));
+            }
         }
         if self.publish_every == 0 || self.checkpoint_every == 0 {
             return Err("publish_every and checkpoint_every must be >= 1".into());

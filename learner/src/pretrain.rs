@@ -27,7 +27,7 @@ use std::time::Instant;
 /// `1_000_000..`, so the base never sees a dataset episode.
 pub const BASE_SEED_BASE: u64 = 3_000_000;
 /// Where `foresight pretrain`, `reproduce` and `up` keep the base by default.
-pub const DEFAULT_BASE_DIR: &str = "data/base-v2";
+pub const DEFAULT_BASE_DIR: &str = "data/base-v3";
 /// Gradient steps of the default base.
 pub const DEFAULT_BASE_STEPS: u64 = 24_000;
 /// Expert demonstrations per task of the default base.
@@ -121,10 +121,11 @@ pub struct BaseInfo {
 
 impl BaseInfo {
     /// Whether this base is the one `settings` asks for. The sampler's noise scale is
-    /// inference only and does not count.
+    /// inference only and the fine-tuning rate is its users', so neither counts.
     pub fn matches(&self, settings: &PretrainSettings) -> bool {
         let mut wanted = settings.base_model();
         wanted.noise_scale = self.model.noise_scale;
+        wanted.fine_tune_learning_rate = self.model.fine_tune_learning_rate;
         self.suite_version == foresight_sim::SUITE_VERSION
             && self.steps == settings.steps
             && self.experts_per_task == settings.experts_per_task

@@ -131,7 +131,11 @@ pub fn policy_config(
         .with_depth(m.depth)
         .with_heads(m.heads)
         .with_loss_mode(m.loss_mode)
-        .with_learning_rate(m.learning_rate)
+        .with_learning_rate(if cfg.init_checkpoint.is_some() {
+            m.fine_tune_learning_rate
+        } else {
+            m.learning_rate
+        })
         .with_tau(m.tau)
         .with_nfe(m.nfe)
         .with_seed(m.seed)

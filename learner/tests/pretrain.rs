@@ -100,6 +100,10 @@ fn pretrain_writes_a_base_and_ensure_base_reuses_it() {
     let mut noisier = settings.clone();
     noisier.model.noise_scale = 0.9;
     assert!(!ensure_base(&dir, &noisier, &env, &|_| {}).unwrap().trained);
+    // Neither does the rate its users fine-tune at.
+    let mut slower = settings.clone();
+    slower.model.fine_tune_learning_rate = 1e-5;
+    assert!(!ensure_base(&dir, &slower, &env, &|_| {}).unwrap().trained);
 
     // Other settings (more steps): trained again, in place.
     let longer = PretrainSettings {
@@ -122,11 +126,18 @@ fn a_method_fine_tuned_from_the_base_starts_from_it() {
     let task = base.config.task_index(TASK).unwrap();
 
     let learner = LearnerConfig {
-        model: tiny_model(),
+        model: ModelSettings {
+            fine_tune_learning_rate: 2e-4,
+            ..tiny_model()
+        },
         offline_steps: 50,
+        init_checkpoint: Some(dir.clone()),
         ..LearnerConfig::default()
     };
     let config = policy_config(&learner, base.config.obs_dim, base.config.action_dim, &env);
+    // fine-tuning runs at its own rate; the base trained at `learning_rate`
+    assert_eq!(config.learning_rate, 2e-4);
+    assert_eq!(base.config.learning_rate, tiny_model().learning_rate);
     for mode in [LossMode::Bc, LossMode::FilteredBc, LossMode::Decoupled] {
         let trainer = fine_tune(
             config.clone().with_loss_mode(mode).with_seed(11),

@@ -1201,10 +1201,12 @@ pub fn run(
         }
     }
     let first = &train[0].steps[0];
-    // every method's schedule decays over its own step budget
+    // every method's schedule decays over its own step budget, at the fine-tuning rate when
+    // there is a base
     let learner = LearnerConfig {
         model: cfg.model.clone(),
         offline_steps: cfg.steps,
+        init_checkpoint: base_run.as_ref().map(|(b, _)| b.dir.clone()),
         ..LearnerConfig::default()
     };
     let base = policy_config(&learner, first.obs.len(), first.action.len(), &env);

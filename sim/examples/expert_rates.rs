@@ -1,5 +1,6 @@
-//! Prints expert and autonomous outcome rates per task (a development aid).
-use foresight_sim::{TASKS, autonomous_episode, expert_episode};
+//! Prints expert and autonomous outcome rates per task (a development aid):
+//! `expert_rates [TRIALS] [TASK]`; DART=x sets the experts' executed noise.
+use foresight_sim::{TASKS, autonomous_episode, expert_episode_with_noise};
 
 fn main() {
     let n: u64 = std::env::args()
@@ -7,6 +8,10 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(40);
     let only: Option<String> = std::env::args().nth(2);
+    let dart: f32 = std::env::var("DART")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(foresight_sim::EXPERT_EXEC_NOISE);
     for task in TASKS {
         if only.as_deref().is_some_and(|o| o != task) {
             continue;
@@ -15,7 +20,7 @@ fn main() {
         let mut len = 0;
         let mut fails = Vec::new();
         for s in 0..n {
-            let e = expert_episode(task, s);
+            let e = expert_episode_with_noise(task, s, dart);
             len += e.len();
             if e.is_success() {
                 ok += 1;

@@ -2,7 +2,8 @@
 //! multi-stage real-world tasks (appendix D.2), scripted experts, an autonomous-rollout
 //! generator with realistic failure modes (appendix D.3), and MCAP dataset generation.
 //!
-//! Suite version [`SUITE_VERSION`] (2): position-target actions, a debounced gripper,
+//! Suite version [`SUITE_VERSION`] (3): position-target actions, a debounced gripper whose release
+//! progress is observed, places that release inside a region a policy can reach,
 //! observations with the active object and its destination, experts with one fixed style.
 //!
 //! # Action (10 floats)
@@ -22,7 +23,7 @@
 //! ([`ACTION_ANCHORS`]): a policy learns them relative to the chunk's first observation.
 //! Control runs at 20 Hz with [`world::SUBSTEPS`] physics sub-steps per control step.
 //!
-//! # Observation ([`OBS_DIM`] = 130 floats, base frame)
+//! # Observation ([`OBS_DIM`] = 132 floats, base frame)
 //! - `0..12`: per gripper (left, right): TCP x, y, z, wrist angle, grip state, holding flag.
 //! - `12..17`: one-hot task index (order of [`TASKS`]).
 //! - `17..57`: [`MAX_SLOTS`] = 10 object slots of 4 floats: x, y, z in the base frame and one
@@ -32,6 +33,9 @@
 //! - `117..123`: the active object of the current stage relative to each gripper's TCP.
 //! - `123..126`: the active object's destination relative to the active object.
 //! - `126..130`: per stage, 1 when it is completed (the task's stage credit after the last step).
+//! - `130..132`: per gripper, its release progress: the consecutive open commands so far over
+//!   the [`world::RELEASE_DEBOUNCE`] a release needs (1: opening), so that a release under way
+//!   is visible before the grip state moves.
 
 pub mod dataset;
 pub mod script;
@@ -63,10 +67,11 @@ pub const ACTION_DIM: usize = 10;
 pub const MAX_SLOTS: usize = 10;
 /// Stages of the longest task (the observation's done flags).
 pub const MAX_STAGES: usize = 4;
-pub const OBS_DIM: usize = 12 + TASKS.len() + 4 * MAX_SLOTS + 2 * 3 * MAX_SLOTS + 9 + MAX_STAGES;
+pub const OBS_DIM: usize =
+    12 + TASKS.len() + 4 * MAX_SLOTS + 2 * 3 * MAX_SLOTS + 9 + MAX_STAGES + 2;
 /// The version of the embedded task suite: its action and observation interface, the experts
 /// and the tolerances. Recorded in dataset metadata and every report.
-pub const SUITE_VERSION: u32 = 2;
+pub const SUITE_VERSION: u32 = 3;
 /// `[action, observation]` index pairs: the TCP position and wrist targets of each arm and the
 /// observed TCP position and wrist angle they are absolute values of.
 pub const ACTION_ANCHORS: [[usize; 2]; 8] = [
@@ -262,6 +267,9 @@ impl Sim {
             let d = done.get(s).is_some_and(|s| *s == Status::Done);
             state.push(d as u8 as f32);
         }
+        for g in &w.grippers {
+            state.push(g.release_progress());
+        }
         debug_assert_eq!(state.len(), OBS_DIM);
         let mut pr = Vec::with_capacity(PRIVILEGED_DIM);
         for o in w.objs.iter().take(MAX_OBJS) {
@@ -356,6 +364,7 @@ fn rollout(
         &Style,
         &mut ChaCha8Rng,
     ) -> Option<f32>,
+    exec_noise: f32,
 ) -> Episode {
     let idx = task_index(task).unwrap_or_else(|| panic!("unknown task `{task}`"));
     let mut sim = Sim::new();
@@ -367,26 +376,28 @@ fn rollout(
     let mut prng = scene_rng(idx, seed, 2);
     let noise = perturb(&mut blocks, w, t, &style, &mut prng).unwrap_or(0.0);
     let mut runner = Runner::new(blocks, style.gain, noise, scene_rng(idx, seed, 3));
+    runner.exec_noise = exec_noise;
     let spec = spec(task).expect("known task");
     let mut steps = Vec::new();
     let mut events = Vec::new();
     let mut idle = 0;
     loop {
         let w = sim.world().expect("reset");
-        let action = match runner.act(w) {
-            Some(a) => a,
+        let (record, execute) = match runner.act(w) {
+            Some(a) => (a.record, a.execute),
             None => {
                 idle += 1;
                 if idle > 15 {
                     break;
                 }
-                w.hold_action()
+                let hold = w.hold_action();
+                (hold, hold)
             }
         };
-        let r = sim.step(&action).expect("valid action");
+        let r = sim.step(&execute).expect("valid action");
         steps.push(EpisodeStep {
             obs: std::mem::take(&mut obs.state),
-            action: action.to_vec(),
+            action: record.to_vec(),
             privileged: std::mem::take(&mut obs.privileged),
         });
         events.extend(r.events);
@@ -414,12 +425,22 @@ fn rollout(
 /// A scripted expert demonstration of `task` on trial `seed`. Panics on an unknown task name
 /// (see [`TASKS`]).
 pub fn expert_episode(task: &str, seed: u64) -> Episode {
+    expert_episode_with_noise(task, seed, EXPERT_EXEC_NOISE)
+}
+
+/// Amplitude of the executed, unrecorded noise of [`expert_episode`] (DART), in the skills'
+/// velocity units (1 = the controller's full 2 cm step).
+pub const EXPERT_EXEC_NOISE: f32 = 0.0;
+
+/// [`expert_episode`] with `exec_noise` as the executed, unrecorded noise amplitude.
+pub fn expert_episode_with_noise(task: &str, seed: u64, exec_noise: f32) -> Episode {
     rollout(
         task,
         seed,
         format!("{task}-expert-{seed}"),
         EpisodeSource::Expert,
         |_, _, _, _, _| None,
+        exec_noise,
     )
 }
 
@@ -599,5 +620,6 @@ pub fn autonomous_episode(task: &str, seed: u64) -> Episode {
             }
             Some(noise)
         },
+        0.0,
     )
 }

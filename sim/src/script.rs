@@ -36,6 +36,9 @@ pub enum Kind {
         hover: f32,
         /// Open the gripper after this fraction of the transport (an early release).
         early: Option<f32>,
+        /// Release once the TCP is within this horizontal and vertical distance (m) of its
+        /// goal; `None`: within 4 mm in 3D.
+        release: Option<(f32, f32)>,
     },
     /// Move the TCP to a point.
     Go {
@@ -105,8 +108,19 @@ impl Skill {
                 clearance,
                 hover,
                 early: None,
+                release: None,
             },
         )
+    }
+
+    /// A place that releases inside a box of `xy` horizontally and `z` vertically around its
+    /// goal: a region as wide as a policy's closed-loop error, so that the moment to open is
+    /// one an imitator can reach (issue 12), and narrower than the task's tolerance.
+    pub fn release_within(mut self, xy: f32, z: f32) -> Self {
+        if let Kind::Place { release, .. } = &mut self.kind {
+            *release = Some((xy, z));
+        }
+        self
     }
     pub fn go(arm: usize, target: Tgt) -> Self {
         Self::go_tol(arm, target, 0.006)
@@ -159,17 +173,29 @@ pub struct Runner {
     grip_cmd: [f32; 2],
     intended: [Vector; 2],
     pub gain: f32,
-    /// Uniform action noise amplitude on the motion channels.
+    /// Uniform action noise amplitude on the motion channels, executed and recorded (an
+    /// autonomous rollout's own imprecision).
     pub noise: f32,
+    /// Uniform noise amplitude executed but not recorded (DART, Laskey et al. 2017): the
+    /// demonstration visits the states a slightly imprecise policy reaches and records the
+    /// expert's correction from each.
+    pub exec_noise: f32,
     rng: ChaCha8Rng,
+}
+
+/// One step of a plan: the action recorded in the episode and the action executed.
+pub struct Act {
+    pub record: [f32; 10],
+    pub execute: [f32; 10],
 }
 
 const PHASE_TIMEOUT: u32 = 70;
 /// Horizontal error (m) over which a pick's approach descends from its approach height.
 const FUNNEL_PICK: f32 = 0.012;
-/// The same for a place: narrower, so a held object clears what it is lowered onto (a paper
-/// roll over its 7 mm post) until it is nearly above its target.
-const FUNNEL_PLACE: f32 = 0.006;
+/// The same for a place: wider than a policy's error (4-9 mm), so that how high to carry is a
+/// smooth function of what it observes, and narrower than the clearances it places into (the
+/// paper roll's 23 mm around its post, a cube's 20 mm).
+const FUNNEL_PLACE: f32 = 0.015;
 /// Horizontal error (m) below which the funnel is at the bottom.
 const FUNNEL_TOL: f32 = 0.003;
 
@@ -181,6 +207,21 @@ fn funnel_height(tcp: Vector, goal: Vector, height: f32, width: f32) -> f32 {
     let xy = ((tcp.x - goal.x).powi(2) + (tcp.y - goal.y).powi(2)).sqrt();
     let s = ((xy - FUNNEL_TOL) / width).clamp(0.0, 1.0);
     goal.z + height * s
+}
+
+/// The skills compute base-frame velocities in [-1, 1] (a P-controller on the live target);
+/// the action is where that velocity takes the TCP and wrist this step.
+fn to_targets(w: &World, mut a: [f32; 10]) -> [f32; 10] {
+    for arm in 0..2 {
+        let g = &w.grippers[arm];
+        let p = w.to_base(g.pos);
+        let step = VMAX * CONTROL_DT;
+        a[arm * 5] = p.x + a[arm * 5] * step;
+        a[arm * 5 + 1] = p.y + a[arm * 5 + 1] * step;
+        a[arm * 5 + 2] = p.z + a[arm * 5 + 2] * step;
+        a[arm * 5 + 3] = g.wrist + a[arm * 5 + 3] * WRIST_RATE * CONTROL_DT;
+    }
+    a
 }
 
 impl Runner {
@@ -197,6 +238,7 @@ impl Runner {
             intended: [Vector::ZERO; 2],
             gain,
             noise,
+            exec_noise: 0.0,
             rng,
         }
     }
@@ -242,7 +284,7 @@ impl Runner {
     }
 
     /// The next action, or None when the plan is finished.
-    pub fn act(&mut self, w: &World) -> Option<[f32; 10]> {
+    pub fn act(&mut self, w: &World) -> Option<Act> {
         let mut a = [0.0f32; 10];
         let mut guard = 0;
         loop {
@@ -257,25 +299,26 @@ impl Runner {
         if self.finished() && guard == 1 {
             return None;
         }
-        // The skills compute base-frame velocities in [-1, 1] (a P-controller on the live
-        // target); the action is where that velocity takes the TCP and wrist this step.
         for arm in 0..2 {
             a[arm * 5 + 4] = self.grip_cmd[arm];
-            if self.noise > 0.0 {
-                for k in 0..4 {
-                    let e: f32 = self.rng.random_range(-1.0..1.0);
-                    a[arm * 5 + k] = (a[arm * 5 + k] + e * self.noise).clamp(-1.0, 1.0);
+        }
+        let mut noisy = |a: &mut [f32; 10], amplitude: f32| {
+            if amplitude > 0.0 {
+                for arm in 0..2 {
+                    for k in 0..4 {
+                        let e: f32 = self.rng.random_range(-1.0..1.0);
+                        a[arm * 5 + k] = (a[arm * 5 + k] + e * amplitude).clamp(-1.0, 1.0);
+                    }
                 }
             }
-            let g = &w.grippers[arm];
-            let p = w.to_base(g.pos);
-            let step = VMAX * CONTROL_DT;
-            a[arm * 5] = p.x + a[arm * 5] * step;
-            a[arm * 5 + 1] = p.y + a[arm * 5 + 1] * step;
-            a[arm * 5 + 2] = p.z + a[arm * 5 + 2] * step;
-            a[arm * 5 + 3] = g.wrist + a[arm * 5 + 3] * WRIST_RATE * CONTROL_DT;
-        }
-        Some(a)
+        };
+        noisy(&mut a, self.noise);
+        let mut executed = a;
+        noisy(&mut executed, self.exec_noise);
+        Some(Act {
+            record: to_targets(w, a),
+            execute: to_targets(w, executed),
+        })
     }
 
     /// Fill `a` for the current skill; returns true when an action was produced this step,
@@ -415,6 +458,7 @@ impl Runner {
                 clearance,
                 hover,
                 early,
+                release,
             } => {
                 let off = self.offset(w, &skill);
                 let tcp_t = target(w) - off;
@@ -436,7 +480,12 @@ impl Runner {
                                 return true;
                             }
                         }
-                        if (g.pos - goal).length() < 0.004 || timed_out {
+                        let d = g.pos - goal;
+                        let inside = match release {
+                            None => d.length() < 0.004,
+                            Some((xy, z)) => (d.x * d.x + d.y * d.y).sqrt() < *xy && d.z.abs() < *z,
+                        };
+                        if inside || timed_out {
                             self.phase = 3;
                             self.n = 0;
                         }

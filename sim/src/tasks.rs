@@ -226,6 +226,9 @@ fn home_tgt(w: &World, arm: usize) -> Vector {
 // Cube-Stack
 
 pub const CUBE_H: f32 = 0.02;
+/// A cube is released within this distance (m) of its goal, horizontally and vertically: well
+/// inside the 2 cm it may sit off the cube below.
+const CUBE_RELEASE: f32 = 0.008;
 const PLATE_H: [f32; 3] = [0.07, 0.07, 0.005];
 
 pub struct CubeStack {
@@ -301,7 +304,8 @@ impl CubeStack {
                 stage: k,
                 skills: vec![
                     Skill::pick(arm, cube, tgt(move |w: &World| w.pos(cube)), st.approach),
-                    Skill::place(arm, target, 0.004, 0.08),
+                    Skill::place(arm, target, 0.004, 0.08)
+                        .release_within(CUBE_RELEASE, CUBE_RELEASE),
                     Skill::go(arm, tgt(move |w: &World| home_tgt(w, arm))),
                 ],
             });
@@ -692,6 +696,9 @@ const ROLL_T: f32 = 0.008;
 const ROLL_HH: f32 = 0.045;
 const POST_H: f32 = 0.007;
 const POST_TOP: f32 = 0.13;
+/// The roll is released within this distance (m) of its seat, horizontally and vertically:
+/// half the clearance around the post, twice the policy's measured closed-loop offset.
+const ROLL_RELEASE: f32 = 0.012;
 const HOLDER_BASE: f32 = 0.01;
 
 pub struct SetPaperRoll {
@@ -906,7 +913,8 @@ impl Task for SetPaperRoll {
             Block {
                 stage: 2,
                 skills: vec![
-                    Skill::place(LEFT, place_t, 0.0, POST_TOP + 0.02),
+                    Skill::place(LEFT, place_t, 0.0, POST_TOP + 0.02)
+                        .release_within(ROLL_RELEASE, ROLL_RELEASE),
                     Skill::go(LEFT, tgt(|w: &World| home_tgt(w, LEFT))),
                     Skill::go(RIGHT, tgt(|w: &World| home_tgt(w, RIGHT))),
                 ],

@@ -70,6 +70,14 @@ pub struct Gripper {
     pub open_streak: u32,
 }
 
+impl Gripper {
+    /// The consecutive open commands so far over the [`RELEASE_DEBOUNCE`] a release needs,
+    /// capped at 1 (1: the gripper is opening or open).
+    pub fn release_progress(&self) -> f32 {
+        self.open_streak.min(RELEASE_DEBOUNCE) as f32 / RELEASE_DEBOUNCE as f32
+    }
+}
+
 /// Hinged lid (pick_trash): a kinematic body driven by a 1-DoF angle. Held by a gripper, the angle
 /// follows the TCP around the hinge; released past the detent it falls open onto its stop,
 /// otherwise it falls shut.

@@ -105,7 +105,14 @@ fn a_release_needs_consecutive_open_commands() {
     for i in 1..=6 {
         let mut a = sim.world().unwrap().hold_action();
         a[9] = -1.0;
-        sim.step(&a).unwrap();
+        let obs = sim.step(&a).unwrap().observation.state;
+        // the release under way is observable (130 + arm), before the grip state moves
+        let progress = (i as f32 / RELEASE_DEBOUNCE as f32).min(1.0);
+        assert!(
+            (obs[130 + RIGHT] - progress).abs() < 1e-6,
+            "open command {i}: release progress {} (expected {progress})",
+            obs[130 + RIGHT]
+        );
         if sim.world().unwrap().grippers[RIGHT].held.is_none() {
             released_after = Some(i);
             break;

@@ -65,3 +65,23 @@ fn seeds_randomize_scene_and_base() {
         assert_eq!(a.steps[0].obs[12 + k], 1.0);
     }
 }
+
+#[test]
+fn demonstrations_record_the_expert_correction_not_the_executed_noise() {
+    use foresight_sim::expert_episode_with_noise;
+    for task in TASKS {
+        let clean = expert_episode_with_noise(task, 3, 0.0);
+        let dart = expert_episode_with_noise(task, 3, 0.15);
+        // the same first state, so the same recorded command: the noise is not in the record
+        assert_eq!(clean.steps[0].obs, dart.steps[0].obs, "{task}");
+        assert_eq!(clean.steps[0].action, dart.steps[0].action, "{task}");
+        // but it was executed: the states the demonstration visits differ
+        assert_ne!(clean.steps[5].obs, dart.steps[5].obs, "{task}");
+        // the default demonstrations are the noisy-execution ones
+        assert_eq!(
+            expert_episode(task, 3).steps[5].obs,
+            expert_episode_with_noise(task, 3, foresight_sim::EXPERT_EXEC_NOISE).steps[5].obs,
+            "{task}"
+        );
+    }
+}

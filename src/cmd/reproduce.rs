@@ -48,6 +48,10 @@ pub struct ReproduceArgs {
     /// Trunk width of the backbone (default: the learner's).
     #[arg(long)]
     pub d_model: Option<usize>,
+    /// Peak learning rate of every method fine-tuning from the base (default: the learner's
+    /// `model.fine_tune_learning_rate`).
+    #[arg(long)]
+    pub fine_tune_lr: Option<f64>,
     /// Transformer blocks of the backbone (default: the learner's).
     #[arg(long)]
     pub depth: Option<usize>,
@@ -134,6 +138,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     if let Some(v) = args.d_model {
         cfg.model.d_model = v;
+    }
+    if let Some(v) = args.fine_tune_lr {
+        cfg.model.fine_tune_learning_rate = v;
     }
     if let Some(v) = args.depth {
         cfg.model.depth = v;
