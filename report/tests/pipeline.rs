@@ -200,7 +200,8 @@ fn dataset_of_another_suite_version_is_refused() {
         .unwrap_err()
         .to_string();
     assert_eq!(err, want);
-    assert!(err.contains("v1") && err.contains("v2"), "{err}");
+    let current = format!("v{}", foresight_sim::SUITE_VERSION);
+    assert!(err.contains("v1") && err.contains(&current), "{err}");
 }
 
 #[test]
