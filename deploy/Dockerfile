@@ -21,7 +21,9 @@ COPY ${BINARY} /usr/local/bin/foresight
 WORKDIR /data
 ENV RUST_LOG=info
 # 7447: Zenoh (router). /metrics (metrics.listen defaults): router 9101, labeler 9102,
-# actor 9103, learner 9104.
+# actor 9103, learner 9104. A bare binary serves them on 127.0.0.1; in the image they listen on
+# every interface of the container, so that compose can publish them.
+ENV FORESIGHT_METRICS_HOST=0.0.0.0
 EXPOSE 7447 9101 9102 9103 9104
 # Run with an init (`docker run --init`, compose `init: true`) so signals reach the service.
 ENTRYPOINT ["/usr/local/bin/foresight"]

@@ -47,6 +47,9 @@ enum Command {
     /// Make the signing keys of the learner and the labeler (docs/security.md).
     #[command(subcommand)]
     Keys(cmd::keys::KeysCommand),
+    /// Make the TLS certificates of a cluster: a CA and one per role (docs/security.md).
+    #[command(subcommand)]
+    Certs(cmd::certs::CertsCommand),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -62,5 +65,6 @@ fn main() -> anyhow::Result<()> {
         Command::Actor(a) => cmd::actor::run(a),
         Command::Learner(a) => cmd::learner::run(a),
         Command::Keys(c) => cmd::keys::run(c),
+        Command::Certs(c) => cmd::certs::run(c),
     }
 }

@@ -58,9 +58,7 @@ impl Default for ActorConfig {
             spool_max_bytes: crate::spool::DEFAULT_SPOOL_MAX_BYTES,
             resend_bytes_per_s: crate::spool::DEFAULT_RESEND_BYTES_PER_S,
             zenoh: ZenohConfig::default(),
-            metrics: MetricsConfig {
-                listen: "0.0.0.0:9103".into(),
-            },
+            metrics: MetricsConfig::on_port(9103),
         }
     }
 }

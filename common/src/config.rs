@@ -11,7 +11,8 @@
 //! `FORESIGHT_METRICS__<KEY>` set the shared sections (`__` separates nesting levels), and the
 //! shortcuts `FORESIGHT_ROUTER=tcp/host:7447[,tcp/...]` (client of those routers),
 //! `FORESIGHT_PEERS=tcp/127.0.0.1:7450[,...]` (a peer connecting to those peers),
-//! `FORESIGHT_LISTEN=tcp/0.0.0.0:7447[,...]`, `FORESIGHT_NAMESPACE`, `FORESIGHT_METRICS=addr:port`.
+//! `FORESIGHT_LISTEN=tcp/0.0.0.0:7447[,...]`, `FORESIGHT_NAMESPACE`, `FORESIGHT_METRICS=addr:port`,
+//! `FORESIGHT_METRICS_HOST=0.0.0.0` (the host of the default metrics endpoint, 127.0.0.1).
 //! Variables of other services are ignored, so one environment can serve a whole compose file.
 //!
 //! Unknown keys are errors; every error names the key, where its value came from, and a fix.
@@ -22,6 +23,7 @@ use figment::value::{Dict, Map, Value};
 use figment::{Figment, Metadata, Profile, Provider};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
@@ -98,6 +100,84 @@ pub struct ZenohConfig {
     pub retry_period_ms: u64,
     /// Maximum period between connection retries, in milliseconds.
     pub retry_period_max_ms: u64,
+    /// TLS with mutual authentication (docs/security.md): the CA, this service's certificate
+    /// and its key, as `foresight certs init DIR` writes them. Endpoints are then `tls/...`.
+    pub tls: TlsConfig,
+    /// A zenoh configuration file (zenoh's own JSON5 format) the session starts from, for
+    /// any zenoh setting foresight has no key for. The keys of this section are applied on
+    /// top of it (mode, endpoints, scouting, retries, TLS), then `raw`.
+    pub config_file: Option<PathBuf>,
+    /// zenoh settings passed through as they are, applied last (they win over everything):
+    /// `"<zenoh key path>" = value`, e.g. `"transport/link/tls/so_sndbuf" = 65536` or a
+    /// nested table `[zenoh.raw.transport.link.tls]`; every leaf is set at its `/`-joined
+    /// path with zenoh's `insert_json5`.
+    pub raw: BTreeMap<String, serde_json::Value>,
+}
+
+/// `[zenoh.tls]`: the three PEM files of one service (`foresight certs init DIR` writes
+/// `DIR/ca.pem`, `DIR/<role>.pem`, `DIR/<role>.key`). Set all three or none.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TlsConfig {
+    /// The CA certificate every peer's certificate must be signed by.
+    pub ca: Option<PathBuf>,
+    /// This service's certificate; its common name is its role for the router's access
+    /// control.
+    pub cert: Option<PathBuf>,
+    /// This service's private key (keep it mode 0600, on this service only).
+    pub key: Option<PathBuf>,
+    /// Check that the certificate of the router (or peer) connected to names the host in the
+    /// endpoint (`tls/<host>:<port>`); `foresight certs init --host` adds names.
+    pub verify_name: bool,
+}
+
+impl Default for TlsConfig {
+    fn default() -> Self {
+        TlsConfig {
+            ca: None,
+            cert: None,
+            key: None,
+            verify_name: true,
+        }
+    }
+}
+
+impl TlsConfig {
+    /// True when any of the three files is set.
+    pub fn enabled(&self) -> bool {
+        self.ca.is_some() || self.cert.is_some() || self.key.is_some()
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        if !self.enabled() {
+            return Ok(());
+        }
+        for (key, v) in [
+            ("zenoh.tls.ca", &self.ca),
+            ("zenoh.tls.cert", &self.cert),
+            ("zenoh.tls.key", &self.key),
+        ] {
+            let Some(path) = v else {
+                return Err(format!(
+                    "{key} is not set but other zenoh.tls keys are; TLS needs the CA, the \
+                     service's certificate and its key (`foresight certs init DIR` writes \
+                     DIR/ca.pem, DIR/<role>.pem, DIR/<role>.key), e.g. \
+                     FORESIGHT_ZENOH__{}=DIR/...",
+                    key.trim_start_matches("zenoh.")
+                        .to_ascii_uppercase()
+                        .replace('.', "__")
+                ));
+            };
+            std::fs::File::open(path).map_err(|e| {
+                format!(
+                    "{key}: cannot read {}: {e}; fix the path or make the files with \
+                     `foresight certs init DIR`",
+                    path.display()
+                )
+            })?;
+        }
+        Ok(())
+    }
 }
 
 impl Default for ZenohConfig {
@@ -110,6 +190,9 @@ impl Default for ZenohConfig {
             multicast_scouting: false,
             retry_period_ms: 250,
             retry_period_max_ms: 2000,
+            tls: TlsConfig::default(),
+            config_file: None,
+            raw: BTreeMap::new(),
         }
     }
 }
@@ -166,6 +249,36 @@ impl ZenohConfig {
                 })?;
             }
         }
+        self.tls.validate()?;
+        let passed_through = self.config_file.is_some() || !self.raw.is_empty();
+        for (key, eps) in [
+            ("zenoh.connect", &self.connect),
+            ("zenoh.listen", &self.listen),
+        ] {
+            for ep in eps {
+                let tls = ep.starts_with("tls/");
+                if self.tls.enabled() && !tls {
+                    return Err(format!(
+                        "{key}: `{ep}` is not TLS but zenoh.tls is set, so it would be refused \
+                         (or bypass TLS); write it as `tls/<host>:<port>`"
+                    ));
+                }
+                if tls && !self.tls.enabled() && !passed_through {
+                    return Err(format!(
+                        "{key}: `{ep}` is TLS but zenoh.tls is not set; set zenoh.tls.ca, \
+                         zenoh.tls.cert and zenoh.tls.key (`foresight certs init DIR`)"
+                    ));
+                }
+            }
+        }
+        if let Some(p) = &self.config_file {
+            std::fs::File::open(p).map_err(|e| {
+                format!(
+                    "zenoh.config_file: cannot read {}: {e}; fix the path or remove the key",
+                    p.display()
+                )
+            })?;
+        }
         if self.mode == ZenohMode::Client && self.connect.is_empty() {
             return Err(
                 "zenoh.connect is empty but zenoh.mode is `client`; set the router with \
@@ -183,8 +296,26 @@ impl ZenohConfig {
 
     /// The Zenoh session configuration.
     pub fn to_zenoh(&self) -> anyhow::Result<zenoh::Config> {
+        self.to_zenoh_with(&[])
+    }
+
+    /// [`ZenohConfig::to_zenoh`] with `extra` settings (zenoh key path, JSON value) applied
+    /// after foresight's keys and before `raw`, e.g. the router's `access_control`.
+    pub fn to_zenoh_with(
+        &self,
+        extra: &[(&str, serde_json::Value)],
+    ) -> anyhow::Result<zenoh::Config> {
         self.validate().map_err(anyhow::Error::msg)?;
-        let mut c = zenoh::Config::default();
+        let mut c = match &self.config_file {
+            Some(p) => zenoh::Config::from_file(p).map_err(|e| {
+                anyhow::anyhow!(
+                    "zenoh.config_file {}: {e}; it must be a zenoh configuration file \
+                     (JSON5, zenoh's DEFAULT_CONFIG.json5 format)",
+                    p.display()
+                )
+            })?,
+            None => zenoh::Config::default(),
+        };
         fn json<T: Serialize + ?Sized>(v: &T) -> String {
             serde_json::to_string(v).expect("config values serialize to JSON")
         }
@@ -219,22 +350,89 @@ impl ZenohConfig {
                 self.retry_period_max_ms.max(self.retry_period_ms)
             ),
         )?;
+        if self.tls.enabled() {
+            let path = |p: &Option<PathBuf>| json(&p.as_ref().map(|p| p.display().to_string()));
+            let (ca, cert, key) = (
+                path(&self.tls.ca),
+                path(&self.tls.cert),
+                path(&self.tls.key),
+            );
+            for (k, v) in [
+                ("transport/link/protocols", json(&["tls"])),
+                ("transport/link/tls/root_ca_certificate", ca),
+                ("transport/link/tls/listen_certificate", cert.clone()),
+                ("transport/link/tls/listen_private_key", key.clone()),
+                ("transport/link/tls/connect_certificate", cert),
+                ("transport/link/tls/connect_private_key", key),
+                ("transport/link/tls/enable_mtls", "true".into()),
+                (
+                    "transport/link/tls/verify_name_on_connect",
+                    json(&self.tls.verify_name),
+                ),
+            ] {
+                set(&mut c, k, v)?;
+            }
+        }
+        for (k, v) in extra {
+            set(&mut c, k, v.to_string())?;
+        }
+        let mut leaves = Vec::new();
+        for (k, v) in &self.raw {
+            flatten(k.trim_matches('/'), v, &mut leaves);
+        }
+        for (k, v) in leaves {
+            c.insert_json5(&k, &v.to_string()).map_err(|e| {
+                anyhow::anyhow!(
+                    "zenoh.raw `{k}` = {v}: zenoh refuses it ({e}); check the key path and \
+                     value against zenoh's DEFAULT_CONFIG.json5, e.g. \
+                     \"transport/link/tls/so_sndbuf\" = 65536"
+                )
+            })?;
+        }
         Ok(c)
     }
 
     /// Opens a Zenoh session with this configuration.
     pub fn open(&self) -> anyhow::Result<zenoh::Session> {
+        self.open_with(&[])
+    }
+
+    /// Opens a Zenoh session of [`ZenohConfig::to_zenoh_with`].
+    pub fn open_with(&self, extra: &[(&str, serde_json::Value)]) -> anyhow::Result<zenoh::Session> {
         use zenoh::Wait;
-        let config = self.to_zenoh()?;
+        let config = self.to_zenoh_with(extra)?;
         zenoh::open(config).wait().map_err(|e| {
             anyhow::anyhow!(
                 "cannot open the Zenoh session ({} mode, listen {:?}, connect {:?}): {e}; \
-                 check that the listen ports are free and the endpoints are well formed",
+                 check that the listen ports are free and the endpoints are well formed{}",
                 self.mode.as_str(),
                 self.listen,
-                self.connect
+                self.connect,
+                if self.tls.enabled() {
+                    ", and that zenoh.tls.cert and zenoh.tls.key are a pair signed by zenoh.tls.ca"
+                } else {
+                    ""
+                }
             )
         })
+    }
+}
+
+/// Collects the leaves of `v` under `path` as (`a/b/c`, value); a table nests paths.
+fn flatten(path: &str, v: &serde_json::Value, out: &mut Vec<(String, serde_json::Value)>) {
+    match v {
+        serde_json::Value::Object(m) if !m.is_empty() => {
+            for (k, v) in m {
+                let k = k.trim_matches('/');
+                let p = if path.is_empty() {
+                    k.to_string()
+                } else {
+                    format!("{path}/{k}")
+                };
+                flatten(&p, v, out);
+            }
+        }
+        _ => out.push((path.to_string(), v.clone())),
     }
 }
 
@@ -243,22 +441,56 @@ impl ZenohConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct MetricsConfig {
     /// `host:port` of the Prometheus `/metrics` endpoint; port 0 picks a free one (printed at
-    /// start); an empty string disables the endpoint.
+    /// start); an empty string disables the endpoint. The default is on 127.0.0.1 (the
+    /// service's own port); `FORESIGHT_METRICS_HOST=0.0.0.0` moves the default to another
+    /// host (the image sets it, so that compose can publish the ports).
     pub listen: String,
 }
 
 impl Default for MetricsConfig {
     fn default() -> Self {
+        MetricsConfig::on_port(9100)
+    }
+}
+
+impl MetricsConfig {
+    /// The default endpoint of a service: `127.0.0.1:<port>`.
+    pub fn on_port(port: u16) -> Self {
         MetricsConfig {
-            listen: "0.0.0.0:9100".into(),
+            listen: format!("127.0.0.1:{port}"),
         }
     }
+}
+
+/// The layer of `FORESIGHT_METRICS_HOST`: the default metrics endpoint of `T` on that host.
+fn metrics_host_layer<T: ServiceConfig>(vars: &[(String, String)]) -> Option<Layer> {
+    let host = vars
+        .iter()
+        .find(|(k, _)| k == "FORESIGHT_METRICS_HOST")
+        .map(|(_, v)| v.trim())
+        .filter(|v| !v.is_empty())?;
+    let default = serde_json::to_value(T::default()).ok()?;
+    let listen = default.get("metrics")?.get("listen")?.as_str()?;
+    let port = listen.rsplit_once(':')?.1;
+    let host = if host.contains(':') && !host.starts_with('[') {
+        format!("[{host}]")
+    } else {
+        host.to_string()
+    };
+    Some(layer(
+        "environment variable FORESIGHT_METRICS_HOST".into(),
+        "metrics.listen",
+        Value::from(format!("{host}:{port}")),
+    ))
 }
 
 /// `foresight router`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RouterConfig {
+    /// Which certificate common names may publish and subscribe which keys (docs/security.md);
+    /// needs `zenoh.tls`.
+    pub access_control: crate::tls::AccessControlConfig,
     pub zenoh: ZenohConfig,
     pub metrics: MetricsConfig,
 }
@@ -266,10 +498,9 @@ pub struct RouterConfig {
 impl Default for RouterConfig {
     fn default() -> Self {
         RouterConfig {
+            access_control: Default::default(),
             zenoh: ZenohConfig::router(&["tcp/0.0.0.0:7447"]),
-            metrics: MetricsConfig {
-                listen: "0.0.0.0:9101".into(),
-            },
+            metrics: MetricsConfig::on_port(9101),
         }
     }
 }
@@ -285,7 +516,34 @@ impl ServiceConfig for RouterConfig {
                 self.zenoh.mode.as_str()
             ));
         }
+        self.access_control.validate()?;
+        if self.access_control.enabled
+            && !self.zenoh.tls.enabled()
+            && self.zenoh.config_file.is_none()
+            && self.zenoh.raw.is_empty()
+        {
+            return Err(
+                "access_control.enabled is true but zenoh.tls is not set; the rules \
+                 name certificate common names, so set zenoh.tls.ca, zenoh.tls.cert and \
+                 zenoh.tls.key (`foresight certs init DIR`) and listen on tls/..."
+                    .into(),
+            );
+        }
         Ok(())
+    }
+}
+
+impl RouterConfig {
+    /// The router's extra zenoh settings: its access-control rules when enabled.
+    pub fn zenoh_extra(&self) -> Result<Vec<(&'static str, serde_json::Value)>, String> {
+        if !self.access_control.enabled {
+            return Ok(vec![]);
+        }
+        let keys = self.zenoh.keys()?;
+        Ok(vec![(
+            "access_control",
+            self.access_control.zenoh_json(&keys.namespace),
+        )])
     }
 }
 
@@ -334,9 +592,7 @@ impl Default for LabelerConfig {
             quarantine_max_bytes: crate::quarantine::DEFAULT_QUARANTINE_BYTES,
             limits: crate::validate::EpisodeLimits::default(),
             zenoh: ZenohConfig::default(),
-            metrics: MetricsConfig {
-                listen: "0.0.0.0:9102".into(),
-            },
+            metrics: MetricsConfig::on_port(9102),
         }
     }
 }
@@ -608,6 +864,9 @@ pub fn load_from<T: ServiceConfig>(
         problems,
     };
     let mut fig = Figment::from(Serialized::defaults(T::default()));
+    if let Some(l) = metrics_host_layer::<T>(vars) {
+        fig = fig.merge(l);
+    }
     let file: Option<PathBuf> = args.config.clone().or_else(|| {
         vars.iter()
             .find(|(k, _)| k == "FORESIGHT_CONFIG")
@@ -822,6 +1081,109 @@ mod tests {
         };
         let e = load_from::<LabelerConfig>(&args, &[]).unwrap_err();
         assert!(e.to_string().contains("instance"), "{e}");
+    }
+
+    #[test]
+    fn metrics_default_to_loopback_unless_a_host_is_given() {
+        let c: LabelerConfig = load_from(&ServiceArgs::default(), &[]).unwrap();
+        assert_eq!(c.metrics.listen, "127.0.0.1:9102");
+        let env = vars(&[("FORESIGHT_METRICS_HOST", "0.0.0.0")]);
+        let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
+        assert_eq!(c.metrics.listen, "0.0.0.0:9102");
+        let r: RouterConfig = load_from(&ServiceArgs::default(), &env).unwrap();
+        assert_eq!(r.metrics.listen, "0.0.0.0:9101");
+        // An explicit endpoint still wins.
+        let env = vars(&[
+            ("FORESIGHT_METRICS_HOST", "::"),
+            ("FORESIGHT_LABELER__METRICS__LISTEN", "127.0.0.1:0"),
+        ]);
+        let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
+        assert_eq!(c.metrics.listen, "127.0.0.1:0");
+        let env = vars(&[("FORESIGHT_METRICS_HOST", "::")]);
+        let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
+        assert_eq!(c.metrics.listen, "[::]:9102");
+    }
+
+    #[test]
+    fn raw_zenoh_settings_pass_through_and_bad_ones_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("l.toml");
+        std::fs::write(
+            &path,
+            "[zenoh.raw]\n\"transport/link/tx/lease\" = 12345\n\
+             [zenoh.raw.transport.unicast]\nmax_links = 3\n",
+        )
+        .unwrap();
+        let args = ServiceArgs {
+            config: Some(path.clone()),
+            ..Default::default()
+        };
+        let c: LabelerConfig = load_from(&args, &[]).unwrap();
+        let z = c.zenoh.to_zenoh().unwrap();
+        assert_eq!(z.get_json("transport/link/tx/lease").unwrap(), "12345");
+        assert_eq!(z.get_json("transport/unicast/max_links").unwrap(), "3");
+        let mut bad = c.zenoh.clone();
+        bad.raw
+            .insert("transport/link/tx/leese".into(), serde_json::json!(1));
+        let e = bad.to_zenoh().unwrap_err().to_string();
+        assert!(e.contains("zenoh.raw") && e.contains("leese"), "{e}");
+        // A zenoh config file is the base; foresight's keys go on top.
+        let file = dir.path().join("z.json5");
+        std::fs::write(&file, "{ transport: { link: { tx: { lease: 4321 } } } }").unwrap();
+        let mut f = ZenohConfig {
+            config_file: Some(file),
+            ..Default::default()
+        };
+        let z = f.to_zenoh().unwrap();
+        assert_eq!(z.get_json("transport/link/tx/lease").unwrap(), "4321");
+        assert_eq!(z.get_json("mode").unwrap(), "\"peer\"");
+        f.config_file = Some(dir.path().join("missing.json5"));
+        assert!(f.validate().unwrap_err().contains("zenoh.config_file"));
+    }
+
+    #[test]
+    fn tls_keys_set_mutual_tls_and_mistakes_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        crate::tls::init_certs(dir.path(), &Default::default()).unwrap();
+        let mut z = ZenohConfig::client(&["tls/127.0.0.1:7447"]);
+        let e = z.validate().unwrap_err();
+        assert!(e.contains("zenoh.tls"), "{e}");
+        z.tls.ca = Some(dir.path().join("ca.pem"));
+        let e = z.validate().unwrap_err();
+        assert!(e.contains("zenoh.tls.cert"), "{e}");
+        assert!(e.contains("FORESIGHT_ZENOH__TLS__CERT"), "{e}");
+        z.tls.cert = Some(dir.path().join("actor.pem"));
+        z.tls.key = Some(dir.path().join("nope.key"));
+        assert!(z.validate().unwrap_err().contains("nope.key"));
+        z.tls.key = Some(dir.path().join("actor.key"));
+        let c = z.to_zenoh().unwrap();
+        assert_eq!(
+            c.get_json("transport/link/tls/enable_mtls").unwrap(),
+            "true"
+        );
+        assert!(
+            c.get_json("transport/link/tls/connect_certificate")
+                .unwrap()
+                .contains("actor.pem")
+        );
+        z.connect = vec!["tcp/127.0.0.1:7447".into()];
+        assert!(z.validate().unwrap_err().contains("not TLS"));
+
+        let env = vars(&[("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true")]);
+        let e = load_from::<RouterConfig>(&ServiceArgs::default(), &env).unwrap_err();
+        assert!(e.to_string().contains("zenoh.tls"), "{e}");
+        let f = |n: &str| dir.path().join(n).display().to_string();
+        let env = vars(&[
+            ("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true"),
+            ("FORESIGHT_LISTEN", "tls/127.0.0.1:0"),
+            ("FORESIGHT_ZENOH__TLS__CA", &f("ca.pem")),
+            ("FORESIGHT_ZENOH__TLS__CERT", &f("router.pem")),
+            ("FORESIGHT_ZENOH__TLS__KEY", &f("router.key")),
+        ]);
+        let r = load_from::<RouterConfig>(&ServiceArgs::default(), &env).unwrap();
+        let extra = r.zenoh_extra().unwrap();
+        let c = r.zenoh.to_zenoh_with(&extra).unwrap();
+        assert_eq!(c.get_json("access_control/enabled").unwrap(), "true");
     }
 
     #[derive(Debug, Default, Serialize, Deserialize)]

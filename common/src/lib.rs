@@ -10,6 +10,7 @@ pub mod metrics;
 pub mod protocol;
 pub mod quarantine;
 pub mod signing;
+pub mod tls;
 pub mod validate;
 
 pub use env::{EnvSpec, Environment, Observation, StepResult};

@@ -226,8 +226,9 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
     Ok(buf.into_inner())
 }
 
-/// Write an episode to `path` atomically: the bytes go to `path.partial`, are synced, and the
-/// file is renamed into place.
+/// Write an episode to `path` atomically and durably: the bytes go to `path.partial`, are
+/// synced, the file is renamed into place, and its directory is synced so that the rename
+/// survives a power loss.
 pub fn write_episode(path: impl AsRef<Path>, ep: &Episode) -> anyhow::Result<()> {
     let path = path.as_ref();
     let bytes = encode_episode(ep)?;
@@ -248,6 +249,12 @@ pub fn write_episode(path: impl AsRef<Path>, ep: &Episode) -> anyhow::Result<()>
     drop(f);
     std::fs::rename(&tmp, path)
         .map_err(|e| anyhow::anyhow!("{}: cannot rename into place: {e}", path.display()))?;
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    crate::durable::sync_dir(dir)
+        .map_err(|e| anyhow::anyhow!("{}: cannot sync the directory: {e}", dir.display()))?;
     Ok(())
 }
 

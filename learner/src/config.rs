@@ -140,9 +140,7 @@ impl Default for LearnerConfig {
             quarantine_max_bytes: foresight_common::quarantine::DEFAULT_QUARANTINE_BYTES,
             limits: foresight_common::validate::EpisodeLimits::default(),
             zenoh: ZenohConfig::default(),
-            metrics: MetricsConfig {
-                listen: "0.0.0.0:9104".into(),
-            },
+            metrics: MetricsConfig::on_port(9104),
         }
     }
 }

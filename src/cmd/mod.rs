@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod actor;
+pub mod certs;
 pub mod dataset;
 pub mod eval;
 pub mod keys;

@@ -31,7 +31,8 @@ pub fn run(args: RouterArgs) -> anyhow::Result<()> {
         "" => None,
         listen => Some(metrics.serve(listen)?),
     };
-    let session = cfg.zenoh.open()?;
+    let extra = cfg.zenoh_extra().map_err(anyhow::Error::msg)?;
+    let session = cfg.zenoh.open_with(&extra)?;
     let ns = keys.namespace.clone();
     let _liveliness = session
         .liveliness()

@@ -1,0 +1,84 @@
+//! `foresight certs init DIR`: the TLS certificates of a cluster (docs/security.md): a CA and
+//! a certificate + key per role (router, learner, labeler, actor, env), PEM, made in Rust
+//! (rcgen). Each certificate's common name is its role, which the router's access control
+//! names.
+
+use foresight_common::tls::{CERT_ROLES, CertOptions, cert_files, init_certs};
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Subcommand)]
+pub enum CertsCommand {
+    /// Make a CA and a certificate per role in DIR.
+    Init {
+        /// Directory for the PEM files (created if absent).
+        dir: PathBuf,
+        /// Another DNS name or IP address every certificate is valid for, e.g. the router's
+        /// host name as clients write it in `tls/<host>:7447` (repeatable; the role's name,
+        /// localhost, 127.0.0.1 and ::1 are always in).
+        #[arg(long = "host", value_name = "NAME")]
+        hosts: Vec<String>,
+        /// Validity of the role certificates in days (the CA's: 10 times as long).
+        #[arg(long, default_value_t = 365)]
+        days: u32,
+        /// Replace existing files (a new CA: every service needs the new files).
+        #[arg(long, conflicts_with = "if_missing")]
+        force: bool,
+        /// Sign with the CA of an earlier `certs init` in this directory (its ca.pem and
+        /// ca.key) instead of making a new one: new role certificates every service trusts.
+        #[arg(long = "ca", value_name = "DIR")]
+        ca_from: Option<PathBuf>,
+        /// Do nothing when every file exists already (for a deployment's init step).
+        #[arg(long)]
+        if_missing: bool,
+    },
+}
+
+pub fn run(cmd: CertsCommand) -> anyhow::Result<()> {
+    match cmd {
+        CertsCommand::Init {
+            dir,
+            hosts,
+            days,
+            force,
+            ca_from,
+            if_missing,
+        } => {
+            let files = cert_files(&dir);
+            if if_missing && files.iter().all(|f| f.exists()) {
+                println!("certificates in {} exist; kept", dir.display());
+                return Ok(());
+            }
+            let written = init_certs(
+                &dir,
+                &CertOptions {
+                    hosts,
+                    days,
+                    force,
+                    ca_from,
+                },
+            )
+            .map_err(anyhow::Error::msg)?;
+            for f in &written {
+                println!("wrote {}", f.display());
+            }
+            println!("{}", settings(&dir));
+            Ok(())
+        }
+    }
+}
+
+/// The variables that point each role at its certificate in `dir`.
+pub fn settings(dir: &Path) -> String {
+    let d = dir.display();
+    let mut s = String::from("set, per service (ROLE = router, learner, labeler, actor, env):");
+    s.push_str(&format!(
+        "\n  FORESIGHT_ZENOH__TLS__CA={d}/ca.pem FORESIGHT_ZENOH__TLS__CERT={d}/ROLE.pem \
+         FORESIGHT_ZENOH__TLS__KEY={d}/ROLE.key, endpoints tls/<host>:7447"
+    ));
+    s.push_str("\n  router: FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED=true for the per-role rules");
+    s.push_str(&format!(
+        "\nroles: {}; keep ca.key offline (it signs new certificates)",
+        CERT_ROLES.join(", ")
+    ));
+    s
+}

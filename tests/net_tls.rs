@@ -1,0 +1,313 @@
+//! Transport security of issue 13 over real Zenoh on loopback: a `foresight router` process
+//! with TLS (mutual authentication) and the per-role access-control rules, certificates from
+//! `foresight certs init`'s library function. A client without a certificate, with a plain TCP
+//! endpoint or with a certificate of another CA cannot connect; an actor's certificate cannot
+//! publish weights, acks or labeled episodes (nothing reaches the subscribers), while the
+//! legitimate flow (raw episode -> a real labeler process -> learner, weights put and get,
+//! acks) works through the same router.
+
+mod support;
+
+use foresight_common::config::ZenohConfig;
+use foresight_common::protocol::{Keys, LabeledEpisode, RawEpisode, WeightsMsg, WireMessage};
+use foresight_common::tls::{CertOptions, init_certs};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use support::*;
+use zenoh::Wait;
+
+/// `foresight certs init`'s output, made once per test process.
+fn certs() -> &'static Path {
+    static DIR: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = std::env::temp_dir().join(format!("foresight-test-certs-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        init_certs(&dir, &CertOptions::default()).unwrap();
+        dir
+    })
+}
+
+/// The variables that give a `foresight` process `role`'s certificate from `dir`.
+fn tls_env(dir: &Path, role: &str) -> Vec<(&'static str, String)> {
+    let f = |n: String| dir.join(n).display().to_string();
+    vec![
+        ("FORESIGHT_ZENOH__TLS__CA", f("ca.pem".into())),
+        ("FORESIGHT_ZENOH__TLS__CERT", f(format!("{role}.pem"))),
+        ("FORESIGHT_ZENOH__TLS__KEY", f(format!("{role}.key"))),
+    ]
+}
+
+/// A TLS router (router certificate), with the access-control rules when `acl`.
+fn tls_router(ns: &str, acl: bool) -> (Proc, String) {
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let mut cmd = Proc::foresight_command(&[
+        "router",
+        "--listen",
+        &endpoint,
+        "--metrics",
+        "127.0.0.1:0",
+        "--namespace",
+        ns,
+    ]);
+    for (k, v) in tls_env(certs(), "router") {
+        cmd.env(k, v);
+    }
+    if acl {
+        cmd.env("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true");
+    }
+    let router = Proc::spawn("router", cmd);
+    router.metrics_addr();
+    (router, endpoint)
+}
+
+/// A client config of `endpoint` that gives up after 3 s instead of waiting for ever.
+fn bounded_client(endpoint: &str, ns: &str) -> ZenohConfig {
+    let mut z = ZenohConfig::client(&[endpoint]);
+    z.namespace = ns.to_string();
+    z.raw
+        .insert("connect/timeout_ms".into(), serde_json::json!(3000));
+    z.raw
+        .insert("connect/exit_on_failure".into(), serde_json::json!(true));
+    z
+}
+
+/// A client with `role`'s certificate from `dir`.
+fn with_cert(mut z: ZenohConfig, dir: &Path, role: &str) -> ZenohConfig {
+    z.tls.ca = Some(dir.join("ca.pem"));
+    z.tls.cert = Some(dir.join(format!("{role}.pem")));
+    z.tls.key = Some(dir.join(format!("{role}.key")));
+    z
+}
+
+fn session(endpoint: &str, ns: &str, role: &str) -> (zenoh::Session, Keys) {
+    let z = with_cert(bounded_client(endpoint, ns), certs(), role);
+    let s = z
+        .open()
+        .unwrap_or_else(|e| panic!("the {role} certificate cannot connect: {e:#}"));
+    (s, z.keys().unwrap())
+}
+
+/// The payloads a subscriber heard.
+type Heard = Arc<Mutex<Vec<Vec<u8>>>>;
+
+/// Every payload heard on `key`.
+fn collect(s: &zenoh::Session, key: &str) -> (zenoh::pubsub::Subscriber<()>, Heard) {
+    let got: Heard = Arc::default();
+    let g = got.clone();
+    let sub = s
+        .declare_subscriber(key)
+        .callback(move |sample| g.lock().unwrap().push(sample.payload().to_bytes().to_vec()))
+        .wait()
+        .unwrap();
+    (sub, got)
+}
+
+fn heard(got: &Mutex<Vec<Vec<u8>>>, payload: &[u8]) -> bool {
+    got.lock().unwrap().iter().any(|p| p == payload)
+}
+
+/// Puts `payload` on `key` from `s` until `got` has it (subscriptions take a moment to reach
+/// the router); true when it arrived within 20 s.
+fn deliver(s: &zenoh::Session, key: &str, payload: &[u8], got: &Mutex<Vec<Vec<u8>>>) -> bool {
+    wait_for(Duration::from_secs(20), || {
+        s.put(key, payload.to_vec()).wait().unwrap();
+        std::thread::sleep(Duration::from_millis(100));
+        heard(got, payload).then_some(())
+    })
+    .is_some()
+}
+
+#[test]
+fn without_a_certificate_of_the_ca_nothing_connects() {
+    let ns = namespace("tc");
+    let (_router, endpoint) = tls_router(&ns, false);
+    let start = Instant::now();
+
+    // TLS that trusts the router but has no certificate of its own.
+    let mut no_cert = bounded_client(&endpoint, &ns);
+    no_cert.raw.insert(
+        "transport/link/tls/root_ca_certificate".into(),
+        serde_json::json!(certs().join("ca.pem").display().to_string()),
+    );
+    let e = no_cert
+        .open()
+        .expect_err("a client without a certificate connected");
+    eprintln!("no certificate: {e:#}");
+
+    // Plain TCP on the TLS port.
+    let port = endpoint.rsplit(':').next().unwrap();
+    let plain = bounded_client(&format!("tcp/127.0.0.1:{port}"), &ns);
+    assert!(plain.open().is_err(), "a plain TCP client connected");
+
+    // A certificate of another CA (what `foresight certs init` makes elsewhere).
+    let rogue = TempDir::new("rogue-ca");
+    init_certs(rogue.path(), &CertOptions::default()).unwrap();
+    let mut other = with_cert(bounded_client(&endpoint, &ns), rogue.path(), "actor");
+    other.tls.ca = Some(certs().join("ca.pem"));
+    assert!(
+        other.open().is_err(),
+        "a certificate of another CA connected"
+    );
+    assert!(start.elapsed() < Duration::from_secs(60));
+
+    // The control: the cluster's own actor certificate connects and talks to a learner.
+    let (actor, keys) = session(&endpoint, &ns, "actor");
+    let (learner, _) = session(&endpoint, &ns, "learner");
+    let (_sub, got) = collect(&actor, &keys.ack("a1"));
+    assert!(
+        deliver(&learner, &keys.ack("a1"), b"ack over tls", &got),
+        "a learner's ack never reached the actor over TLS"
+    );
+}
+
+#[test]
+fn an_actor_certificate_cannot_publish_weights_acks_or_labels() {
+    let ns = namespace("ta");
+    let (_router, endpoint) = tls_router(&ns, true);
+    let hold = TempDir::new("tls-hold");
+    let mut cmd = Proc::foresight_command(&[
+        "labeler",
+        "--router",
+        &endpoint,
+        "--metrics",
+        "127.0.0.1:0",
+        "--namespace",
+        &ns,
+        "--hold-dir",
+        hold.path().to_str().unwrap(),
+    ]);
+    for (k, v) in tls_env(certs(), "labeler") {
+        cmd.env(k, v);
+    }
+    let labeler = Proc::spawn("labeler", cmd);
+    labeler.metrics_addr();
+
+    let (learner, keys) = session(&endpoint, &ns, "learner");
+    let (actor, _) = session(&endpoint, &ns, "actor");
+    let (hostile, _) = session(&endpoint, &ns, "actor");
+    let publisher = foresight_learner::WeightsPublisher::start(&learner, &keys, 2).unwrap();
+    let (_w, weights_got) = collect(&actor, &keys.weights_latest());
+    let (_a, acks_got) = collect(&actor, &keys.ack("a1"));
+    let (_l, labeled_got) = collect(&learner, &keys.labeled_episodes_all());
+
+    // The legitimate flow: a raw episode through the real labeler to the learner ...
+    let raw = RawEpisode {
+        actor_id: "a1".into(),
+        episode: sim_episode(&uuid::Uuid::new_v4().to_string(), "a1", 6, true),
+        finished_unix_ms: 1,
+    }
+    .encode();
+    let labeled = wait_for(Duration::from_secs(30), || {
+        actor
+            .put(keys.raw_episode("a1"), raw.clone())
+            .wait()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(200));
+        let got = labeled_got.lock().unwrap();
+        got.iter()
+            .find_map(|p| LabeledEpisode::decode("k", p).ok())
+            .map(|l| l.actor_id)
+    });
+    assert_eq!(
+        labeled.as_deref(),
+        Some("a1"),
+        "no labeled episode reached the learner through the TLS + ACL router"
+    );
+    // ... acks and weights from the learner to the actor, and a get of the latest version.
+    assert!(
+        deliver(&learner, &keys.ack("a1"), b"real ack 1", &acks_got),
+        "the learner's ack never reached the actor"
+    );
+    let mut version = 0;
+    let publish = |v: u64| {
+        let m = WeightsMsg::new(v, v, "tls".into(), vec![v as u8; 16]);
+        publisher.publish(&m).unwrap();
+        m.encode()
+    };
+    let arrived = wait_for(Duration::from_secs(20), || {
+        version += 1;
+        let bytes = publish(version);
+        std::thread::sleep(Duration::from_millis(100));
+        heard(&weights_got, &bytes).then_some(())
+    });
+    assert!(
+        arrived.is_some(),
+        "the learner's weights never reached the actor"
+    );
+    let replies = actor
+        .get(keys.weights_latest())
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .unwrap();
+    let reply = replies
+        .recv()
+        .expect("no reply to a get of the latest weights");
+    assert!(reply.result().is_ok(), "the weights query failed");
+
+    // The attacks, from an actor's certificate: weights, an ack, a labeled episode.
+    let forged_weights = WeightsMsg::new(1_000_000_000_000, 1, "tls".into(), vec![7; 16]).encode();
+    let forged_labeled = b"forged labeled episode".to_vec();
+    for _ in 0..10 {
+        hostile
+            .put(keys.weights_latest(), forged_weights.clone())
+            .wait()
+            .unwrap();
+        hostile
+            .put(keys.ack("a1"), b"forged ack".to_vec())
+            .wait()
+            .unwrap();
+        hostile
+            .put(keys.labeled_episode("a1"), forged_labeled.clone())
+            .wait()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Real messages sent after the attacks still arrive, so the forged ones had their chance.
+    assert!(
+        deliver(&learner, &keys.ack("a1"), b"real ack 2", &acks_got),
+        "the learner's second ack never arrived"
+    );
+    version += 1;
+    let last = publish(version);
+    assert!(
+        wait_for(Duration::from_secs(10), || heard(&weights_got, &last)
+            .then_some(()))
+        .is_some(),
+        "the learner's last weights never arrived"
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        !heard(&weights_got, &forged_weights),
+        "weights from an actor's certificate reached a subscriber"
+    );
+    assert!(
+        !heard(&acks_got, b"forged ack"),
+        "an ack from an actor's certificate reached a subscriber"
+    );
+    assert!(
+        !heard(&labeled_got, &forged_labeled),
+        "a labeled episode from an actor's certificate reached the learner"
+    );
+    // An actor can't serve weights either: its queryable is never asked.
+    let asked = Arc::new(Mutex::new(0usize));
+    let a = asked.clone();
+    let _q = hostile
+        .declare_queryable(keys.weights_version(999))
+        .callback(move |_| *a.lock().unwrap() += 1)
+        .wait()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let replies = actor
+        .get(keys.weights_version(999))
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .unwrap();
+    while replies.recv().is_ok() {}
+    assert_eq!(
+        *asked.lock().unwrap(),
+        0,
+        "an actor's queryable answered a weights query"
+    );
+    drop(labeler);
+}
