@@ -39,7 +39,7 @@ fn tls_env(dir: &Path, role: &str) -> Vec<(&'static str, String)> {
 }
 
 /// A TLS router (router certificate), with the access-control rules when `acl`.
-fn tls_router(ns: &str, acl: bool) -> (Proc, String) {
+fn tls_router(ns: &str, acl: bool) -> (Proc, String, std::net::SocketAddr) {
     let endpoint = format!("tls/127.0.0.1:{}", free_port());
     let mut cmd = Proc::foresight_command(&[
         "router",
@@ -57,8 +57,19 @@ fn tls_router(ns: &str, acl: bool) -> (Proc, String) {
         cmd.env("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true");
     }
     let router = Proc::spawn("router", cmd);
-    router.metrics_addr();
-    (router, endpoint)
+    let metrics = router.metrics_addr();
+    (router, endpoint, metrics)
+}
+
+/// The router's count of live `service` tokens.
+fn alive(router: std::net::SocketAddr, service: &str) -> f64 {
+    let text = foresight_common::metrics::scrape(router).unwrap_or_default();
+    foresight_common::metrics::sample_value(
+        &text,
+        "foresight_router_alive_services",
+        &[("service", service)],
+    )
+    .unwrap_or(0.0)
 }
 
 /// A client config of `endpoint` that gives up after 3 s instead of waiting for ever.
@@ -121,7 +132,7 @@ fn deliver(s: &zenoh::Session, key: &str, payload: &[u8], got: &Mutex<Vec<Vec<u8
 #[test]
 fn without_a_certificate_of_the_ca_nothing_connects() {
     let ns = namespace("tc");
-    let (_router, endpoint) = tls_router(&ns, false);
+    let (_router, endpoint, _) = tls_router(&ns, false);
     let start = Instant::now();
 
     // TLS that trusts the router but has no certificate of its own.
@@ -164,7 +175,7 @@ fn without_a_certificate_of_the_ca_nothing_connects() {
 #[test]
 fn an_actor_certificate_cannot_publish_weights_acks_or_labels() {
     let ns = namespace("ta");
-    let (_router, endpoint) = tls_router(&ns, true);
+    let (_router, endpoint, router_metrics) = tls_router(&ns, true);
     let hold = TempDir::new("tls-hold");
     let mut cmd = Proc::foresight_command(&[
         "labeler",
@@ -213,6 +224,16 @@ fn an_actor_certificate_cannot_publish_weights_acks_or_labels() {
         labeled.as_deref(),
         Some("a1"),
         "no labeled episode reached the learner through the TLS + ACL router"
+    );
+    // The labeler's liveliness token passes the rules (the router counts it) ...
+    assert!(
+        wait_for(Duration::from_secs(10), || (alive(
+            router_metrics,
+            "labeler"
+        ) >= 1.0)
+            .then_some(()))
+        .is_some(),
+        "the labeler's liveliness token never reached the router"
     );
     // ... acks and weights from the learner to the actor, and a get of the latest version.
     assert!(
@@ -263,6 +284,12 @@ fn an_actor_certificate_cannot_publish_weights_acks_or_labels() {
             .unwrap();
         std::thread::sleep(Duration::from_millis(20));
     }
+    // A liveliness token in the learner's name, from an actor's certificate.
+    let _fake_token = hostile
+        .liveliness()
+        .declare_token(keys.alive("learner", "fake"))
+        .wait()
+        .unwrap();
     // Real messages sent after the attacks still arrive, so the forged ones had their chance.
     assert!(
         deliver(&learner, &keys.ack("a1"), b"real ack 2", &acks_got),
@@ -288,6 +315,11 @@ fn an_actor_certificate_cannot_publish_weights_acks_or_labels() {
     assert!(
         !heard(&labeled_got, &forged_labeled),
         "a labeled episode from an actor's certificate reached the learner"
+    );
+    assert_eq!(
+        alive(router_metrics, "learner"),
+        0.0,
+        "an actor's certificate declared a learner's liveliness token"
     );
     // An actor can't serve weights either: its queryable is never asked.
     let asked = Arc::new(Mutex::new(0usize));
