@@ -343,3 +343,69 @@ fn an_actor_certificate_cannot_publish_weights_acks_or_labels() {
     );
     drop(labeler);
 }
+
+/// The env bridge (docs/env-bridge.md) under the rules: the `env` certificate serves
+/// `<ns>/env/**` to actors; an actor's certificate can't serve it (a rogue env server is never
+/// asked) and a labeler's can't query it.
+#[test]
+fn only_the_env_certificate_serves_the_env_bridge() {
+    let ns = namespace("te");
+    let (_router, endpoint, _) = tls_router(&ns, true);
+    let (env, keys) = session(&endpoint, &ns, "env");
+    let (actor, _) = session(&endpoint, &ns, "actor");
+    let (rogue, _) = session(&endpoint, &ns, "actor");
+    let (labeler, _) = session(&endpoint, &ns, "labeler");
+    let key = format!("{}/env/reach/reset", keys.namespace);
+    let serve = |s: &zenoh::Session, answer: &'static str| {
+        let asked = Arc::new(Mutex::new(0usize));
+        let a = asked.clone();
+        let q = s
+            .declare_queryable(&key)
+            .callback(move |query| {
+                *a.lock().unwrap() += 1;
+                let k = query.key_expr().clone();
+                query.reply(k, answer).wait().unwrap();
+            })
+            .wait()
+            .unwrap();
+        (q, asked)
+    };
+    let (_q1, env_asked) = serve(&env, "env");
+    let (_q2, rogue_asked) = serve(&rogue, "rogue");
+    let answers = |s: &zenoh::Session| -> Vec<String> {
+        let replies = s
+            .get(&key)
+            .target(zenoh::query::QueryTarget::All)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .unwrap();
+        let mut out = Vec::new();
+        while let Ok(r) = replies.recv() {
+            if let Ok(sample) = r.result() {
+                out.push(sample.payload().try_to_string().unwrap().into_owned());
+            }
+        }
+        out
+    };
+    let got = wait_for(Duration::from_secs(20), || {
+        let a = answers(&actor);
+        (!a.is_empty()).then_some(a)
+    });
+    assert_eq!(
+        got,
+        Some(vec!["env".to_string()]),
+        "the actor did not get exactly the env server's answer"
+    );
+    assert_eq!(
+        answers(&labeler),
+        Vec::<String>::new(),
+        "a labeler queried the env bridge"
+    );
+    assert_eq!(
+        *rogue_asked.lock().unwrap(),
+        0,
+        "an actor's certificate served the env bridge"
+    );
+    assert!(*env_asked.lock().unwrap() >= 1);
+}
