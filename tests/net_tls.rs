@@ -23,7 +23,11 @@ fn certs() -> &'static Path {
     DIR.get_or_init(|| {
         let dir = std::env::temp_dir().join(format!("foresight-test-certs-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        init_certs(&dir, &CertOptions::default()).unwrap();
+        let opts = CertOptions {
+            actors: vec!["a1".into(), "a2".into()],
+            ..Default::default()
+        };
+        init_certs(&dir, &opts).unwrap();
         dir
     })
 }
@@ -40,16 +44,23 @@ fn tls_env(dir: &Path, role: &str) -> Vec<(&'static str, String)> {
 
 /// A TLS router (router certificate), with the access-control rules when `acl`.
 fn tls_router(ns: &str, acl: bool) -> (Proc, String, std::net::SocketAddr) {
+    tls_router_with(ns, acl, &[])
+}
+
+/// [`tls_router`] with more arguments, e.g. `--config FILE`.
+fn tls_router_with(ns: &str, acl: bool, more: &[&str]) -> (Proc, String, std::net::SocketAddr) {
     let endpoint = format!("tls/127.0.0.1:{}", free_port());
-    let mut cmd = Proc::foresight_command(&[
+    let mut args = vec![
         "router",
         "--listen",
-        &endpoint,
+        endpoint.as_str(),
         "--metrics",
         "127.0.0.1:0",
         "--namespace",
         ns,
-    ]);
+    ];
+    args.extend_from_slice(more);
+    let mut cmd = Proc::foresight_command(&args);
     for (k, v) in tls_env(certs(), "router") {
         cmd.env(k, v);
     }
@@ -408,4 +419,64 @@ fn only_the_env_certificate_serves_the_env_bridge() {
         "an actor's certificate served the env bridge"
     );
     assert!(*env_asked.lock().unwrap() >= 1);
+}
+
+/// Actors with certificates of their own (`certs init --actor a1 --actor a2`,
+/// `access_control.actor_ids`): each puts and hears only its own episodes and acks, and still
+/// gets weights.
+#[test]
+fn an_actor_id_certificate_is_confined_to_its_own_keys() {
+    let ns = namespace("ti");
+    let dir = TempDir::new("tls-router-cfg");
+    let cfg = dir.path().join("router.toml");
+    std::fs::write(
+        &cfg,
+        "[access_control]\nenabled = true\nactor_ids = [\"a1\", \"a2\"]\n",
+    )
+    .unwrap();
+    let (_router, endpoint, _) = tls_router_with(&ns, false, &["--config", cfg.to_str().unwrap()]);
+    let (a1, keys) = session(&endpoint, &ns, "actor.a1");
+    let (a2, _) = session(&endpoint, &ns, "actor.a2");
+    let (learner, _) = session(&endpoint, &ns, "learner");
+    let (labeler, _) = session(&endpoint, &ns, "labeler");
+    let (_r, raw_got) = collect(&labeler, &keys.raw_episodes_all());
+    let (_s1, a1_acks) = collect(&a1, &keys.ack("a1"));
+    let (_s2, a1_hears_a2) = collect(&a1, &keys.ack("a2"));
+    let (_s3, a2_acks) = collect(&a2, &keys.ack("a2"));
+    let (_w, a2_weights) = collect(&a2, &keys.weights_latest());
+
+    assert!(
+        deliver(&a1, &keys.raw_episode("a1"), b"a1 own", &raw_got),
+        "a1's own episode"
+    );
+    assert!(
+        deliver(&learner, &keys.ack("a1"), b"ack a1", &a1_acks),
+        "a1's own ack"
+    );
+    assert!(
+        deliver(&learner, &keys.ack("a2"), b"ack a2", &a2_acks),
+        "a2's own ack"
+    );
+    assert!(
+        deliver(&learner, &keys.weights_latest(), b"w", &a2_weights),
+        "weights to a2"
+    );
+    for _ in 0..10 {
+        a1.put(keys.raw_episode("a2"), b"a1 as a2".to_vec())
+            .wait()
+            .unwrap();
+        learner
+            .put(keys.ack("a2"), b"ack a2 again".to_vec())
+            .wait()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(deliver(&a1, &keys.raw_episode("a1"), b"a1 after", &raw_got));
+    assert!(deliver(&learner, &keys.ack("a2"), b"ack a2 last", &a2_acks));
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        !heard(&raw_got, b"a1 as a2"),
+        "a1 published an episode as a2"
+    );
+    assert!(a1_hears_a2.lock().unwrap().is_empty(), "a1 heard a2's acks");
 }

@@ -19,6 +19,10 @@ pub struct CertOptions {
     pub days: u32,
     /// Replace existing files.
     pub force: bool,
+    /// Actor ids that get a certificate of their own, `actor.<id>.pem` with common name
+    /// `actor.<id>`, which the router's `access_control.actor_ids` confines to that actor's
+    /// keys.
+    pub actors: Vec<String>,
     /// Sign with the CA in this directory (`ca.pem`, `ca.key` of an earlier `certs init`)
     /// instead of making a new one: new role certificates that every service still trusts.
     pub ca_from: Option<PathBuf>,
@@ -30,18 +34,28 @@ impl Default for CertOptions {
             hosts: Vec::new(),
             days: 365,
             force: false,
+            actors: Vec::new(),
             ca_from: None,
         }
     }
 }
 
-/// The files [`init_certs`] writes in `dir`: `ca.pem`, `ca.key` (first), and `<role>.pem`,
-/// `<role>.key` for every role.
-pub fn cert_files(dir: &Path) -> Vec<PathBuf> {
+/// The common name (and file stem) of actor `id`'s own certificate.
+pub fn actor_cert_name(id: &str) -> String {
+    format!("actor.{id}")
+}
+
+/// The files [`init_certs`] writes in `dir`: `ca.pem`, `ca.key` (first), and `<name>.pem`,
+/// `<name>.key` for every role and every actor id in `actors` (`actor.<id>`).
+pub fn cert_files(dir: &Path, actors: &[String]) -> Vec<PathBuf> {
     let mut files = vec![dir.join("ca.pem"), dir.join("ca.key")];
-    for role in CERT_ROLES {
-        files.push(dir.join(format!("{role}.pem")));
-        files.push(dir.join(format!("{role}.key")));
+    let names = CERT_ROLES
+        .iter()
+        .map(|r| r.to_string())
+        .chain(actors.iter().map(|a| actor_cert_name(a)));
+    for name in names {
+        files.push(dir.join(format!("{name}.pem")));
+        files.push(dir.join(format!("{name}.key")));
     }
     files
 }
@@ -91,7 +105,10 @@ pub fn init_certs(dir: &Path, opts: &CertOptions) -> Result<Vec<PathBuf>, String
             ));
         }
     }
-    let files = cert_files(dir);
+    for id in &opts.actors {
+        crate::protocol::validate_key_chunk("--actor", id)?;
+    }
+    let files = cert_files(dir, &opts.actors);
     let reuses_here = opts.ca_from.as_deref() == Some(dir);
     if !opts.force
         && let Some(p) = files
@@ -157,7 +174,12 @@ pub fn init_certs(dir: &Path, opts: &CertOptions) -> Result<Vec<PathBuf>, String
         }
     };
 
-    for role in CERT_ROLES {
+    let cert_names = CERT_ROLES
+        .iter()
+        .map(|r| r.to_string())
+        .chain(opts.actors.iter().map(|a| actor_cert_name(a)));
+    for role in cert_names {
+        let role = role.as_str();
         let mut names = vec![
             role.to_string(),
             "localhost".into(),
@@ -196,6 +218,9 @@ pub fn init_certs(dir: &Path, opts: &CertOptions) -> Result<Vec<PathBuf>, String
     Ok(files)
 }
 
+/// Adds an access-control rule (id, flow, messages, key expressions); returns its id.
+type RuleFn<'a> = dyn FnMut(String, &str, &[&str], Vec<String>) -> String + 'a;
+
 /// The certificate common names the router's access control gives each role's keys
 /// (`[access_control]` of `foresight router`); each defaults to the role's name, as
 /// `foresight certs init` writes it.
@@ -208,6 +233,10 @@ pub struct AccessControlConfig {
     pub learners: Vec<String>,
     pub labelers: Vec<String>,
     pub actors: Vec<String>,
+    /// Actors with a certificate of their own (`foresight certs init --actor ID`, common name
+    /// `actor.<ID>`): each may only put `<ns>/episodes/raw/<ID>` and hear `<ns>/ack/<ID>`
+    /// (besides weights and the env bridge, as every actor).
+    pub actor_ids: Vec<String>,
     /// Environment servers (docs/env-bridge.md) allowed to serve `<ns>/env/**`.
     pub env_servers: Vec<String>,
 }
@@ -220,6 +249,7 @@ impl Default for AccessControlConfig {
             learners: one("learner"),
             labelers: one("labeler"),
             actors: one("actor"),
+            actor_ids: Vec::new(),
             env_servers: one("env"),
         }
     }
@@ -230,6 +260,9 @@ impl AccessControlConfig {
     pub fn validate(&self) -> Result<(), String> {
         if !self.enabled {
             return Ok(());
+        }
+        for id in &self.actor_ids {
+            crate::protocol::validate_key_chunk("access_control.actor_ids", id)?;
         }
         for (key, v) in [
             ("learners", &self.learners),
@@ -272,48 +305,87 @@ impl AccessControlConfig {
             }));
             id
         };
+        // What every actor may do, whatever its certificate: weights and the env bridge.
+        let actor_shared = vec![
+            rule(
+                "actor_sub_weights".into(),
+                "ingress",
+                &["declare_subscriber"],
+                vec![k("weights/**")],
+            ),
+            rule(
+                "actor_get".into(),
+                "ingress",
+                &["query"],
+                vec![k("weights/**"), k("env/**")],
+            ),
+            rule(
+                "actor_weights".into(),
+                "egress",
+                &["put"],
+                vec![k("weights/**")],
+            ),
+            rule(
+                "actor_replies".into(),
+                "egress",
+                &["reply", "declare_queryable"],
+                vec![k("weights/**"), k("env/**")],
+            ),
+            rule(
+                "actor_sees_labeler".into(),
+                "egress",
+                &["declare_subscriber"],
+                vec![k("episodes/raw/*")],
+            ),
+        ];
+        // An actor's own keys: `id` is `*` for the shared `actor` name, else one actor id.
+        fn actor_own(
+            rule: &mut RuleFn<'_>,
+            k: &dyn Fn(&str) -> String,
+            tag: &str,
+            id: &str,
+        ) -> Vec<String> {
+            vec![
+                rule(
+                    format!("{tag}_put"),
+                    "ingress",
+                    &["put"],
+                    vec![
+                        k(&format!("episodes/raw/{id}")),
+                        k(&format!("status/actor/{id}")),
+                    ],
+                ),
+                rule(
+                    format!("{tag}_sub_acks"),
+                    "ingress",
+                    &["declare_subscriber"],
+                    vec![k(&format!("ack/{id}"))],
+                ),
+                rule(
+                    format!("{tag}_acks"),
+                    "egress",
+                    &["put"],
+                    vec![k(&format!("ack/{id}"))],
+                ),
+                rule(
+                    format!("{tag}_alive"),
+                    "ingress",
+                    &["liveliness_token"],
+                    vec![k(&format!("alive/actor/{id}"))],
+                ),
+            ]
+        }
+        let mut per_actor = Vec::new();
+        for id in &self.actor_ids {
+            let name = actor_cert_name(id);
+            let ids = [actor_own(&mut rule, &k, &name, id), actor_shared.clone()].concat();
+            per_actor.push((name, ids));
+        }
         let roles: Vec<(&str, &Vec<String>, Vec<String>)> = vec![
             (
                 "actor",
                 &self.actors,
-                vec![
-                    rule(
-                        "actor_put".into(),
-                        "ingress",
-                        &["put"],
-                        vec![k("episodes/raw/*")],
-                    ),
-                    rule(
-                        "actor_sub".into(),
-                        "ingress",
-                        &["declare_subscriber"],
-                        vec![k("ack/*"), k("weights/**")],
-                    ),
-                    rule(
-                        "actor_get".into(),
-                        "ingress",
-                        &["query"],
-                        vec![k("weights/**"), k("env/**")],
-                    ),
-                    rule(
-                        "actor_in".into(),
-                        "egress",
-                        &["put"],
-                        vec![k("ack/*"), k("weights/**")],
-                    ),
-                    rule(
-                        "actor_replies".into(),
-                        "egress",
-                        &["reply", "declare_queryable"],
-                        vec![k("weights/**"), k("env/**")],
-                    ),
-                    rule(
-                        "actor_sees_labeler".into(),
-                        "egress",
-                        &["declare_subscriber"],
-                        vec![k("episodes/raw/*")],
-                    ),
-                ],
+                [actor_own(&mut rule, &k, "actor", "*"), actor_shared.clone()].concat(),
             ),
             (
                 "labeler",
@@ -407,17 +479,23 @@ impl AccessControlConfig {
             ),
         ];
         for (role, names, mut ids) in roles {
-            ids.push(rule(
-                format!("{role}_status"),
-                "ingress",
-                &["put", "liveliness_token"],
-                vec![
-                    k(&format!("status/{role}/*")),
-                    k(&format!("alive/{role}/*")),
-                ],
-            ));
+            if role != "actor" {
+                ids.push(rule(
+                    format!("{role}_status"),
+                    "ingress",
+                    &["put", "liveliness_token"],
+                    vec![
+                        k(&format!("status/{role}/*")),
+                        k(&format!("alive/{role}/*")),
+                    ],
+                ));
+            }
             subjects.push(json!({"id": role, "cert_common_names": names}));
             policies.push(json!({"id": role, "rules": ids, "subjects": [role]}));
+        }
+        for (name, ids) in per_actor {
+            subjects.push(json!({"id": name, "cert_common_names": [name]}));
+            policies.push(json!({"id": name, "rules": ids, "subjects": [name]}));
         }
         json!({
             "enabled": true,

@@ -17,6 +17,11 @@ pub enum CertsCommand {
         /// localhost, 127.0.0.1 and ::1 are always in).
         #[arg(long = "host", value_name = "NAME")]
         hosts: Vec<String>,
+        /// An actor id that gets a certificate of its own, `actor.<ID>.pem` (common name
+        /// `actor.<ID>`), which the router's `access_control.actor_ids` confines to that
+        /// actor's episodes and acks (repeatable).
+        #[arg(long = "actor", value_name = "ID")]
+        actors: Vec<String>,
         /// Validity of the role certificates in days (the CA's: 10 times as long).
         #[arg(long, default_value_t = 365)]
         days: u32,
@@ -38,12 +43,13 @@ pub fn run(cmd: CertsCommand) -> anyhow::Result<()> {
         CertsCommand::Init {
             dir,
             hosts,
+            actors,
             days,
             force,
             ca_from,
             if_missing,
         } => {
-            let files = cert_files(&dir);
+            let files = cert_files(&dir, &actors);
             if if_missing && files.iter().all(|f| f.exists()) {
                 println!("certificates in {} exist; kept", dir.display());
                 return Ok(());
@@ -52,6 +58,7 @@ pub fn run(cmd: CertsCommand) -> anyhow::Result<()> {
                 &dir,
                 &CertOptions {
                     hosts,
+                    actors,
                     days,
                     force,
                     ca_from,
