@@ -136,8 +136,41 @@ pub fn evaluate<E: Environment, P: ChunkPolicy + Clone + Send + Sync>(
     make_env: &(dyn Fn() -> E + Sync),
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> anyhow::Result<Vec<TaskResult>> {
+    let trials = Trials {
+        per_task: trials,
+        seed_base: EVAL_SEED_BASE,
+        kind: "eval",
+    };
+    let per_task = roll_out(policy, tasks, trials, settings, threads, make_env, progress)?;
+    Ok(tasks
+        .iter()
+        .zip(per_task)
+        .map(|(task, eps)| score(task, &eps))
+        .collect())
+}
+
+/// Which episodes [`roll_out`] runs: trial `i` of each task on seed `seed_base + i`, with the
+/// id `<kind>-<task>-<i>`.
+#[derive(Debug, Clone, Copy)]
+pub struct Trials<'a> {
+    pub per_task: usize,
+    pub seed_base: u64,
+    pub kind: &'a str,
+}
+
+/// The episodes of [`evaluate`], per task in trial order (the same seeds give the same
+/// episodes: the sampling noise is seeded by the trial too).
+pub fn roll_out<E: Environment, P: ChunkPolicy + Clone + Send + Sync>(
+    policy: &P,
+    tasks: &[String],
+    trials: Trials,
+    settings: RolloutSettings,
+    threads: usize,
+    make_env: &(dyn Fn() -> E + Sync),
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> anyhow::Result<Vec<Vec<Episode>>> {
     let jobs: Vec<(usize, usize)> = (0..tasks.len())
-        .flat_map(|t| (0..trials).map(move |i| (t, i)))
+        .flat_map(|t| (0..trials.per_task).map(move |i| (t, i)))
         .collect();
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
@@ -153,16 +186,15 @@ pub fn evaluate<E: Environment, P: ChunkPolicy + Clone + Send + Sync>(
                     loop {
                         let j = next.fetch_add(1, Ordering::Relaxed);
                         let Some(&(t, i)) = jobs.get(j) else { break };
-                        let seed = EVAL_SEED_BASE + i as u64;
-                        // The sampling noise is seeded by the trial too: a rerun is identical.
+                        let seed = trials.seed_base + i as u64;
                         let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (t as u64) << 32);
                         let ep = run_episode_with(
                             &mut env,
                             &mut source,
                             &tasks[t],
                             seed,
-                            format!("eval-{}-{i}", tasks[t]),
-                            "eval",
+                            format!("{}-{}-{i}", trials.kind, tasks[t]),
+                            trials.kind,
                             settings,
                             &mut rng,
                             &mut |_, _| {},
@@ -179,16 +211,18 @@ pub fn evaluate<E: Environment, P: ChunkPolicy + Clone + Send + Sync>(
             .map(|h| h.join().expect("evaluation thread panicked"))
             .collect()
     });
-    let mut per_task: Vec<Vec<Episode>> = vec![Vec::new(); tasks.len()];
+    let mut per_task: Vec<Vec<(usize, Episode)>> = vec![Vec::new(); tasks.len()];
     for r in results {
-        for (t, _, ep) in r? {
-            per_task[t].push(ep);
+        for (t, i, ep) in r? {
+            per_task[t].push((i, ep));
         }
     }
-    Ok(tasks
-        .iter()
-        .zip(per_task)
-        .map(|(task, eps)| score(task, &eps))
+    Ok(per_task
+        .into_iter()
+        .map(|mut eps| {
+            eps.sort_by_key(|(i, _)| *i);
+            eps.into_iter().map(|(_, e)| e).collect()
+        })
         .collect())
 }
 

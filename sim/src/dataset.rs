@@ -244,6 +244,18 @@ pub fn check_suite_version(dir: &Path) -> anyhow::Result<()> {
     }
 }
 
+/// Makes `dir` a dataset directory of this suite version (refusing one of another version) and
+/// writes its suite file.
+pub fn prepare_dataset_dir(dir: &Path) -> anyhow::Result<()> {
+    check_suite_version(dir)?;
+    std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
+    std::fs::write(
+        dir.join(SUITE_FILE),
+        format!("{{\"suite_version\": {SUITE_VERSION}}}\n"),
+    )
+    .map_err(|e| anyhow::anyhow!("writing {}: {e}", dir.join(SUITE_FILE).display()))
+}
+
 /// Generate the dataset into `dir`; `progress(done, total)` is called after each episode.
 pub fn generate_dataset(
     dir: &Path,
@@ -256,13 +268,7 @@ pub fn generate_dataset(
             "unknown task `{t}` (tasks: {TASKS:?})"
         );
     }
-    check_suite_version(dir)?;
-    std::fs::create_dir_all(dir).map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
-    std::fs::write(
-        dir.join(SUITE_FILE),
-        format!("{{\"suite_version\": {SUITE_VERSION}}}\n"),
-    )
-    .map_err(|e| anyhow::anyhow!("writing {}: {e}", dir.join(SUITE_FILE).display()))?;
+    prepare_dataset_dir(dir)?;
     let mut jobs = Vec::new();
     for (ti, _) in cfg.tasks.iter().enumerate() {
         jobs.extend((0..cfg.expert as u64).map(|s| Job::Expert(ti, s)));

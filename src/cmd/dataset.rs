@@ -32,6 +32,30 @@ pub enum DatasetCommand {
         #[arg(long)]
         force: bool,
     },
+    /// Roll a policy out in the embedded simulator and add its episodes to a dataset: the
+    /// robot's own mixed-quality experience (the paper's fine-tuning data), next to the
+    /// scripted ones. Ids are `rollout-<task>-<i>`, seeds 8,000,000 + i (apart from the
+    /// dataset's, the base's and the evaluation's).
+    Rollouts {
+        /// Policy checkpoint (e.g. the base, data/base-v3).
+        #[arg(long)]
+        checkpoint: PathBuf,
+        /// Dataset directory the episodes are added to.
+        #[arg(long, default_value = "data/dataset")]
+        out: PathBuf,
+        /// Rollouts per task.
+        #[arg(long, default_value_t = 100)]
+        episodes: usize,
+        /// Best-of-K candidates per decision.
+        #[arg(long, default_value_t = 1)]
+        k: usize,
+        /// Tasks (default: all five).
+        #[arg(long, num_args = 1.., value_delimiter = ',')]
+        tasks: Vec<String>,
+        /// Parallel environments (0 = one per CPU core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+    },
     /// Summarize one episode file or every episode file under a directory.
     Inspect {
         path: PathBuf,
@@ -65,6 +89,14 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
             };
             generate(&out, &cfg)
         }
+        DatasetCommand::Rollouts {
+            checkpoint,
+            out,
+            episodes,
+            k,
+            tasks,
+            threads,
+        } => rollouts(&checkpoint, &out, episodes, k, tasks, threads),
         DatasetCommand::Inspect { path, events } => inspect(&path, events),
     }
 }
@@ -96,6 +128,79 @@ pub fn generate(out: &Path, cfg: &DatasetConfig) -> anyhow::Result<()> {
 /// The default composition (200 expert + 100 autonomous per task, all tasks).
 pub fn generate_default(out: &Path) -> anyhow::Result<()> {
     generate(out, &DatasetConfig::default())
+}
+
+/// Seeds of `dataset rollouts` start here.
+pub const ROLLOUT_SEED_BASE: u64 = 8_000_000;
+
+fn rollouts(
+    checkpoint: &Path,
+    out: &Path,
+    episodes: usize,
+    k: usize,
+    tasks: Vec<String>,
+    threads: usize,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(episodes >= 1 && k >= 1, "--episodes and --k must be >= 1");
+    let policy = foresight_policy::load_any_policy(checkpoint)
+        .with_context(|| format!("loading the policy checkpoint {}", checkpoint.display()))?;
+    let tasks = if tasks.is_empty() {
+        super::eval::all_tasks()
+    } else {
+        tasks
+    };
+    foresight_sim::dataset::prepare_dataset_dir(out)?;
+    let t0 = Instant::now();
+    let bar = ProgressBar::new((tasks.len() * episodes) as u64).with_style(
+        ProgressStyle::with_template("rollouts [{bar:40}] {pos}/{len} ({elapsed}, eta {eta})")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let trials = foresight_actor::eval::Trials {
+        per_task: episodes,
+        seed_base: ROLLOUT_SEED_BASE,
+        kind: "rollout",
+    };
+    let settings = foresight_actor::rollout::RolloutSettings {
+        k,
+        execute_steps: foresight_actor::rollout::DEFAULT_EXECUTE_STEPS,
+    };
+    let threads = if threads == 0 {
+        super::eval::default_threads()
+    } else {
+        threads
+    };
+    let per_task = foresight_actor::eval::roll_out(
+        &policy,
+        &tasks,
+        trials,
+        settings,
+        threads,
+        &foresight_sim::Sim::new,
+        &|d, _| bar.set_position(d as u64),
+    )?;
+    bar.finish();
+    for (task, eps) in tasks.iter().zip(&per_task) {
+        for ep in eps {
+            let path = foresight_sim::dataset::episode_path(out, task, &ep.id);
+            foresight_common::mcap_episode::write_episode(&path, ep)?;
+        }
+        let result = foresight_actor::eval::score(task, eps);
+        println!(
+            "{task}: {} rollouts, {} successful, stage score {:.3}",
+            eps.len(),
+            eps.iter().filter(|e| e.is_success()).count(),
+            result.stage_score
+        );
+    }
+    println!(
+        "wrote {} rollouts of {} to {} in {:.0} s",
+        tasks.len() * episodes,
+        checkpoint.display(),
+        out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 fn source_str(s: &EpisodeSource) -> String {
