@@ -1122,6 +1122,11 @@ mod tests {
         let z = c.zenoh.to_zenoh().unwrap();
         assert_eq!(z.get_json("transport/link/tx/lease").unwrap(), "12345");
         assert_eq!(z.get_json("transport/unicast/max_links").unwrap(), "3");
+        // The same from variables: `__` nests.
+        let env = vars(&[("FORESIGHT_ZENOH__RAW__TRANSPORT__LINK__TX__LEASE", "23456")]);
+        let v: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
+        let zv = v.zenoh.to_zenoh().unwrap();
+        assert_eq!(zv.get_json("transport/link/tx/lease").unwrap(), "23456");
         let mut bad = c.zenoh.clone();
         bad.raw
             .insert("transport/link/tx/leese".into(), serde_json::json!(1));
