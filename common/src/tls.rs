@@ -63,10 +63,12 @@ pub fn cert_files(dir: &Path, actors: &[String]) -> Vec<PathBuf> {
 fn write_file(path: &Path, text: &str, secret: bool) -> Result<(), String> {
     let err = |e: std::io::Error| format!("cannot write {}: {e}", path.display());
     let tmp = path.with_extension("tmp");
+    // A stale temporary file would keep its old mode.
+    let _ = std::fs::remove_file(&tmp);
     {
         use std::io::Write;
         let mut opts = std::fs::OpenOptions::new();
-        opts.write(true).create(true).truncate(true);
+        opts.write(true).create_new(true);
         #[cfg(unix)]
         if secret {
             use std::os::unix::fs::OpenOptionsExt;
@@ -215,6 +217,7 @@ pub fn init_certs(dir: &Path, opts: &CertOptions) -> Result<Vec<PathBuf>, String
         write_file(&dir.join(format!("{role}.pem")), &cert.pem(), false)?;
         write_file(&dir.join(format!("{role}.key")), &key.serialize_pem(), true)?;
     }
+    crate::durable::sync_dir(dir).map_err(|e| format!("cannot sync {}: {e}", dir.display()))?;
     Ok(files)
 }
 
