@@ -63,7 +63,7 @@ fn rollouts_of_a_checkpoint_join_a_dataset() {
     );
     let files = list_episode_files(&out).unwrap();
     assert_eq!(files.len(), 2, "{files:?}");
-    let first = read_episode(&out.join("cube_stack/rollout-cube_stack-0.mcap")).unwrap();
+    let first = read_episode(out.join("cube_stack/rollout-cube_stack-0.mcap")).unwrap();
     assert_eq!(first.task, "cube_stack");
     assert!(
         matches!(first.source, EpisodeSource::Policy { .. }),
@@ -81,7 +81,7 @@ fn rollouts_of_a_checkpoint_join_a_dataset() {
     // the same checkpoint and seeds give the same episodes
     let again = tmp.path().join("again");
     assert!(rollouts(&ckpt, &again).status.success());
-    let second = read_episode(&again.join("cube_stack/rollout-cube_stack-0.mcap")).unwrap();
+    let second = read_episode(again.join("cube_stack/rollout-cube_stack-0.mcap")).unwrap();
     assert_eq!(first.steps, second.steps);
 
     // a directory of another suite version is refused, naming the fix
