@@ -106,20 +106,7 @@ fn spool_survives_sigkill_and_redelivers_exactly_once() {
 
     // 2. Start the labeler process and a learner ingest (replay store + acks) in this process.
     let hold = TempDir::new("hold");
-    let labeler = Proc::foresight(
-        "labeler",
-        &[
-            "labeler",
-            "--router",
-            &endpoint,
-            "--metrics",
-            "127.0.0.1:0",
-            "--namespace",
-            &ns,
-            "--hold-dir",
-            hold.path().to_str().unwrap(),
-        ],
-    );
+    let labeler = Proc::labeler(&endpoint, &ns, hold.path(), &[]);
     labeler.metrics_addr();
     let mut z = ZenohConfig::client(&[&endpoint]);
     z.namespace = ns.clone();

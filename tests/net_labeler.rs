@@ -28,18 +28,11 @@ fn start(tag: &str) -> Cluster {
     let (router, endpoint) = Proc::router(&ns);
     let hold = TempDir::new("hold");
     let ann = TempDir::new("ann");
-    let labeler = Proc::foresight(
-        "labeler",
+    let labeler = Proc::labeler(
+        &endpoint,
+        &ns,
+        hold.path(),
         &[
-            "labeler",
-            "--router",
-            &endpoint,
-            "--metrics",
-            "127.0.0.1:0",
-            "--namespace",
-            &ns,
-            "--hold-dir",
-            hold.path().to_str().unwrap(),
             "--annotation-dir",
             ann.path().to_str().unwrap(),
             "--set",

@@ -249,20 +249,7 @@ fn labeler_quarantines_absurd_episodes_and_bounds_its_metrics() {
     let ns = namespace("sl");
     let (_router, endpoint) = Proc::router(&ns);
     let hold = TempDir::new("sec-hold");
-    let labeler = Proc::foresight(
-        "labeler",
-        &[
-            "labeler",
-            "--router",
-            &endpoint,
-            "--metrics",
-            "127.0.0.1:0",
-            "--namespace",
-            &ns,
-            "--hold-dir",
-            hold.path().to_str().unwrap(),
-        ],
-    );
+    let labeler = Proc::labeler(&endpoint, &ns, hold.path(), &[]);
     let metrics = labeler.metrics_addr();
     let pid = labeler.child.id();
     let (hostile, keys) = client(&endpoint, &ns);
@@ -513,20 +500,7 @@ fn spool_stops_at_its_quota_and_drains() {
 
     // The learner comes back: a labeler process and the learner's ingest.
     let hold = TempDir::new("sec-quota-hold");
-    let labeler = Proc::foresight(
-        "labeler",
-        &[
-            "labeler",
-            "--router",
-            &endpoint,
-            "--metrics",
-            "127.0.0.1:0",
-            "--namespace",
-            &ns,
-            "--hold-dir",
-            hold.path().to_str().unwrap(),
-        ],
-    );
+    let labeler = Proc::labeler(&endpoint, &ns, hold.path(), &[]);
     labeler.metrics_addr();
     let (learner, _) = client(&endpoint, &ns);
     let lbase = ServiceMetrics::new("learner");

@@ -188,17 +188,7 @@ fn an_actor_certificate_cannot_publish_weights_acks_or_labels() {
     let ns = namespace("ta");
     let (_router, endpoint, router_metrics) = tls_router(&ns, true);
     let hold = TempDir::new("tls-hold");
-    let mut cmd = Proc::foresight_command(&[
-        "labeler",
-        "--router",
-        &endpoint,
-        "--metrics",
-        "127.0.0.1:0",
-        "--namespace",
-        &ns,
-        "--hold-dir",
-        hold.path().to_str().unwrap(),
-    ]);
+    let mut cmd = Proc::labeler_command(&endpoint, &ns, hold.path(), &[]);
     for (k, v) in tls_env(certs(), "labeler") {
         cmd.env(k, v);
     }

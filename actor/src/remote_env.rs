@@ -52,19 +52,30 @@ impl RemoteEnv {
         // Every queryable on the key answers (no consolidation): exactly one environment
         // server may serve it, so a second (rogue or misconfigured) one is an error instead of
         // a race for the first reply.
-        let replies = self
-            .session
-            .get(&key)
-            .payload(serde_json::to_vec(&req)?)
-            .target(zenoh::query::QueryTarget::All)
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(self.timeout)
-            .wait()
-            .map_err(|e| anyhow::anyhow!("remote env: query {key} failed: {e}"))?;
-        let mut all = Vec::new();
-        while let Ok(r) = replies.recv() {
-            all.push(r);
-        }
+        // A server that has just started may not be routed to yet: a query that no queryable
+        // matched ends at once with no reply, and is asked again until the timeout (one that a
+        // server received and did not answer in time is not).
+        let start = std::time::Instant::now();
+        let all = loop {
+            let replies = self
+                .session
+                .get(&key)
+                .payload(serde_json::to_vec(&req)?)
+                .target(zenoh::query::QueryTarget::All)
+                .consolidation(zenoh::query::ConsolidationMode::None)
+                .timeout(self.timeout)
+                .wait()
+                .map_err(|e| anyhow::anyhow!("remote env: query {key} failed: {e}"))?;
+            let mut all = Vec::new();
+            while let Ok(r) = replies.recv() {
+                all.push(r);
+            }
+            if !all.is_empty() || start.elapsed() + Duration::from_millis(50) >= self.timeout {
+                break all;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        let mut all = all;
         anyhow::ensure!(
             all.len() <= 1,
             "remote env: {} servers answered on {key}; exactly one environment server may serve \

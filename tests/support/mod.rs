@@ -151,6 +151,30 @@ impl Proc {
         Proc::spawn(name, Proc::foresight_command(args))
     }
 
+    /// `foresight labeler` on `endpoint` in namespace `ns`, holding in `hold`, with `extra`
+    /// arguments, its metrics on a free port.
+    pub fn labeler(endpoint: &str, ns: &str, hold: &Path, extra: &[&str]) -> Proc {
+        Proc::spawn("labeler", Proc::labeler_command(endpoint, ns, hold, extra))
+    }
+
+    /// The command [`Proc::labeler`] runs, to add to it.
+    pub fn labeler_command(endpoint: &str, ns: &str, hold: &Path, extra: &[&str]) -> Command {
+        let hold = hold.to_str().expect("a UTF-8 hold path");
+        let mut args = vec![
+            "labeler",
+            "--router",
+            endpoint,
+            "--metrics",
+            "127.0.0.1:0",
+            "--namespace",
+            ns,
+            "--hold-dir",
+            hold,
+        ];
+        args.extend_from_slice(extra);
+        Proc::foresight_command(&args)
+    }
+
     /// The command [`Proc::foresight`] runs, to add to it.
     pub fn foresight_command(args: &[&str]) -> Command {
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_foresight"));
