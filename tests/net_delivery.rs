@@ -8,11 +8,10 @@ use foresight_actor::{Backoff, Spool, SpoolMetrics, SpoolSender};
 use foresight_common::config::ZenohConfig;
 use foresight_common::metrics::ServiceMetrics;
 use foresight_learner::replay::tests_support::labeled;
-use foresight_learner::{Appended, Ingest, IngestMetrics, ReplayMetrics, ReplayStore};
+use foresight_learner::{Appended, ReplayMetrics, ReplayStore};
 use std::collections::BTreeSet;
 use std::io::Write;
 use std::path::Path;
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use support::*;
 
@@ -114,17 +113,13 @@ fn spool_survives_sigkill_and_redelivers_exactly_once() {
     let learner_session = z.open().unwrap();
     let replay_dir = TempDir::new("replay");
     let base = ServiceMetrics::new("learner");
-    let (store, _) = ReplayStore::open(replay_dir.path(), Some(ReplayMetrics::new(&base))).unwrap();
-    let store = Arc::new(Mutex::new(store));
-    let _ingest = Ingest::start(
+    let (store, _ingest, _) = learner_ingest(
         &learner_session,
         &keys,
-        store.clone(),
-        "learner",
-        IngestMetrics::new(&base),
-        ingest_guard(&replay_dir.path().join("quarantine"), &keys, &base),
-    )
-    .unwrap();
+        replay_dir.path(),
+        &replay_dir.path().join("quarantine"),
+        &base,
+    );
 
     // 3. Restart the actor's spool from the same directory: it re-sends everything.
     let actor_session = z.open().unwrap();

@@ -16,11 +16,31 @@ use foresight_common::protocol::{
 };
 use foresight_common::signing::{Sig, Signer};
 use foresight_learner::replay::tests_support::labeled;
-use foresight_learner::{Ingest, IngestMetrics, ReplayStore};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::Duration;
 use support::*;
 use zenoh::Wait;
+
+/// Puts every attack on `key` until `metrics` has counted each refused with its reason (20 s
+/// at most); false when one never was.
+fn all_refused(
+    hostile: &zenoh::Session,
+    key: &str,
+    attacks: &[(Vec<u8>, &str)],
+    metrics: &ServiceMetrics,
+) -> bool {
+    wait_for(Duration::from_secs(20), || {
+        for (payload, _) in attacks {
+            hostile.put(key, payload.clone()).wait().unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        attacks
+            .iter()
+            .all(|(_, reason)| metrics.refused_count(key, reason) >= 1)
+            .then_some(())
+    })
+    .is_some()
+}
 
 /// A stand-in policy: the payload is f32s; the "action" it outputs is the first one.
 struct Floats;
@@ -84,21 +104,14 @@ fn forged_weights_are_refused_and_the_actor_keeps_its_policy() {
     let mut raised = weights(2, 0.7).signed(&learner_key());
     raised.version = 1_000_000_000_000;
     let attacks = [
-        (unsigned, "unsigned"),
-        (rogue, "unknown_signer"),
-        (raised, "bad_signature"),
+        (unsigned.encode(), "unsigned"),
+        (rogue.encode(), "unknown_signer"),
+        (raised.encode(), "bad_signature"),
     ];
-    let all = wait_for(Duration::from_secs(20), || {
-        for (m, _) in &attacks {
-            hostile.put(&latest, m.encode()).wait().unwrap();
-        }
-        std::thread::sleep(Duration::from_millis(100));
-        attacks
-            .iter()
-            .all(|(_, reason)| base.refused_count(&latest, reason) >= 1)
-            .then_some(())
-    });
-    assert!(all.is_some(), "not every forged version was refused");
+    assert!(
+        all_refused(&hostile, &latest, &attacks, &base),
+        "not every forged version was refused"
+    );
     let c = receiver.current().unwrap();
     assert_eq!(c.version, 1, "a forged version pinned the actor");
     assert_eq!(c.model[0], 0.25, "the actor's policy changed");
@@ -199,18 +212,12 @@ fn forged_acks_delete_nothing() {
             "bad_signature",
         ),
     ];
+    let attacks = attacks.map(|(a, reason)| (a.encode(), reason));
     let ack_key = keys.ack("a0");
-    let all = wait_for(Duration::from_secs(20), || {
-        for (a, _) in &attacks {
-            hostile.put(&ack_key, a.encode()).wait().unwrap();
-        }
-        std::thread::sleep(Duration::from_millis(100));
-        attacks
-            .iter()
-            .all(|(_, r)| base.refused_count(&ack_key, r) >= 1)
-            .then_some(())
-    });
-    assert!(all.is_some(), "not every forged ack was refused");
+    assert!(
+        all_refused(&hostile, &ack_key, &attacks, &base),
+        "not every forged ack was refused"
+    );
     assert_eq!(sender.depth(), N, "a forged ack deleted episodes");
     let files = std::fs::read_dir(dir.path())
         .unwrap()
@@ -375,19 +382,13 @@ fn labeled_episodes_not_from_the_labeler_are_refused() {
     let (learner, keys) = client(&endpoint, &ns);
     let dir = TempDir::new("sec-replay");
     let base = ServiceMetrics::new("learner");
-    let (store, _) = ReplayStore::open(&dir.path().join("replay"), None).unwrap();
-    let store = Arc::new(Mutex::new(store));
-    let guard = ingest_guard(&dir.path().join("quarantine"), &keys, &base);
-    let quarantine = guard.quarantine.clone();
-    let _ingest = Ingest::start(
+    let (store, _ingest, quarantine) = learner_ingest(
         &learner,
         &keys,
-        store.clone(),
-        "learner",
-        IngestMetrics::new(&base),
-        guard,
-    )
-    .unwrap();
+        &dir.path().join("replay"),
+        &dir.path().join("quarantine"),
+        &base,
+    );
     let (hostile, _) = client(&endpoint, &ns);
     let acks = hostile.declare_subscriber(keys.ack("a0")).wait().unwrap();
     std::thread::sleep(Duration::from_millis(300));
@@ -411,18 +412,8 @@ fn labeled_episodes_not_from_the_labeler_are_refused() {
         (tampered.encode(), "bad_signature"),
         (nan.encode(), "bad_labels"),
     ];
-    let all = wait_for(Duration::from_secs(20), || {
-        for (p, _) in &attacks {
-            hostile.put(&key, p.clone()).wait().unwrap();
-        }
-        std::thread::sleep(Duration::from_millis(100));
-        attacks
-            .iter()
-            .all(|(_, r)| base.refused_count(&key, r) >= 1)
-            .then_some(())
-    });
     assert!(
-        all.is_some(),
+        all_refused(&hostile, &key, &attacks, &base),
         "not every forged labeled episode was refused"
     );
     assert_eq!(
@@ -504,17 +495,13 @@ fn spool_stops_at_its_quota_and_drains() {
     labeler.metrics_addr();
     let (learner, _) = client(&endpoint, &ns);
     let lbase = ServiceMetrics::new("learner");
-    let (store, _) = ReplayStore::open(&dir.path().join("replay"), None).unwrap();
-    let store = Arc::new(Mutex::new(store));
-    let _ingest = Ingest::start(
+    let (store, _ingest, _) = learner_ingest(
         &learner,
         &keys,
-        store.clone(),
-        "learner",
-        IngestMetrics::new(&lbase),
-        ingest_guard(&dir.path().join("quarantine"), &keys, &lbase),
-    )
-    .unwrap();
+        &dir.path().join("replay"),
+        &dir.path().join("quarantine"),
+        &lbase,
+    );
     assert!(
         sender.wait_not_full(&stop, Duration::from_secs(60)),
         "the spool never came under its quota"

@@ -35,8 +35,9 @@ pub const DEFAULT_BASE_EXPERTS: usize = 200;
 /// The base's record, beside the checkpoint's files.
 pub const BASE_FILE: &str = "base.json";
 
-/// What a base is trained from and how; everything but `threads` is part of the cache key.
-#[derive(Debug, Clone, PartialEq)]
+/// What a base is trained from and how; everything but `threads` is part of the cache key
+/// (and of `base.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct PretrainSettings {
     /// Gradient steps (the cosine schedule decays over all of them).
     pub steps: u64,
@@ -51,6 +52,7 @@ pub struct PretrainSettings {
     /// The learner's model settings; the base trains with `LossMode::Bc` whatever they say.
     pub model: ModelSettings,
     /// Threads generating the demonstrations (0: one per core).
+    #[serde(skip)]
     pub threads: usize,
 }
 
@@ -95,13 +97,9 @@ impl PretrainSettings {
 pub struct BaseInfo {
     /// The embedded suite the demonstrations come from (`foresight_sim::SUITE_VERSION`).
     pub suite_version: u32,
-    pub steps: u64,
-    pub experts_per_task: usize,
-    pub tasks: Vec<String>,
-    pub seed_base: u64,
-    pub batch_size: usize,
-    /// The model settings trained with (loss mode BC).
-    pub model: ModelSettings,
+    /// What it was trained from, with the model settings it trained with (loss mode BC).
+    #[serde(flatten)]
+    pub settings: PretrainSettings,
     /// The network (`PolicyConfig::shape_signature`).
     pub policy: String,
     pub episodes: usize,
@@ -123,16 +121,15 @@ impl BaseInfo {
     /// Whether this base is the one `settings` asks for. The sampler's noise scale is
     /// inference only and the fine-tuning rate is its users', so neither counts.
     pub fn matches(&self, settings: &PretrainSettings) -> bool {
-        let mut wanted = settings.base_model();
-        wanted.noise_scale = self.model.noise_scale;
-        wanted.fine_tune_learning_rate = self.model.fine_tune_learning_rate;
-        self.suite_version == foresight_sim::SUITE_VERSION
-            && self.steps == settings.steps
-            && self.experts_per_task == settings.experts_per_task
-            && self.tasks == settings.tasks
-            && self.seed_base == settings.seed_base
-            && self.batch_size == settings.batch_size
-            && self.model == wanted
+        let mut model = settings.base_model();
+        model.noise_scale = self.settings.model.noise_scale;
+        model.fine_tune_learning_rate = self.settings.model.fine_tune_learning_rate;
+        let wanted = PretrainSettings {
+            model,
+            threads: self.settings.threads,
+            ..settings.clone()
+        };
+        self.suite_version == foresight_sim::SUITE_VERSION && self.settings == wanted
     }
 }
 
@@ -159,21 +156,21 @@ impl Base {
     pub fn summary(&self) -> String {
         let what = format!(
             "BC on {} expert demonstrations per task of {} task(s), seeds {}+, batch {}; final loss {:.4}",
-            self.info.experts_per_task,
-            self.info.tasks.len(),
-            self.info.seed_base,
-            self.info.batch_size,
+            self.info.settings.experts_per_task,
+            self.info.settings.tasks.len(),
+            self.info.settings.seed_base,
+            self.info.settings.batch_size,
             self.info.final_loss
         );
         if self.trained {
             format!(
                 "pretrained {} steps in {:.0} s ({what})",
-                self.info.steps, self.seconds
+                self.info.settings.steps, self.seconds
             )
         } else {
             format!(
                 "cached: {} steps, pretrained in {:.0} s ({what})",
-                self.info.steps, self.info.wall_s
+                self.info.settings.steps, self.info.wall_s
             )
         }
     }
@@ -301,12 +298,10 @@ pub fn pretrain_base(
         .with_context(|| format!("saving the base policy to {}", dir.display()))?;
     let info = BaseInfo {
         suite_version: foresight_sim::SUITE_VERSION,
-        steps,
-        experts_per_task: settings.experts_per_task,
-        tasks: settings.tasks.clone(),
-        seed_base: settings.seed_base,
-        batch_size: settings.batch_size,
-        model: settings.base_model(),
+        settings: PretrainSettings {
+            model: settings.base_model(),
+            ..settings.clone()
+        },
         policy: trainer.config.shape_signature(),
         episodes: n_episodes,
         expert_successes,

@@ -72,13 +72,17 @@ fn pretrain_writes_a_base_and_ensure_base_reuses_it() {
     assert_eq!(info.policy, base.info.policy);
     assert_eq!(info.suite_version, foresight_sim::SUITE_VERSION);
     assert_eq!(
-        (info.steps, info.experts_per_task, info.episodes),
+        (
+            info.settings.steps,
+            info.settings.experts_per_task,
+            info.episodes
+        ),
         (20, 3, 3)
     );
-    assert_eq!(info.seed_base, BASE_SEED_BASE);
-    assert_eq!(info.batch_size, 8);
-    assert_eq!(info.model.loss_mode, LossMode::Bc);
-    assert_eq!(info.model.d_model, 16);
+    assert_eq!(info.settings.seed_base, BASE_SEED_BASE);
+    assert_eq!(info.settings.batch_size, 8);
+    assert_eq!(info.settings.model.loss_mode, LossMode::Bc);
+    assert_eq!(info.settings.model.d_model, 16);
     assert!(info.final_loss.is_finite() && info.final_loss > 0.0);
     assert!(info.wall_s > 0.0 && info.chunks > 0);
     // The checkpoint loads: a BC policy that knows every task of the suite.
@@ -112,7 +116,7 @@ fn pretrain_writes_a_base_and_ensure_base_reuses_it() {
     };
     let retrained = ensure_base(&dir, &longer, &env, &|_| {}).unwrap();
     assert!(retrained.trained);
-    assert_eq!(read_base_info(&dir).unwrap().unwrap().steps, 21);
+    assert_eq!(read_base_info(&dir).unwrap().unwrap().settings.steps, 21);
 }
 
 #[test]

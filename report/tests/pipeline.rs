@@ -173,8 +173,8 @@ fn tiny_reproduction_writes_the_report() {
     // normalizer (it fine-tuned from the base, pretrained by this run).
     let base = results.base.as_ref().expect("a base policy");
     assert!(base.trained, "{base:?}");
-    assert_eq!(base.info.steps, 5);
-    assert_eq!(base.info.experts_per_task, 1);
+    assert_eq!(base.info.settings.steps, 5);
+    assert_eq!(base.info.settings.experts_per_task, 1);
     let base_policy = foresight_policy::load_policy(&base.dir, None).unwrap();
     for t in &results.training {
         let p = foresight_policy::load_policy(&t.checkpoint, None).unwrap();

@@ -313,11 +313,17 @@ impl Runner {
             }
         };
         noisy(&mut a, self.noise);
-        let mut executed = a;
-        noisy(&mut executed, self.exec_noise);
+        let record = to_targets(w, a);
+        if self.exec_noise <= 0.0 {
+            return Some(Act {
+                record,
+                execute: record,
+            });
+        }
+        noisy(&mut a, self.exec_noise);
         Some(Act {
-            record: to_targets(w, a),
-            execute: to_targets(w, executed),
+            record,
+            execute: to_targets(w, a),
         })
     }
 

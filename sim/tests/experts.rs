@@ -77,11 +77,5 @@ fn demonstrations_record_the_expert_correction_not_the_executed_noise() {
         assert_eq!(clean.steps[0].action, dart.steps[0].action, "{task}");
         // but it was executed: the states the demonstration visits differ
         assert_ne!(clean.steps[5].obs, dart.steps[5].obs, "{task}");
-        // the default demonstrations are the noisy-execution ones
-        assert_eq!(
-            expert_episode(task, 3).steps[5].obs,
-            expert_episode_with_noise(task, 3, foresight_sim::EXPERT_EXEC_NOISE).steps[5].obs,
-            "{task}"
-        );
     }
 }

@@ -151,11 +151,7 @@ fn rollouts(
     };
     foresight_sim::dataset::prepare_dataset_dir(out)?;
     let t0 = Instant::now();
-    let bar = ProgressBar::new((tasks.len() * episodes) as u64).with_style(
-        ProgressStyle::with_template("rollouts [{bar:40}] {pos}/{len} ({elapsed}, eta {eta})")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
+    let bar = super::eval::episode_bar(tasks.len() * episodes, "rollouts");
     let trials = foresight_actor::eval::Trials {
         per_task: episodes,
         seed_base: ROLLOUT_SEED_BASE,
@@ -187,9 +183,9 @@ fn rollouts(
         }
         let result = foresight_actor::eval::score(task, eps);
         println!(
-            "{task}: {} rollouts, {} successful, stage score {:.3}",
-            eps.len(),
-            eps.iter().filter(|e| e.is_success()).count(),
+            "{task}: {} rollouts, success rate {:.1} %, stage score {:.3}",
+            result.trials,
+            100.0 * result.success_rate,
             result.stage_score
         );
     }

@@ -42,14 +42,7 @@ pub fn run_eval<P: foresight_policy::ChunkPolicy + Clone + Send + Sync>(
     threads: usize,
     label: &str,
 ) -> anyhow::Result<Vec<foresight_actor::eval::TaskResult>> {
-    let bar = ProgressBar::new((tasks.len() * trials) as u64).with_style(
-        ProgressStyle::with_template(
-            "{msg:>12} [{bar:40}] {pos}/{len} episodes ({elapsed}, eta {eta})",
-        )
-        .expect("valid template")
-        .progress_chars("=> "),
-    );
-    bar.set_message(label.to_string());
+    let bar = episode_bar(tasks.len() * trials, label);
     let results = evaluate(
         policy,
         tasks,
@@ -61,6 +54,19 @@ pub fn run_eval<P: foresight_policy::ChunkPolicy + Clone + Send + Sync>(
     )?;
     bar.finish();
     Ok(results)
+}
+
+/// The progress bar of `total` simulated episodes.
+pub fn episode_bar(total: usize, label: &str) -> ProgressBar {
+    let bar = ProgressBar::new(total as u64).with_style(
+        ProgressStyle::with_template(
+            "{msg:>12} [{bar:40}] {pos}/{len} episodes ({elapsed}, eta {eta})",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    bar.set_message(label.to_string());
+    bar
 }
 
 pub fn default_threads() -> usize {

@@ -62,6 +62,37 @@ pub fn ingest_guard(
     }
 }
 
+/// An in-process learner ingest on `session`: a replay store in `replay` (with its metrics),
+/// quarantining into `quarantine` (returned too), acking with the test learner key. Keep the
+/// returned [`foresight_learner::Ingest`] alive while it should run.
+pub fn learner_ingest(
+    session: &zenoh::Session,
+    keys: &foresight_common::protocol::Keys,
+    replay: &Path,
+    quarantine: &Path,
+    base: &foresight_common::metrics::ServiceMetrics,
+) -> (
+    std::sync::Arc<std::sync::Mutex<foresight_learner::ReplayStore>>,
+    foresight_learner::Ingest,
+    std::sync::Arc<foresight_common::quarantine::Quarantine>,
+) {
+    let metrics = foresight_learner::ReplayMetrics::new(base);
+    let (store, _) = foresight_learner::ReplayStore::open(replay, Some(metrics)).unwrap();
+    let store = std::sync::Arc::new(std::sync::Mutex::new(store));
+    let guard = ingest_guard(quarantine, keys, base);
+    let kept_aside = guard.quarantine.clone();
+    let ingest = foresight_learner::Ingest::start(
+        session,
+        keys,
+        store.clone(),
+        "learner",
+        foresight_learner::IngestMetrics::new(base),
+        guard,
+    )
+    .unwrap();
+    (store, ingest, kept_aside)
+}
+
 /// The variables that point every service at the [`key_dir`] keys.
 pub fn key_env() -> Vec<(&'static str, String)> {
     let d = key_dir();
