@@ -31,7 +31,7 @@ enum Command {
     /// ForesightFlow (coupled, decoupled), evaluate, analyse, write reports/<name>/report.md.
     Reproduce(cmd::reproduce::ReproduceArgs),
     /// Pretrain the base policy every method fine-tunes from: BC on a separate set of scripted
-    /// expert demonstrations, cached in --out (default data/base-v3) with base.json.
+    /// expert demonstrations, cached in --out (default data/base-v4) with base.json.
     Pretrain(cmd::pretrain::PretrainArgs),
     /// Generate or inspect episode datasets (MCAP).
     #[command(subcommand)]

@@ -1,6 +1,7 @@
 //! Prints expert and autonomous outcome rates per task (a development aid):
-//! `expert_rates [TRIALS] [TASK]`; DART=x sets the experts' executed noise.
-use foresight_sim::{TASKS, autonomous_episode, expert_episode_with_noise};
+//! `expert_rates [TRIALS] [TASK]`; DART=x sets the experts' executed noise. The longest stall is
+//! the most steps an expert went without completing a stage (`stall_limit` ends an episode).
+use foresight_sim::{TASKS, autonomous_episode, expert_episode_with_noise, longest_stall};
 
 fn main() {
     let n: u64 = std::env::args()
@@ -19,9 +20,11 @@ fn main() {
         let mut ok = 0;
         let mut len = 0;
         let mut fails = Vec::new();
+        let mut stall = 0;
         for s in 0..n {
             let e = expert_episode_with_noise(task, s, dart);
             len += e.len();
+            stall = stall.max(longest_stall(&e));
             if e.is_success() {
                 ok += 1;
             } else {
@@ -29,8 +32,9 @@ fn main() {
             }
         }
         println!(
-            "{task}: expert {ok}/{n} mean_len {} fails {:?}",
+            "{task}: expert {ok}/{n} mean_len {} longest stall {stall} (limit {}) fails {:?}",
             len / n as usize,
+            foresight_sim::stall_limit(foresight_sim::spec(task).expect("known task").max_steps),
             &fails[..fails.len().min(6)]
         );
         let mut counts = std::collections::BTreeMap::new();

@@ -71,7 +71,7 @@ pub const OBS_DIM: usize =
     12 + TASKS.len() + 4 * MAX_SLOTS + 2 * 3 * MAX_SLOTS + 9 + MAX_STAGES + 2;
 /// The version of the embedded task suite: its action and observation interface, the experts
 /// and the tolerances. Recorded in dataset metadata and every report.
-pub const SUITE_VERSION: u32 = 3;
+pub const SUITE_VERSION: u32 = 4;
 /// `[action, observation]` index pairs: the TCP position and wrist targets of each arm and the
 /// observed TCP position and wrist angle they are absolute values of.
 pub const ACTION_ANCHORS: [[usize; 2]; 8] = [
@@ -90,6 +90,27 @@ pub const MAX_OBJS: usize = 12;
 pub const PRIVILEGED_DIM: usize = MAX_OBJS * 10 + 12 + 3 + 4 + 4;
 /// Steps all stages must stay completed before the episode ends as a success.
 pub const SETTLE_STEPS: u32 = 5;
+/// An episode ends once no stage has been completed for this many steps (suite v4): half the
+/// task's horizon. A policy stuck at a stage has failed it, and the steps it would hover on to
+/// the horizon only add failure frames (docs/results.md, "Suite v4"). The slowest expert stage
+/// of every task takes at most about half of this ([`longest_stall`], `sim/tests/experts.rs`).
+pub fn stall_limit(max_steps: usize) -> usize {
+    max_steps / 2
+}
+
+/// The longest run of steps in `ep` without a stage completing: from the start or one
+/// completion to the next, or to the end of the episode.
+pub fn longest_stall(ep: &Episode) -> u32 {
+    let mut last = 0;
+    let mut longest = 0;
+    for e in &ep.stage_events {
+        if e.kind == StageEventKind::Completed {
+            longest = longest.max(e.step + 1 - last);
+            last = e.step + 1;
+        }
+    }
+    longest.max((ep.steps.len() as u32).saturating_sub(last))
+}
 
 pub fn task_index(task: &str) -> Option<usize> {
     TASKS.iter().position(|t| *t == task)
@@ -100,6 +121,8 @@ struct Tracker {
     prev: Vec<Status>,
     entered: usize,
     done_streak: u32,
+    /// Steps since a stage was last completed (or since the start).
+    since_progress: u32,
 }
 
 impl Tracker {
@@ -108,6 +131,7 @@ impl Tracker {
             prev: vec![Status::None; n],
             entered: 0,
             done_streak: 0,
+            since_progress: 0,
         }
     }
     fn update(&mut self, step: u32, e: &Eval) -> Vec<StageEvent> {
@@ -141,6 +165,11 @@ impl Tracker {
             self.entered += 1;
         }
         self.prev.clone_from(&e.status);
+        self.since_progress = if out.iter().any(|e| e.kind == StageEventKind::Completed) {
+            0
+        } else {
+            self.since_progress + 1
+        };
         if e.status.iter().all(|s| *s == Status::Done) {
             self.done_streak += 1;
         } else {
@@ -340,6 +369,7 @@ impl Environment for Sim {
         self.steps += 1;
         let done = self.tracker.done_streak >= SETTLE_STEPS
             || e.unrecoverable
+            || self.tracker.since_progress as usize >= stall_limit(t.max_steps())
             || self.steps >= t.max_steps();
         self.last_eval = Some(e);
         Ok(StepResult {

@@ -1,6 +1,8 @@
 //! Scripted experts: at least 95 % success on 40 seeds per task, with variation between seeds.
 
-use foresight_sim::{ACTION_DIM, OBS_DIM, PRIVILEGED_DIM, TASKS, expert_episode, spec};
+use foresight_sim::{
+    ACTION_DIM, OBS_DIM, PRIVILEGED_DIM, TASKS, expert_episode, longest_stall, spec, stall_limit,
+};
 
 #[test]
 fn each_expert_succeeds_on_95_percent_of_40_seeds() {
@@ -25,6 +27,13 @@ fn each_expert_succeeds_on_95_percent_of_40_seeds() {
             }
             if ep.is_success() {
                 ok += 1;
+                // the stall end never cuts an expert: its slowest stage leaves a margin
+                let limit = stall_limit(sp.max_steps);
+                assert!(
+                    longest_stall(&ep) as usize * 3 / 2 <= limit,
+                    "{task} {seed}: {} steps without a completed stage (limit {limit})",
+                    longest_stall(&ep)
+                );
             }
             lens.push(ep.len());
         }

@@ -242,3 +242,36 @@ fn marks_wiped_vs_not() {
     }
     assert_eq!(status(&mut s)[2], Status::Done, "swept");
 }
+
+#[test]
+fn an_episode_ends_after_stall_steps_without_a_completed_stage() {
+    // holding still completes nothing: the episode ends at the limit, before the horizon
+    let mut s = sim("cube_stack", 3);
+    let horizon = foresight_sim::spec("cube_stack").unwrap().max_steps;
+    let limit = foresight_sim::stall_limit(horizon);
+    assert!(limit < horizon, "the limit must come before the horizon");
+    let mut steps = 0;
+    while !hold_step(&mut s).done {
+        steps += 1;
+        assert!(steps <= horizon, "no end at the horizon either");
+    }
+    assert_eq!(steps + 1, limit, "a still episode ends after {limit} steps");
+    // a completed stage restarts the count
+    let mut s = sim("cube_stack", 3);
+    let (plate, red) = (obj(&s, "plate"), obj(&s, "red_cube"));
+    settle(&mut s, limit - 20);
+    let pp = s.world().unwrap().pos(plate);
+    put(&mut s, red, pp + Vector::new(0.0, 0.0, 0.0255));
+    let mut completed_at = None;
+    for t in 0..limit {
+        let r = hold_step(&mut s);
+        if r.events.iter().any(|e| e.kind == StageEventKind::Completed) {
+            completed_at.get_or_insert(t);
+        }
+        assert!(!r.done, "ended {t} steps after the cube was put on the plate");
+        if completed_at.is_some_and(|c| t > c + 30) {
+            break;
+        }
+    }
+    assert!(completed_at.is_some(), "the cube on the plate completed stage 0");
+}
