@@ -125,9 +125,24 @@ pub fn generate(out: &Path, cfg: &DatasetConfig) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The default composition (200 expert + 100 autonomous per task, all tasks).
-pub fn generate_default(out: &Path) -> anyhow::Result<()> {
-    generate(out, &DatasetConfig::default())
+/// Rollouts of the base per task in the default dataset.
+pub const DEFAULT_ROLLOUTS: usize = 100;
+
+/// The default dataset of `up` and `reproduce`: 200 expert demonstrations per task and, given
+/// the base policy, 100 of its own rollouts per task at K = 1: the robot's own mixed-quality
+/// experience, the paper's fine-tuning data (the scripted failures of the generator taught BC
+/// behaviours the base never had, docs/results.md). Without a base (`--no-base`), 100
+/// scripted autonomous episodes per task instead.
+pub fn generate_default(out: &Path, base: Option<&Path>) -> anyhow::Result<()> {
+    let Some(base) = base else {
+        return generate(out, &DatasetConfig::default());
+    };
+    let experts = DatasetConfig {
+        autonomous: 0,
+        ..DatasetConfig::default()
+    };
+    generate(out, &experts)?;
+    rollouts(base, out, DEFAULT_ROLLOUTS, 1, Vec::new(), 0)
 }
 
 /// Seeds of `dataset rollouts` start here.

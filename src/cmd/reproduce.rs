@@ -52,6 +52,9 @@ pub struct ReproduceArgs {
     /// `model.fine_tune_learning_rate`).
     #[arg(long)]
     pub fine_tune_lr: Option<f64>,
+    /// AWR temperature of the ForesightFlow methods (Eq. 15; default: the learner's `model.tau`).
+    #[arg(long)]
+    pub tau: Option<f64>,
     /// Transformer blocks of the backbone (default: the learner's).
     #[arg(long)]
     pub depth: Option<usize>,
@@ -145,6 +148,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     if let Some(v) = args.depth {
         cfg.model.depth = v;
     }
+    if let Some(v) = args.tau {
+        cfg.model.tau = v;
+    }
     if let Some(v) = args.ranking_observations {
         cfg.ranking_observations = v;
     }
@@ -161,11 +167,15 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     cfg.validate()?;
 
     if !cfg.dataset.exists() {
+        // The default dataset holds the base's own rollouts: the base comes first (cached).
+        if let Some(base) = &cfg.base {
+            super::pretrain::with_bars(base, &cfg.base_settings(), false)?;
+        }
         println!(
             "dataset {} absent: generating the default composition",
             cfg.dataset.display()
         );
-        super::dataset::generate_default(&cfg.dataset)?;
+        super::dataset::generate_default(&cfg.dataset, cfg.base.as_deref())?;
     }
     // Before any training: a dataset of another suite version is refused.
     foresight_sim::dataset::check_suite_version(&cfg.dataset)?;

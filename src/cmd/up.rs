@@ -218,24 +218,10 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     };
     println!("foresight up: run directory {}", run_dir.display());
 
-    // 1. The offline dataset.
-    if !args.dataset.exists() {
-        println!(
-            "\n[1/6] generating the default dataset in {}",
-            args.dataset.display()
-        );
-        super::dataset::generate_default(&args.dataset)?;
-    } else {
-        // A dataset of another suite version has other actions and observations: refuse it.
-        foresight_sim::dataset::check_suite_version(&args.dataset)?;
-        println!("\n[1/6] dataset {} present", args.dataset.display());
-    }
-    let dataset_suite = foresight_sim::dataset::dataset_suite_version(&args.dataset)?
-        .map_or("unknown".to_string(), |v| format!("v{v}"));
-
-    // 2. Offline pretraining, in this process, into the learner's checkpoint.
-    // The same loader as the learner service's, so FORESIGHT_LEARNER__* variables (say,
-    // FORESIGHT_LEARNER__MODEL__BACKBONE=mlp) shape the pretrained policy and the learner alike.
+    // 1. The base policy (`foresight pretrain`, cached), then the offline dataset, which holds
+    // the base's own rollouts. The same loader as the learner service's, so FORESIGHT_LEARNER__*
+    // variables (say, FORESIGHT_LEARNER__MODEL__BACKBONE=mlp) shape the base, the offline
+    // policy and the learner alike.
     let mut learner_cfg: LearnerConfig =
         foresight_common::config::load(&foresight_common::config::ServiceArgs::default())?;
     learner_cfg.dataset_dir = args.dataset.clone();
@@ -245,7 +231,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     let base_line = if args.no_base {
         "none (trained from scratch, `--no-base`)".to_string()
     } else {
-        println!("\n[2/6] base policy {}", args.base.display());
+        println!("\n[1/6] base policy {}", args.base.display());
         let settings = foresight_learner::pretrain::PretrainSettings {
             steps: args.base_steps,
             experts_per_task: args.base_expert,
@@ -258,6 +244,21 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         learner_cfg.init_checkpoint = Some(args.base.clone());
         format!("`{}`, {}", args.base.display(), base.summary())
     };
+    if !args.dataset.exists() {
+        println!(
+            "\n[2/6] generating the default dataset in {}",
+            args.dataset.display()
+        );
+        let base = (!args.no_base).then_some(args.base.as_path());
+        super::dataset::generate_default(&args.dataset, base)?;
+    } else {
+        // A dataset of another suite version has other actions and observations: refuse it.
+        foresight_sim::dataset::check_suite_version(&args.dataset)?;
+        println!("\n[2/6] dataset {} present", args.dataset.display());
+    }
+    let dataset_suite = foresight_sim::dataset::dataset_suite_version(&args.dataset)?
+        .map_or("unknown".to_string(), |v| format!("v{v}"));
+
     println!(
         "\n[3/6] offline {} ({} steps, batch {})",
         if args.no_base {
