@@ -1,18 +1,36 @@
-# A foresight cluster on one machine (docs/deploy.md):
+# A foresight cluster on one machine (docs/deploy.md, docs/security.md):
 #
 #   deploy/base-image.sh && deploy/build-image.sh       # offline image build (once per binary)
-#   docker compose -f deploy/docker-compose.yml up -d --scale actor=8
-#   docker compose -f deploy/docker-compose.yml --profile observability up -d   # + Prometheus, Grafana
+#   export GRAFANA_ADMIN_PASSWORD='<a password>'          # required by this file (Grafana's admin)
+#   docker-compose -f deploy/docker-compose.yml up -d --scale actor=8
+#   docker-compose -f deploy/docker-compose.yml --profile observability up -d   # + Prometheus, Grafana
 #
-# Every service is a Zenoh client of `router`; actors on other machines connect to the router's
-# published port (FORESIGHT_ROUTER_PUBLISH, default 127.0.0.1:7447; set e.g. 0.0.0.0:7447 to
-# open it to other machines, docs/security.md).
-# Signing keys (docs/security.md): the one-shot `keys` service makes them on the first `up`
-# into one volume per role: the learner's secret key only in keys-learner, the labeler's only in
-# keys-labeler, the public keys in keys-public (mounted by every actor).
+# On by default (docs/security.md):
+# - Zenoh mutual TLS and the router's access-control rules. The one-shot `certs` service runs
+#   `foresight certs init` on the first `up` (a CA and a certificate per role, kept in the
+#   certs-ca volume, which only `certs` mounts) and copies each role's pair + ca.pem into that
+#   role's volume (certs-router, certs-learner, certs-labeler, certs-actor), mounted read-only
+#   by that role only. Every link is tls/...; a client without a certificate of this CA is
+#   refused at the handshake, and each certificate may only use its role's keys.
+# - Signed weights, acks and labeled episodes: the one-shot `keys` service makes the signing keys
+#   on the first `up` into one volume per role: the learner's secret key only in keys-learner,
+#   the labeler's only in keys-labeler, the public keys in keys-public (mounted by every actor).
+# - Every container runs as uid/gid 10001 (the image's `foresight` user; Prometheus and Grafana
+#   as their images' own users), with a read-only root filesystem, writable volumes only where
+#   the service keeps state and a small /tmp tmpfs, a memory limit, no capabilities and
+#   no-new-privileges.
+# - The router's Zenoh port on 127.0.0.1 unless FORESIGHT_ROUTER_PUBLISH opens it, metrics and
+#   Prometheus/Grafana on 127.0.0.1, Grafana without anonymous viewing and without a default
+#   password: GRAFANA_ADMIN_PASSWORD must be set, or every compose command on this file stops
+#   with "set GRAFANA_ADMIN_PASSWORD".
+#
+# Every service is a Zenoh client of `router` (tls/router:7447); actors on other machines connect
+# to the router's published port (FORESIGHT_ROUTER_PUBLISH, default 127.0.0.1:7447; set e.g.
+# 0.0.0.0:7447 to open it to other machines) with the actor certificate, and FORESIGHT_ROUTER_HOST
+# names the host they connect to, so that the router's certificate is valid for it.
 # Metrics: each service serves /metrics on its default port (router 9101, labeler 9102,
 # actor 9103, learner 9104), published on an ephemeral 127.0.0.1 port
-# (`docker compose port learner 9104`, `docker compose port --index 2 actor 9103`).
+# (`docker-compose port learner 9104`, `docker-compose port --index 2 actor 9103`).
 # State lives in named volumes (below); `down` then `up` keeps it, `down -v` deletes it.
 # Works with Compose v2 (`docker compose`) and docker-compose 1.29+ (profiles need 1.28+).
 
@@ -22,19 +40,54 @@ x-foresight: &foresight
   restart: unless-stopped
   stop_grace_period: 30s
   networks: [foresight]
+  # The image's unprivileged user; its volume mount points are owned by it (deploy/Dockerfile).
+  user: "10001:10001"
+  read_only: true
+  tmpfs: ["/tmp:size=64m,mode=1777"]
+  mem_limit: 512m
   cap_drop: [ALL]
-  security_opt: ["no-new-privileges:true"]
+  security_opt: ["no-new-privileges=true"]
 
 x-env: &env
-  FORESIGHT_ROUTER: tcp/router:7447
+  FORESIGHT_ROUTER: tls/router:7447
   FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
   RUST_LOG: ${RUST_LOG:-info}
 
 services:
+  # One-shot: the TLS certificates (docs/security.md), made once, kept across `down`/`up`.
+  # `foresight certs init` writes the CA and every role's pair to certs-ca; each role's pair and
+  # ca.pem are then copied to that role's own volume. Arguments after the service name go to
+  # `certs init`, e.g. to remake every certificate for another router host name:
+  #   docker-compose -f deploy/docker-compose.yml run --rm certs --force --host cluster.example.org
+  # (then `docker-compose ... up -d --force-recreate --scale actor=N` so each service loads its new pair).
+  certs:
+    <<: *foresight
+    restart: "no"
+    mem_limit: 64m
+    entrypoint:
+      - /bin/sh
+      - -ec
+      - |
+        foresight certs init /certs/ca --host router "$$@"
+        for role in router learner labeler actor; do
+          cp /certs/ca/ca.pem /certs/ca/$$role.pem /certs/ca/$$role.key /certs/$$role/
+          chmod 0600 /certs/$$role/$$role.key
+        done
+        echo "certs: ca.pem, <role>.pem and <role>.key copied to /certs/<role> for router, learner, labeler, actor"
+      - certs
+    command: ["--if-missing", "--host", "${FORESIGHT_ROUTER_HOST:-localhost}"]
+    volumes:
+      - certs-ca:/certs/ca
+      - certs-router:/certs/router
+      - certs-learner:/certs/learner
+      - certs-labeler:/certs/labeler
+      - certs-actor:/certs/actor
+
   # One-shot: the learner's and the labeler's signing keys, made once, kept across `down`/`up`.
   keys:
     <<: *foresight
     restart: "no"
+    mem_limit: 64m
     command: ["keys", "init", "/keys", "--per-role", "--if-missing"]
     volumes:
       - keys-learner:/keys/learner
@@ -44,27 +97,42 @@ services:
   router:
     <<: *foresight
     command: ["router"]
+    mem_limit: ${FORESIGHT_ROUTER_MEM:-256m}
     environment:
-      FORESIGHT_LISTEN: tcp/0.0.0.0:7447
+      FORESIGHT_LISTEN: tls/0.0.0.0:7447
       FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
       RUST_LOG: ${RUST_LOG:-info}
+      FORESIGHT_ZENOH__TLS__CA: /certs/router/ca.pem
+      FORESIGHT_ZENOH__TLS__CERT: /certs/router/router.pem
+      FORESIGHT_ZENOH__TLS__KEY: /certs/router/router.key
+      # Default deny; each certificate's common name (its role) may use its role's keys only.
+      FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED: "true"
+    volumes:
+      - certs-router:/certs/router:ro
     ports:
       - "${FORESIGHT_ROUTER_PUBLISH:-127.0.0.1:7447}:7447"
       - "127.0.0.1::9101"
+    depends_on:
+      certs: {condition: service_completed_successfully}
 
   learner:
     <<: *foresight
     command: ["learner"]
+    mem_limit: ${FORESIGHT_LEARNER_MEM:-4g}
     environment:
       <<: *env
+      FORESIGHT_ZENOH__TLS__CA: /certs/learner/ca.pem
+      FORESIGHT_ZENOH__TLS__CERT: /certs/learner/learner.pem
+      FORESIGHT_ZENOH__TLS__KEY: /certs/learner/learner.key
       # run_dir holds weights_version, replay/ (the replay store) and checkpoints/.
       FORESIGHT_LEARNER__RUN_DIR: /data/learner
-      # The offline dataset (`docker compose run --rm dataset` writes it). Without a dataset
+      # The offline dataset (`docker-compose run --rm dataset` writes it). Without a dataset
       # the learner starts only from a checkpoint in run_dir or learner.init_checkpoint.
       FORESIGHT_LEARNER__DATASET_DIR: /datasets/offline
       FORESIGHT_LEARNER__SIGNING_KEY: /keys/learner/learner.key
       FORESIGHT_LEARNER__LABELER_PUBLIC_KEY: /keys/public/labeler.pub
     volumes:
+      - certs-learner:/certs/learner:ro
       - keys-learner:/keys/learner:ro
       - keys-public:/keys/public:ro
       - learner-state:/data/learner
@@ -80,11 +148,16 @@ services:
   labeler:
     <<: *foresight
     command: ["labeler"]
+    mem_limit: ${FORESIGHT_LABELER_MEM:-512m}
     environment:
       <<: *env
+      FORESIGHT_ZENOH__TLS__CA: /certs/labeler/ca.pem
+      FORESIGHT_ZENOH__TLS__CERT: /certs/labeler/labeler.pem
+      FORESIGHT_ZENOH__TLS__KEY: /certs/labeler/labeler.key
       FORESIGHT_LABELER__ANNOTATION_DIR: /annotations
       FORESIGHT_LABELER__SIGNING_KEY: /keys/labeler/labeler.key
     volumes:
+      - certs-labeler:/certs/labeler:ro
       - keys-labeler:/keys/labeler:ro
       # Holds episodes that can't be labeled yet (hold_dir runs/labeler/unlabeled).
       - labeler-state:/data
@@ -96,18 +169,27 @@ services:
       keys: {condition: service_completed_successfully}
 
   # Scalable: no container_name, no fixed host port. The actor id is the container's hostname.
-  # Each replica keeps its spool (finished episodes not yet acked by the learner) in its own
-  # container under /data/spool: `docker kill` + `docker start` (and `restart`, `stop`/`start`)
-  # keep it; `down` removes the containers, so let spools drain first (foresight_spool_depth 0).
+  # Every replica shares the `actor` certificate (docs/security.md: per-actor certificates need
+  # fixed actor ids). Each replica keeps its spool (finished episodes not yet acked by the
+  # learner) under /data/spool, on an anonymous volume of its own: `docker kill` + `docker
+  # start` (and `restart`, `stop`/`start`, a recreate by `up`) keep it; `down` removes the
+  # containers and leaves their spools behind unattached, so let spools drain first
+  # (foresight_spool_depth 0).
   actor:
     <<: *foresight
     command: ["actor"]
+    mem_limit: ${FORESIGHT_ACTOR_MEM:-1g}
     environment:
       <<: *env
+      FORESIGHT_ZENOH__TLS__CA: /certs/actor/ca.pem
+      FORESIGHT_ZENOH__TLS__CERT: /certs/actor/actor.pem
+      FORESIGHT_ZENOH__TLS__KEY: /certs/actor/actor.key
       FORESIGHT_ACTOR__SPOOL_DIR: /data/spool
       FORESIGHT_ACTOR__LEARNER_PUBLIC_KEY: /keys/public/learner.pub
     volumes:
+      - certs-actor:/certs/actor:ro
       - keys-public:/keys/public:ro
+      - /data
     ports:
       - "127.0.0.1::9103"
     depends_on:
@@ -115,12 +197,13 @@ services:
       keys: {condition: service_completed_successfully}
 
   # One-shot: an offline dataset in the `datasets` volume, e.g.
-  #   docker compose -f deploy/docker-compose.yml run --rm dataset
-  #   DATASET_EXPERT=20 DATASET_AUTONOMOUS=10 docker compose ... run --rm dataset
+  #   docker-compose -f deploy/docker-compose.yml run --rm dataset
+  #   DATASET_EXPERT=20 DATASET_AUTONOMOUS=10 docker-compose ... run --rm dataset
   dataset:
     <<: *foresight
     profiles: [tools]
     restart: "no"
+    mem_limit: ${FORESIGHT_DATASET_MEM:-2g}
     command:
       - dataset
       - generate
@@ -133,11 +216,19 @@ services:
     volumes:
       - datasets:/datasets
 
+  # Prometheus and Grafana run as their images' own users (nobody, grafana 472), which own
+  # their data directories in those images.
   prometheus:
     image: ${PROMETHEUS_IMAGE:-prom/prometheus:v2.53.0}
     profiles: [observability]
     restart: unless-stopped
     networks: [foresight]
+    user: "65534:65534"
+    read_only: true
+    tmpfs: ["/tmp:size=16m,mode=1777"]
+    mem_limit: ${PROMETHEUS_MEM:-1g}
+    cap_drop: [ALL]
+    security_opt: ["no-new-privileges=true"]
     command:
       - --config.file=/etc/prometheus/prometheus.yml
       - --storage.tsdb.path=/prometheus
@@ -153,11 +244,16 @@ services:
     profiles: [observability]
     restart: unless-stopped
     networks: [foresight]
+    user: "472:0"
+    read_only: true
+    tmpfs: ["/tmp:size=16m,mode=1777", "/var/log/grafana:size=16m,uid=472"]
+    mem_limit: ${GRAFANA_MEM:-512m}
+    cap_drop: [ALL]
+    security_opt: ["no-new-privileges=true"]
     environment:
-      # No anonymous viewing. Set GRAFANA_ADMIN_PASSWORD (docs/security.md); a required
-      # variable here would stop every compose command, the cluster's too, when it is unset.
+      # No anonymous viewing and no default password: GRAFANA_ADMIN_PASSWORD is required.
       GF_AUTH_ANONYMOUS_ENABLED: "false"
-      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:-admin}
+      GF_SECURITY_ADMIN_PASSWORD: ${GRAFANA_ADMIN_PASSWORD:?set GRAFANA_ADMIN_PASSWORD to the Grafana admin password (export GRAFANA_ADMIN_PASSWORD=... or a line in deploy/.env; docs/security.md)}
       GF_DASHBOARDS_DEFAULT_HOME_DASHBOARD_PATH: /var/lib/grafana/dashboards/foresight.json
     volumes:
       - ./grafana/provisioning:/etc/grafana/provisioning:ro
@@ -171,6 +267,11 @@ networks:
   foresight: {}
 
 volumes:
+  certs-ca: {}
+  certs-router: {}
+  certs-learner: {}
+  certs-labeler: {}
+  certs-actor: {}
   keys-learner: {}
   keys-labeler: {}
   keys-public: {}
