@@ -3,7 +3,7 @@
 #   deploy/base-image.sh && deploy/build-image.sh       # offline image build (once per binary)
 #   export GRAFANA_ADMIN_PASSWORD='<a password>'          # required by this file (Grafana's admin)
 #   docker-compose -f deploy/docker-compose.yml up -d --scale actor=8
-#   docker-compose -f deploy/docker-compose.yml --profile observability up -d   # + Prometheus, Grafana
+#   docker-compose -f deploy/docker-compose.yml --profile observability up -d --scale actor=4   # + Prometheus, Grafana
 #
 # On by default (docs/security.md):
 # - Zenoh mutual TLS and the router's access-control rules. The one-shot `certs` service runs
