@@ -14,6 +14,7 @@ use anyhow::{Context as _, bail};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::prelude::*;
 use burn::store::ModuleRecord;
+use foresight_common::durable::sync_dir;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -140,6 +141,8 @@ fn write_atomically(dir: &Path, files: &[(&str, Vec<u8>)]) -> anyhow::Result<()>
         std::io::Write::write_all(&mut f, bytes)?;
         f.sync_all()?;
     }
+    // the new directory's entries are durable before it replaces the old one
+    sync_dir(&tmp).with_context(|| format!("syncing {}", tmp.display()))?;
     // The previous checkpoint stays on disk until the new one is in place, so a crash at any
     // point leaves a complete checkpoint at `dir` or at its `.prev` sibling.
     let prev = previous_of(dir);
@@ -149,13 +152,9 @@ fn write_atomically(dir: &Path, files: &[(&str, Vec<u8>)]) -> anyhow::Result<()>
     }
     std::fs::rename(&tmp, dir)
         .with_context(|| format!("moving checkpoint into {}", dir.display()))?;
-    if let Ok(d) = std::fs::File::open(parent) {
-        let _ = d.sync_all();
-    }
+    sync_dir(parent).with_context(|| format!("syncing {}", parent.display()))?;
     let _ = std::fs::remove_dir_all(&prev);
-    if let Ok(d) = std::fs::File::open(parent) {
-        let _ = d.sync_all();
-    }
+    sync_dir(parent).with_context(|| format!("syncing {}", parent.display()))?;
     Ok(())
 }
 

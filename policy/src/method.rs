@@ -22,6 +22,7 @@ use crate::trainer::Trainer;
 use anyhow::{Context as _, bail};
 use burn::module::Module;
 use burn::store::ModuleRecord;
+use foresight_common::durable::{sync_dir, write_atomic};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
@@ -362,17 +363,21 @@ fn write_method_dir(
     save_checkpoint(flow, &tmp.join(POLICY_DIR))?;
     let mut file = file;
     for (n, bytes) in &blobs {
-        std::fs::write(tmp.join(n), bytes)?;
+        write_atomic(&tmp.join(n), bytes)?;
         file.files.push((n.to_string(), sha256_hex(bytes)));
     }
-    std::fs::write(tmp.join(METHOD_FILE), serde_json::to_vec_pretty(&file)?)?;
+    write_atomic(&tmp.join(METHOD_FILE), &serde_json::to_vec_pretty(&file)?)?;
+    // the new directory's entries are durable before it replaces the old one
+    sync_dir(&tmp).with_context(|| format!("syncing {}", tmp.display()))?;
     let prev = parent.join(format!("{name}.prev"));
     if dir.exists() {
         let _ = std::fs::remove_dir_all(&prev);
         std::fs::rename(dir, &prev).with_context(|| format!("moving {} aside", dir.display()))?;
     }
     std::fs::rename(&tmp, dir).with_context(|| format!("moving into {}", dir.display()))?;
+    sync_dir(parent).with_context(|| format!("syncing {}", parent.display()))?;
     let _ = std::fs::remove_dir_all(&prev);
+    sync_dir(parent).with_context(|| format!("syncing {}", parent.display()))?;
     Ok(())
 }
 

@@ -1,82 +1,102 @@
 //! How long the episodes of a dataset directory went without completing a stage (a development
 //! aid for `stall_limit`): `episode_stalls DIR [LIMIT...]`. Per task and source, the successes an
 //! end at each LIMIT would have cut, and the share of the failed episodes' frames after it.
-use foresight_common::EpisodeSource;
 use foresight_common::mcap_episode::read_episode_dir;
+use foresight_common::{Episode, EpisodeSource, StageEventKind};
 use foresight_sim::longest_stall;
 use std::collections::BTreeMap;
 
+#[derive(Default)]
+struct Row {
+    episodes: usize,
+    successes: usize,
+    /// The longest stall of a successful episode.
+    longest_success_stall: u32,
+    frames: usize,
+    failed_frames: usize,
+    /// Per limit: frames of failed episodes after the stall, successes the limit would cut.
+    cut_frames: Vec<usize>,
+    cut_successes: Vec<usize>,
+}
+
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);
-    let dir = args.next().ok_or_else(|| anyhow::anyhow!("usage: episode_stalls DIR [LIMIT...]"))?;
+    let dir = args
+        .next()
+        .ok_or_else(|| anyhow::anyhow!("usage: episode_stalls DIR [LIMIT...]"))?;
     let limits: Vec<u32> = args.map(|a| a.parse()).collect::<Result<_, _>>()?;
-    let limits = if limits.is_empty() { vec![100, 150, 200] } else { limits };
-    // (task, source) -> [episodes, successes, longest stall of a success, frames, failed frames, cut frames per limit, cut successes per limit]
-    let mut rows: BTreeMap<(String, &str), (usize, usize, u32, usize, usize, Vec<usize>, Vec<usize>)> =
-        BTreeMap::new();
+    let limits = if limits.is_empty() {
+        vec![100, 150, 200]
+    } else {
+        limits
+    };
+    let mut rows: BTreeMap<(String, &str), Row> = BTreeMap::new();
     for ep in read_episode_dir(&dir)? {
         let source = match ep.source {
             EpisodeSource::Expert => "expert",
             EpisodeSource::Autonomous { .. } => "autonomous",
             EpisodeSource::Policy { .. } => "policy",
         };
-        let r = rows.entry((ep.task.clone(), source)).or_insert_with(|| {
-            (0, 0, 0, 0, 0, vec![0; limits.len()], vec![0; limits.len()])
-        });
+        let r = rows
+            .entry((ep.task.clone(), source))
+            .or_insert_with(|| Row {
+                cut_frames: vec![0; limits.len()],
+                cut_successes: vec![0; limits.len()],
+                ..Row::default()
+            });
         let stall = longest_stall(&ep);
-        r.0 += 1;
-        r.3 += ep.len();
+        r.episodes += 1;
+        r.frames += ep.len();
         if ep.is_success() {
-            r.1 += 1;
-            r.2 = r.2.max(stall);
+            r.successes += 1;
+            r.longest_success_stall = r.longest_success_stall.max(stall);
             for (i, &l) in limits.iter().enumerate() {
-                r.6[i] += (stall >= l) as usize;
+                r.cut_successes[i] += (stall >= l) as usize;
             }
         } else {
-            r.4 += ep.len();
-            // the frames after the first run of `l` steps without a completion
+            r.failed_frames += ep.len();
             for (i, &l) in limits.iter().enumerate() {
-                r.5[i] += frames_after_stall(&ep, l);
+                r.cut_frames[i] += frames_after_stall(&ep, l);
             }
         }
     }
-    println!("task source: episodes, successes (longest stall), failed frames / all; per limit: successes cut, failed frames cut");
     for ((task, source), r) in rows {
         let per: Vec<String> = limits
             .iter()
             .enumerate()
             .map(|(i, l)| {
                 format!(
-                    "{l}: {} cut, {:.0} % of failed frames",
-                    r.6[i],
-                    100.0 * r.5[i] as f64 / r.4.max(1) as f64
+                    "{l}: {} successes cut, {:.0} % of failed frames",
+                    r.cut_successes[i],
+                    100.0 * r.cut_frames[i] as f64 / r.failed_frames.max(1) as f64
                 )
             })
             .collect();
         println!(
-            "{task} {source}: {} eps, {} ok (longest {}), failed frames {}/{}; {}",
-            r.0,
-            r.1,
-            r.2,
-            r.4,
-            r.3,
+            "{task} {source}: {} episodes, {} successful (longest stall {}), failed frames {}/{}; {}",
+            r.episodes,
+            r.successes,
+            r.longest_success_stall,
+            r.failed_frames,
+            r.frames,
             per.join("; ")
         );
     }
     Ok(())
 }
 
-fn frames_after_stall(ep: &foresight_common::Episode, limit: u32) -> usize {
+/// Frames of `ep` after its first run of `limit` steps without a completed stage.
+fn frames_after_stall(ep: &Episode, limit: u32) -> usize {
     let mut last = 0u32;
     let mut completions = ep
         .stage_events
         .iter()
-        .filter(|e| e.kind == foresight_common::StageEventKind::Completed)
+        .filter(|e| e.kind == StageEventKind::Completed)
         .map(|e| e.step + 1)
         .peekable();
     for t in 0..ep.len() as u32 {
-        while completions.peek().is_some_and(|&c| c <= t) {
-            last = completions.next().unwrap_or(last);
+        while let Some(c) = completions.next_if(|&c| c <= t) {
+            last = c;
         }
         if t - last >= limit {
             return ep.len() - t as usize;
