@@ -268,10 +268,16 @@ fn an_episode_ends_after_stall_steps_without_a_completed_stage() {
         if r.events.iter().any(|e| e.kind == StageEventKind::Completed) {
             completed_at.get_or_insert(t);
         }
-        assert!(!r.done, "ended {t} steps after the cube was put on the plate");
+        assert!(
+            !r.done,
+            "ended {t} steps after the cube was put on the plate"
+        );
         if completed_at.is_some_and(|c| t > c + 30) {
             break;
         }
     }
-    assert!(completed_at.is_some(), "the cube on the plate completed stage 0");
+    assert!(
+        completed_at.is_some(),
+        "the cube on the plate completed stage 0"
+    );
 }
