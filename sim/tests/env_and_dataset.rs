@@ -39,7 +39,8 @@ fn environment_contract() {
                 break;
             }
         }
-        assert_eq!(steps, spec.max_steps, "{task}");
+        // zero actions complete no stage: the episode ends at the stall limit, before the horizon
+        assert_eq!(steps, foresight_sim::stall_limit(spec.max_steps), "{task}");
         let ev = first_events.unwrap();
         assert_eq!(ev[0].kind, foresight_common::StageEventKind::Entered);
         assert_eq!((ev[0].step, ev[0].stage), (0, 0));
