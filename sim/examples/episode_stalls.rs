@@ -51,7 +51,9 @@ fn main() -> anyhow::Result<()> {
             r.successes += 1;
             r.longest_success_stall = r.longest_success_stall.max(stall);
             for (i, &l) in limits.iter().enumerate() {
-                r.cut_successes[i] += (stall >= l) as usize;
+                // a stage completed `stall` steps after the last one (counting its own step)
+                // is cut only when the `stall - 1` steps before it reach the limit
+                r.cut_successes[i] += (stall > l) as usize;
             }
         } else {
             r.failed_frames += ep.len();

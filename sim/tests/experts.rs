@@ -28,11 +28,10 @@ fn each_expert_succeeds_on_95_percent_of_40_seeds() {
             if ep.is_success() {
                 ok += 1;
                 // the stall end never cuts an expert: its slowest stage leaves a margin
-                let limit = stall_limit(sp.max_steps);
+                let (stall, limit) = (longest_stall(&ep) as usize, stall_limit(sp.max_steps));
                 assert!(
-                    longest_stall(&ep) as usize * 3 / 2 <= limit,
-                    "{task} {seed}: {} steps without a completed stage (limit {limit})",
-                    longest_stall(&ep)
+                    stall * 3 / 2 <= limit,
+                    "{task} {seed}: {stall} steps without a completed stage (limit {limit})"
                 );
             }
             lens.push(ep.len());

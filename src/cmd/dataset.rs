@@ -44,7 +44,7 @@ pub enum DatasetCommand {
         #[arg(long, default_value = "data/dataset")]
         out: PathBuf,
         /// Rollouts per task.
-        #[arg(long, default_value_t = 100)]
+        #[arg(long, default_value_t = DEFAULT_ROLLOUTS)]
         episodes: usize,
         /// Best-of-K candidates per decision.
         #[arg(long, default_value_t = 1)]
@@ -125,7 +125,7 @@ pub fn generate(out: &Path, cfg: &DatasetConfig) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Rollouts of the base per task in the default dataset.
+/// Rollouts per task of `dataset rollouts` and of the base in the default dataset.
 pub const DEFAULT_ROLLOUTS: usize = 100;
 
 /// The default dataset of `up` and `reproduce`: 200 expert demonstrations per task and, given
