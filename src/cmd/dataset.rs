@@ -1,4 +1,4 @@
-//! `foresight dataset generate|inspect`.
+//! `foresight dataset generate|rollouts|inspect|import|export`.
 
 use anyhow::Context;
 use clap::Subcommand;
@@ -56,6 +56,54 @@ pub enum DatasetCommand {
         #[arg(long, default_value_t = 0)]
         threads: usize,
     },
+    /// Import a LeRobotDataset v3.0 (a directory with meta/info.json and data/) as MCAP episodes
+    /// in OUT/<task>/<id>.mcap: the state and action vectors, one task per episode, stage events
+    /// from the `stage.points` or `next.success` column if present (else the episodes are
+    /// unlabeled, docs/labeling.md). Image and video features are reported and skipped.
+    Import {
+        /// Source format.
+        #[arg(long = "from", value_enum)]
+        from: DatasetFormat,
+        /// The dataset's root directory.
+        path: PathBuf,
+        /// Output directory of the MCAP episodes.
+        #[arg(long)]
+        out: PathBuf,
+        /// Features concatenated into the observation, in order.
+        #[arg(long, value_delimiter = ',', default_value = "observation.state")]
+        obs: Vec<String>,
+        /// The action feature.
+        #[arg(long, default_value = "action")]
+        action: String,
+        /// Stages per episode when the data has no stage column (default 1).
+        #[arg(long)]
+        num_stages: Option<u32>,
+        /// Episode ids are <prefix>-<episode_index> (default lerobot-<directory name>).
+        #[arg(long)]
+        id_prefix: Option<String>,
+    },
+    /// Export a dataset of MCAP episodes as a LeRobotDataset v3.0 that lerobot's
+    /// `LeRobotDataset` opens: `observation.state`, `action`, one task per episode, the stage
+    /// columns, meta/stats.json (docs/lerobot.md).
+    Export {
+        /// Target format.
+        #[arg(long = "to", value_enum)]
+        to: DatasetFormat,
+        /// The new dataset's root directory (must not exist or be empty).
+        path: PathBuf,
+        /// The MCAP dataset to export.
+        #[arg(long, default_value = "data/dataset")]
+        dataset: PathBuf,
+        /// Only these tasks (default: all).
+        #[arg(long, num_args = 1.., value_delimiter = ',')]
+        tasks: Vec<String>,
+        /// `robot_type` in meta/info.json.
+        #[arg(long)]
+        robot_type: Option<String>,
+        /// A data file is closed after the episode that brings it to this many frames.
+        #[arg(long, default_value_t = 200_000)]
+        frames_per_file: usize,
+    },
     /// Summarize one episode file or every episode file under a directory.
     Inspect {
         path: PathBuf,
@@ -63,6 +111,13 @@ pub enum DatasetCommand {
         #[arg(long)]
         events: bool,
     },
+}
+
+/// Dataset formats of `dataset import` and `dataset export`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub enum DatasetFormat {
+    /// LeRobotDataset v3.0 (the `lerobot` Python package's format).
+    Lerobot,
 }
 
 pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
@@ -98,7 +153,169 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
             threads,
         } => rollouts(&checkpoint, &out, episodes, k, tasks, threads),
         DatasetCommand::Inspect { path, events } => inspect(&path, events),
+        DatasetCommand::Import {
+            from: DatasetFormat::Lerobot,
+            path,
+            out,
+            obs,
+            action,
+            num_stages,
+            id_prefix,
+        } => {
+            let opts = foresight_lerobot::ImportOptions {
+                obs_features: obs,
+                action_feature: action,
+                num_stages,
+                id_prefix,
+            };
+            import_lerobot(&path, &out, &opts)
+        }
+        DatasetCommand::Export {
+            to: DatasetFormat::Lerobot,
+            path,
+            dataset,
+            tasks,
+            robot_type,
+            frames_per_file,
+        } => {
+            let opts = foresight_lerobot::ExportOptions {
+                robot_type,
+                frames_per_file,
+                ..Default::default()
+            };
+            export_lerobot(&dataset, &path, &tasks, &opts)
+        }
     }
+}
+
+/// The file `dataset import` leaves beside the episodes: where they came from and what was
+/// skipped.
+pub const IMPORT_FILE: &str = "import.json";
+
+fn import_lerobot(
+    path: &Path,
+    out: &Path,
+    opts: &foresight_lerobot::ImportOptions,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        !out.join(foresight_sim::dataset::SUITE_FILE).exists(),
+        "{} is a dataset of the embedded suite ({} is there); import into a new directory",
+        out.display(),
+        foresight_sim::dataset::SUITE_FILE
+    );
+    let t0 = Instant::now();
+    let imported = foresight_lerobot::import(path, opts)?;
+    for s in &imported.skipped {
+        println!(
+            "skipped feature `{}` ({} {:?}): {}",
+            s.name, s.dtype, s.shape, s.reason
+        );
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    for ep in &imported.episodes {
+        let file = out.join(&ep.task).join(format!("{}.mcap", ep.id));
+        std::fs::create_dir_all(file.parent().expect("task dir"))
+            .with_context(|| format!("creating {}", out.join(&ep.task).display()))?;
+        foresight_common::mcap_episode::write_episode(&file, ep)?;
+    }
+    let frames: usize = imported.episodes.iter().map(|e| e.len()).sum();
+    let summary = serde_json::json!({
+        "from": "lerobot",
+        "codebase_version": foresight_lerobot::CODEBASE_VERSION,
+        "path": path.display().to_string(),
+        "episodes": imported.episodes.len(),
+        "frames": frames,
+        "fps": imported.fps,
+        "robot_type": imported.robot_type,
+        "obs_features": opts.obs_features,
+        "obs_dim": imported.obs_dim,
+        "action_feature": opts.action_feature,
+        "action_dim": imported.action_dim,
+        "num_stages": imported.num_stages,
+        "stage_source": imported.stage_source,
+        "tasks": imported.tasks.iter().map(|(text, name)| serde_json::json!({"task": name, "lerobot_task": text})).collect::<Vec<_>>(),
+        "skipped": imported.skipped.iter().map(|s| serde_json::json!({"feature": s.name, "dtype": s.dtype, "shape": s.shape, "reason": s.reason})).collect::<Vec<_>>(),
+    });
+    std::fs::write(
+        out.join(IMPORT_FILE),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )
+    .with_context(|| format!("writing {}", out.join(IMPORT_FILE).display()))?;
+    println!(
+        "imported {} episodes ({frames} frames at {} fps, obs {}, action {}) from {} into {} in {:.1} s",
+        imported.episodes.len(),
+        imported.fps,
+        imported.obs_dim,
+        imported.action_dim,
+        path.display(),
+        out.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    for (text, name) in &imported.tasks {
+        let n = imported.episodes.iter().filter(|e| e.task == *name).count();
+        println!("  task {name}: {n} episodes (\"{text}\")");
+    }
+    match &imported.stage_source {
+        Some(col) => println!(
+            "stage events from `{col}` ({} stage(s) per episode)",
+            imported.num_stages
+        ),
+        None => println!(
+            "no stage column: the episodes are unlabeled ({} stage(s) each); label them with \
+             annotation files (docs/labeling.md), keyed by these episode ids",
+            imported.num_stages
+        ),
+    }
+    Ok(())
+}
+
+fn export_lerobot(
+    dataset: &Path,
+    path: &Path,
+    tasks: &[String],
+    opts: &foresight_lerobot::ExportOptions,
+) -> anyhow::Result<()> {
+    let t0 = Instant::now();
+    let mut episodes = foresight_common::mcap_episode::read_episode_dir(dataset)
+        .with_context(|| format!("reading the episodes of {}", dataset.display()))?;
+    if !tasks.is_empty() {
+        episodes.retain(|e| tasks.contains(&e.task));
+    }
+    anyhow::ensure!(
+        !episodes.is_empty(),
+        "no episodes in {}{}",
+        dataset.display(),
+        if tasks.is_empty() {
+            String::new()
+        } else {
+            format!(" of tasks {tasks:?}")
+        }
+    );
+    let exported = foresight_lerobot::export(&episodes, path, opts)?;
+    println!(
+        "exported {} episodes ({} frames, {} data files, {} tasks) to {} in {:.1} s",
+        exported.episodes,
+        exported.frames,
+        exported.data_files.len(),
+        exported.tasks.len(),
+        path.display(),
+        t0.elapsed().as_secs_f64()
+    );
+    for t in &exported.tasks {
+        println!("  task \"{t}\"");
+    }
+    println!(
+        "{}",
+        if exported.stage_columns {
+            "stage columns: stage.points, stage.index, next.success"
+        } else {
+            "no stage events in these episodes: no stage columns"
+        }
+    );
+    for n in &exported.not_exported {
+        println!("not exported: {n}");
+    }
+    Ok(())
 }
 
 /// Generates `cfg` into `out` with a progress bar and prints the composition table.
