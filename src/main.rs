@@ -36,6 +36,9 @@ enum Command {
     /// Generate or inspect episode datasets (MCAP).
     #[command(subcommand)]
     Dataset(cmd::dataset::DatasetCommand),
+    /// Export a policy checkpoint for other frameworks: safetensors weights plus a JSON of the
+    /// configuration and normalization statistics.
+    Export(cmd::export::ExportArgs),
     /// Run a Zenoh router for a multi-machine deployment.
     Router(cmd::router::RouterArgs),
     /// Run the labeler service: raw episodes in, labeled episodes out.
@@ -60,6 +63,7 @@ fn main() -> anyhow::Result<()> {
         Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Pretrain(a) => cmd::pretrain::run(a),
         Command::Dataset(c) => cmd::dataset::run(c),
+        Command::Export(a) => cmd::export::run(a),
         Command::Router(a) => cmd::router::run(a),
         Command::Labeler(a) => cmd::labeler::run(a),
         Command::Actor(a) => cmd::actor::run(a),

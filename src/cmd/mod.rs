@@ -4,6 +4,7 @@ pub mod actor;
 pub mod certs;
 pub mod dataset;
 pub mod eval;
+pub mod export;
 pub mod keys;
 pub mod labeler;
 pub mod learner;
