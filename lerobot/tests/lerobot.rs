@@ -102,6 +102,11 @@ fn imports_the_basic_fixture_written_by_lerobot() {
             .contains("camera frames are not imported")
     );
     assert_eq!(got.stage_source, None);
+    // Every imported episode passes the checks the learner applies to untrusted episodes.
+    let limits = foresight_common::validate::EpisodeLimits::default();
+    for ep in &got.episodes {
+        foresight_common::validate::check_episode(ep, &limits, None, false).unwrap();
+    }
     let mut ep = got.episodes[0].clone();
     assert_eq!(
         foresight_labeler::label_episode(&mut ep, None).unwrap(),
@@ -132,10 +137,12 @@ fn next_success_gives_stage_events_and_labels() {
     assert_eq!(got.episodes[2].stage_events, vec![entered, completed(5)]);
     let outcomes: Vec<bool> = got.episodes.iter().map(|e| e.is_success()).collect();
     assert_eq!(outcomes, vec![true, false, true]);
-    // Every episode is labeled, the failed one with y = 0.
+    // Every episode is labeled, the failed one with y = 0, and passes the learner's checks.
+    let limits = foresight_common::validate::EpisodeLimits::default();
     for ep in &got.episodes {
         let mut ep = ep.clone();
         foresight_labeler::label_episode(&mut ep, None).unwrap();
+        foresight_common::validate::check_episode(&ep, &limits, None, true).unwrap();
         let y = &ep.labels.as_ref().unwrap().y;
         let want = if ep.is_success() { 1.0 } else { 0.0 };
         assert!(y.iter().all(|&v| v == want), "{}: {y:?}", ep.id);
