@@ -33,6 +33,9 @@ enum Command {
     /// Pretrain the base policy every method fine-tunes from: BC on a separate set of scripted
     /// expert demonstrations, cached in --out (default data/base-v4) with base.json.
     Pretrain(cmd::pretrain::PretrainArgs),
+    /// Train a policy offline on a dataset directory (the embedded suite's or an imported
+    /// one): tasks and dimensions from the data; the checkpoint the learner, serve and eval use.
+    Train(cmd::train::TrainArgs),
     /// Generate or inspect episode datasets (MCAP).
     #[command(subcommand)]
     Dataset(cmd::dataset::DatasetCommand),
@@ -62,6 +65,7 @@ fn main() -> anyhow::Result<()> {
         Command::Eval(a) => cmd::eval::run(a),
         Command::Reproduce(a) => cmd::reproduce::run(a),
         Command::Pretrain(a) => cmd::pretrain::run(a),
+        Command::Train(a) => cmd::train::run(a),
         Command::Dataset(c) => cmd::dataset::run(c),
         Command::Export(a) => cmd::export::run(a),
         Command::Router(a) => cmd::router::run(a),

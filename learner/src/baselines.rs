@@ -339,7 +339,8 @@ pub fn run_offline(
         episodes.len()
     );
     let first = &episodes[0].steps[0];
-    let config = crate::service::policy_config(cfg, first.obs.len(), first.action.len(), env);
+    let env = env.resolve(&episodes, &cfg.dataset_dir)?;
+    let config = crate::service::policy_config(cfg, first.obs.len(), first.action.len(), &env);
     // With an init checkpoint (a base policy) the flow fine-tunes from it, with its normalizer.
     let base = match &cfg.init_checkpoint {
         Some(dir) => {

@@ -36,6 +36,45 @@ pub fn load_labeled_dataset(
     Ok((episodes, unlabeled))
 }
 
+/// Where a dataset's tasks come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DatasetKind {
+    /// The embedded simulator's suite: its five tasks in their order, with their anchors.
+    Embedded,
+    /// Anything else (an imported LeRobotDataset, a robot's recordings): the tasks the
+    /// episodes name, their dimensions from the data.
+    Own,
+}
+
+/// What kind of dataset `dir` is: the embedded suite when it is absent (it is generated then),
+/// holds the suite's `suite.json`, or, with neither `suite.json` nor an importer's
+/// `import.json`, only episodes under directories named after the suite's tasks (suite v1
+/// wrote no `suite.json`); the dataset's own otherwise.
+pub fn dataset_kind(dir: &Path) -> anyhow::Result<DatasetKind> {
+    if !dir.exists() || dir.join(foresight_sim::dataset::SUITE_FILE).exists() {
+        return Ok(DatasetKind::Embedded);
+    }
+    if dir.join(IMPORT_FILE).exists() {
+        return Ok(DatasetKind::Own);
+    }
+    let files =
+        list_episode_files(dir).with_context(|| format!("listing dataset {}", dir.display()))?;
+    let embedded = files.iter().all(|f| {
+        f.parent()
+            .and_then(|p| p.file_name())
+            .and_then(|n| n.to_str())
+            .is_some_and(|n| foresight_sim::TASKS.contains(&n))
+    });
+    Ok(if embedded {
+        DatasetKind::Embedded
+    } else {
+        DatasetKind::Own
+    })
+}
+
+/// The file `foresight dataset import` writes beside the episodes it imports.
+pub const IMPORT_FILE: &str = "import.json";
+
 /// At most about this many (chunk start, chunk step) pairs fit the anchored action dimensions.
 const RELATIVE_ROWS: usize = 400_000;
 

@@ -144,6 +144,41 @@ impl EnvInterface {
             action_anchors: Vec::new(),
         }
     }
+
+    /// The dataset's own tasks, whatever they are (an imported LeRobotDataset, a robot's
+    /// recordings): no task list yet, no anchors. [`prepare`] resolves it from the episodes
+    /// ([`EnvInterface::of_episodes`]), or from the checkpoint it resumes.
+    pub fn from_data() -> Self {
+        Self::default()
+    }
+
+    /// True for [`EnvInterface::from_data`]: the task list comes from the episodes.
+    pub fn is_from_data(&self) -> bool {
+        self.tasks.is_empty()
+    }
+
+    /// Every task the episodes hold, sorted by name (so the task indices do not depend on the
+    /// order the files are read in), without anchors.
+    pub fn of_episodes(episodes: &[Episode]) -> Self {
+        let tasks: std::collections::BTreeSet<&str> =
+            episodes.iter().map(|e| e.task.as_str()).collect();
+        Self::unanchored(tasks.into_iter().map(String::from).collect())
+    }
+
+    /// `self`, or for [`EnvInterface::from_data`] the tasks of `episodes`; an error when there
+    /// are none to take them from.
+    pub fn resolve(&self, episodes: &[Episode], dataset: &Path) -> anyhow::Result<Self> {
+        if !self.is_from_data() {
+            return Ok(self.clone());
+        }
+        anyhow::ensure!(
+            !episodes.is_empty(),
+            "the tasks come from the dataset, but {} holds no labeled episode to take them from \
+             (episodes without stage events or an annotation file are skipped, docs/labeling.md)",
+            dataset.display()
+        );
+        Ok(Self::of_episodes(episodes))
+    }
 }
 
 /// The policy configuration for episodes of this shape, the environment's interface and the
@@ -207,8 +242,10 @@ pub fn prepare(
     let trainer = match (resume, &cfg.init_checkpoint) {
         (Some(dir), _) => {
             let t = load_trainer(&dir, None)?;
+            // Tasks from the data: the checkpoint's own list (chunk_dataset names any episode
+            // of a task it lacks).
             anyhow::ensure!(
-                t.config.action_anchors == env.action_anchors,
+                env.is_from_data() || t.config.action_anchors == env.action_anchors,
                 "checkpoint {} learns actions relative to the anchors {:?}, the environment reports {:?}; \
                  use a fresh run_dir (or a matching init_checkpoint)",
                 dir.display(),
@@ -227,7 +264,12 @@ pub fn prepare(
                 Some(s) => (s.obs.len(), s.action.len()),
                 None => (base.config.obs_dim, base.config.action_dim),
             };
-            let config = policy_config(cfg, obs_dim, action_dim, env);
+            let env = if env.is_from_data() && episodes.is_empty() {
+                EnvInterface::unanchored(base.config.tasks.clone())
+            } else {
+                env.resolve(&episodes, &cfg.dataset_dir)?
+            };
+            let config = policy_config(cfg, obs_dim, action_dim, &env);
             let t = crate::pretrain::fine_tune(config, &base, init)?;
             tracing::info!(
                 "fine-tuning from {} (its weights and normalizer)",
@@ -243,7 +285,8 @@ pub fn prepare(
                 cfg.dataset_dir.display()
             );
             let first = &episodes[0].steps[0];
-            let config = policy_config(cfg, first.obs.len(), first.action.len(), env);
+            let env = env.resolve(&episodes, &cfg.dataset_dir)?;
+            let config = policy_config(cfg, first.obs.len(), first.action.len(), &env);
             let normalizer = fit_normalizer(&episodes, &config)?;
             Trainer::new(config, normalizer)?
         }
@@ -251,8 +294,9 @@ pub fn prepare(
     let offline = chunk_dataset(&trainer.config, &trainer.normalizer, &episodes)?;
     let (params, head) = foresight_policy::parameter_counts(&trainer.model);
     tracing::info!(
-        "policy {}: {params} parameters, potential head {head}",
-        trainer.config.shape_signature()
+        "policy {}: {params} parameters, potential head {head}; tasks {:?}",
+        trainer.config.shape_signature(),
+        trainer.config.tasks
     );
     let mut trainer = trainer;
     if trainer.step < cfg.offline_steps && !offline.is_empty() {

@@ -189,8 +189,8 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
 }
 
 /// The file `dataset import` leaves beside the episodes: where they came from and what was
-/// skipped.
-pub const IMPORT_FILE: &str = "import.json";
+/// skipped (it also marks the dataset as one with its own tasks for the learner).
+pub use foresight_learner::offline::IMPORT_FILE;
 
 fn import_lerobot(
     path: &Path,

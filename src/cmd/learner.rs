@@ -60,6 +60,6 @@ pub fn run(mut args: LearnerArgs) -> anyhow::Result<()> {
         "foresight learner {} ({:?} mode); metrics on {server}",
         cfg.instance, cfg.zenoh.mode
     );
-    let env = super::sim_interface()?;
+    let env = super::learner_interface(&cfg.dataset_dir)?;
     foresight_learner::service::run(cfg, env, base, super::stop_on_signal())
 }

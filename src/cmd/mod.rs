@@ -11,6 +11,7 @@ pub mod learner;
 pub mod pretrain;
 pub mod reproduce;
 pub mod router;
+pub mod train;
 pub mod up;
 
 use foresight_common::config::ServiceArgs;
@@ -26,6 +27,25 @@ pub fn sim_interface() -> anyhow::Result<foresight_learner::service::EnvInterfac
         .map(|t| foresight_sim::spec(t))
         .collect::<anyhow::Result<Vec<_>>>()?;
     foresight_learner::service::EnvInterface::from_specs(&specs)
+}
+
+/// What the learner trains for on `dataset` (`foresight_learner::offline::dataset_kind`): the
+/// embedded simulator's interface for a dataset of the suite, the dataset's own tasks and
+/// dimensions otherwise (an imported LeRobotDataset).
+pub fn learner_interface(
+    dataset: &std::path::Path,
+) -> anyhow::Result<foresight_learner::service::EnvInterface> {
+    use foresight_learner::offline::{DatasetKind, dataset_kind};
+    match dataset_kind(dataset)? {
+        DatasetKind::Embedded => sim_interface(),
+        DatasetKind::Own => {
+            tracing::info!(
+                "dataset {}: not the embedded suite; tasks and dimensions from its episodes",
+                dataset.display()
+            );
+            Ok(foresight_learner::service::EnvInterface::from_data())
+        }
+    }
 }
 
 /// A TOML string literal of `s`, so a `--set key=value` is always read as a string.

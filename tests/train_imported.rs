@@ -1,0 +1,141 @@
+//! Tasks and dimensions from the data: a LeRobotDataset that lerobot 0.4.4 wrote
+//! (tests/fixtures/lerobot-v3-success: 2 tasks of its own names, obs 4, action 3, `next.success`
+//! stages) imported, trained on with `foresight train` as a user runs it, the checkpoint's config
+//! listing those tasks and dimensions, and the policy deciding an action for one of them.
+
+use foresight_learner::offline::{DatasetKind, dataset_kind};
+use rand::SeedableRng;
+use std::path::Path;
+use std::process::Command;
+
+fn foresight(args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_foresight"))
+        .args(args)
+        .env("RUST_LOG", "warn")
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.success(), text)
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+#[test]
+fn a_policy_trains_on_an_imported_two_task_dataset_and_acts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
+    let data = tmp.path().join("imported");
+    let (ok, out) = foresight(&[
+        "dataset",
+        "import",
+        "--from",
+        "lerobot",
+        s(&fixture),
+        "--out",
+        s(&data),
+    ]);
+    assert!(ok, "{out}");
+    assert_eq!(dataset_kind(&data).unwrap(), DatasetKind::Own);
+
+    // The fixture's episodes are 5 to 8 frames long: the default horizon (16) leaves no chunk,
+    // which is an error that says how to fix it, not a silent untrained checkpoint.
+    let run = tmp.path().join("run");
+    let (ok, out) = foresight(&["train", "--dataset", s(&data), "--out", s(&run)]);
+    assert!(!ok, "{out}");
+    assert!(
+        out.contains("shorter than the chunk horizon H = 16") && out.contains("model.horizon"),
+        "{out}"
+    );
+    assert!(!run.join("checkpoints/latest").exists());
+
+    let train = |steps: &str| {
+        foresight(&[
+            "train",
+            "--dataset",
+            s(&data),
+            "--out",
+            s(&run),
+            "--steps",
+            steps,
+            "--batch-size",
+            "16",
+            "--set",
+            "model.horizon=4",
+            "--set",
+            "model.d_model=32",
+        ])
+    };
+    let (ok, out) = train("30");
+    assert!(ok, "{out}");
+    assert!(
+        out.contains(
+            "tasks [\"open_the_drawer\", \"pick_up_the_red_cube\"], obs 4, action 3, horizon 4"
+        ),
+        "{out}"
+    );
+    let ckpt = run.join("checkpoints/latest");
+    let config: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(ckpt.join("config.json")).unwrap()).unwrap();
+    assert_eq!(
+        config["tasks"],
+        serde_json::json!(["open_the_drawer", "pick_up_the_red_cube"])
+    );
+    assert_eq!(
+        (config["obs_dim"].as_u64(), config["action_dim"].as_u64()),
+        (Some(4), Some(3))
+    );
+    // The dataset's own tasks have no anchors: every action dimension is learned as it is.
+    assert_eq!(config["action_anchors"], serde_json::json!([]));
+
+    // The learner's checkpoint: a second run resumes it and trains to the new step count.
+    let (ok, out) = train("40");
+    assert!(ok, "{out}");
+    assert!(out.contains("(step 40)"), "{out}");
+
+    let policy = foresight_policy::load_policy(&ckpt, None).unwrap();
+    let task = policy.config.task_index("open_the_drawer").unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let d = policy
+        .decide(&[0.0, 1.0, 0.5, -0.5], task, 4, &mut rng)
+        .unwrap();
+    assert_eq!(d.chunk.len(), 4 * 3);
+    assert_eq!(d.potential.len(), 4);
+    assert_eq!(d.scores.len(), 4);
+    assert!(d.chunk.iter().chain(&d.potential).all(|v| v.is_finite()));
+    // A task the data never named is refused by name.
+    let err = policy
+        .config
+        .task_index("cube_stack")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("cube_stack"), "{err}");
+}
+
+#[test]
+fn embedded_datasets_keep_the_embedded_suite() {
+    let tmp = tempfile::tempdir().unwrap();
+    // Absent (generated as the suite's), with suite.json, or suite v1's layout without it.
+    assert_eq!(
+        dataset_kind(&tmp.path().join("absent")).unwrap(),
+        DatasetKind::Embedded
+    );
+    let suite = tmp.path().join("suite");
+    std::fs::create_dir_all(&suite).unwrap();
+    std::fs::write(suite.join("suite.json"), "{\"suite_version\": 4}\n").unwrap();
+    assert_eq!(dataset_kind(&suite).unwrap(), DatasetKind::Embedded);
+    let v1 = tmp.path().join("v1");
+    std::fs::create_dir_all(v1.join("cube_stack")).unwrap();
+    std::fs::write(v1.join("cube_stack/e.mcap"), b"").unwrap();
+    assert_eq!(dataset_kind(&v1).unwrap(), DatasetKind::Embedded);
+    // Episodes under a task the suite does not have: the data's own.
+    std::fs::create_dir_all(v1.join("fold_towel")).unwrap();
+    std::fs::write(v1.join("fold_towel/e.mcap"), b"").unwrap();
+    assert_eq!(dataset_kind(&v1).unwrap(), DatasetKind::Own);
+}
