@@ -146,8 +146,9 @@ fn roll_on_holder_vs_beside() {
     put(&mut s, roll, hp + Vector::new(0.0, 0.0, 0.0565));
     settle(&mut s, 10);
     assert_eq!(status(&mut s)[2], Status::Done, "over the post");
-    // dropped onto the post 3.2 cm off-centre, the tube catches on the post and is not inserted
-    put(&mut s, roll, hp + Vector::new(0.032, 0.0, 0.2));
+    // dropped onto the post 5 cm off-centre (the clearance is 3.8 cm since suite v5), the tube
+    // catches on the post and is not inserted
+    put(&mut s, roll, hp + Vector::new(0.05, 0.0, 0.2));
     settle(&mut s, 40);
     assert_ne!(
         status(&mut s)[2],
