@@ -6,6 +6,7 @@ pub mod eval;
 pub mod policy_weights;
 pub mod remote_env;
 pub mod rollout;
+pub mod serve;
 pub mod service;
 pub mod spool;
 pub mod weights;

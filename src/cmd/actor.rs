@@ -28,7 +28,6 @@ pub struct ActorArgs {
 }
 
 pub fn run(mut args: ActorArgs) -> anyhow::Result<()> {
-    zenoh::init_log_from_env_or("info");
     set_key(
         &mut args.service,
         "instance",

@@ -21,7 +21,6 @@ pub struct LabelerArgs {
 }
 
 pub fn run(mut args: LabelerArgs) -> anyhow::Result<()> {
-    zenoh::init_log_from_env_or("info");
     for (key, value) in [
         ("annotation_dir", &args.annotation_dir),
         ("hold_dir", &args.hold_dir),

@@ -28,7 +28,6 @@ pub struct LearnerArgs {
 }
 
 pub fn run(mut args: LearnerArgs) -> anyhow::Result<()> {
-    zenoh::init_log_from_env_or("info");
     set_key(
         &mut args.service,
         "dataset_dir",

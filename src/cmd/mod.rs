@@ -11,6 +11,7 @@ pub mod learner;
 pub mod pretrain;
 pub mod reproduce;
 pub mod router;
+pub mod serve;
 pub mod train;
 pub mod up;
 

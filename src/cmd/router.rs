@@ -14,7 +14,6 @@ pub struct RouterArgs {
 }
 
 pub fn run(args: RouterArgs) -> anyhow::Result<()> {
-    zenoh::init_log_from_env_or("info");
     let cfg: RouterConfig = config::load(&args.service)?;
     if args.print_config {
         print!("{}", config::to_toml(&cfg));
