@@ -1,7 +1,10 @@
 //! `foresight eval`: success rate and stage score per task of a checkpoint, best-of-K.
 
 use foresight_actor::eval::{evaluate, markdown};
+use foresight_actor::remote_env::RemoteEnv;
 use foresight_actor::rollout::RolloutSettings;
+use foresight_common::Environment;
+use foresight_policy::ChunkPolicy;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -31,6 +34,26 @@ pub struct EvalArgs {
     /// Write the markdown table here too.
     #[arg(long)]
     pub markdown: Option<PathBuf>,
+    /// The environment: `sim` (the embedded simulator) or `remote:NAME`, an environment served
+    /// over the Zenoh bridge (docs/env-bridge.md); its tasks are the default `--task`s.
+    #[arg(long, default_value = "sim")]
+    pub env: String,
+    /// With `--env remote:NAME`: be a client of these Zenoh routers, e.g. `tcp/10.0.0.5:7447`.
+    #[arg(long, value_name = "ENDPOINT", value_delimiter = ',')]
+    pub router: Vec<String>,
+    /// With `--env remote:NAME`: connect as a peer to these endpoints instead.
+    #[arg(long = "peer", value_name = "ENDPOINT", value_delimiter = ',')]
+    pub peers: Vec<String>,
+    /// With `--env remote:NAME`: the key-expression namespace of the bridge.
+    #[arg(long, default_value = "foresight")]
+    pub namespace: String,
+    /// With `--env remote:NAME`: the actor's zenoh settings (TLS included) from this TOML file,
+    /// its `[zenoh]` table (docs/security.md); `--router`/`--peer` override its endpoints.
+    #[arg(long, value_name = "PATH")]
+    pub zenoh_config: Option<PathBuf>,
+    /// With `--env remote:NAME`: seconds the environment may take to answer one query.
+    #[arg(long, default_value_t = 10.0)]
+    pub remote_timeout_s: f64,
 }
 
 /// Evaluates `policy` with a progress bar; shared by `eval` and `up`.
@@ -89,25 +112,36 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             args.checkpoint.display()
         )
     })?;
-    let tasks = if args.tasks.is_empty() {
-        all_tasks()
-    } else {
-        args.tasks.clone()
-    };
     let settings = RolloutSettings {
         k: args.k,
         execute_steps: args.execute_steps,
     };
-    let results = run_eval(
-        &policy,
-        &tasks,
-        args.trials,
-        settings,
-        args.threads.unwrap_or_else(default_threads),
-        "eval",
-    )?;
+    let (results, env_line) = if args.env == "sim" {
+        let tasks = if args.tasks.is_empty() {
+            all_tasks()
+        } else {
+            args.tasks.clone()
+        };
+        let results = run_eval(
+            &policy,
+            &tasks,
+            args.trials,
+            settings,
+            args.threads.unwrap_or_else(default_threads),
+            "eval",
+        )?;
+        (results, String::new())
+    } else if let Some(name) = args.env.strip_prefix("remote:").filter(|n| !n.is_empty()) {
+        let results = eval_remote(&args, name, &policy, settings)?;
+        (results, format!(", remote environment `{name}`"))
+    } else {
+        anyhow::bail!(
+            "--env is `{}`; use `sim` or `remote:NAME` (docs/env-bridge.md)",
+            args.env
+        );
+    };
     println!(
-        "\n{} (K = {}, {} trials per task)\n",
+        "\n{} (K = {}, {} trials per task{env_line})\n",
         args.checkpoint.display(),
         args.k,
         args.trials
@@ -118,7 +152,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         std::fs::write(
             &path,
             format!(
-                "{} (K = {}, {} trials per task)\n\n{table}",
+                "{} (K = {}, {} trials per task{env_line})\n\n{table}",
                 args.checkpoint.display(),
                 args.k,
                 args.trials
@@ -131,4 +165,115 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         println!("\nwrote {}", path.display());
     }
     Ok(())
+}
+
+/// The policy's task index per task of a remote environment and its dimensions, checked
+/// against the environment's specs; the tasks are `--task` or every task the environment serves.
+fn remote_tasks(
+    env: &impl Environment,
+    policy: &foresight_policy::AnyPolicy,
+    asked: &[String],
+    name: &str,
+) -> anyhow::Result<Vec<String>> {
+    let served = env.tasks();
+    anyhow::ensure!(
+        !served.is_empty(),
+        "remote environment `{name}` lists no tasks (or did not answer its `tasks` query); is \
+         its server running in this namespace?"
+    );
+    let tasks = if asked.is_empty() {
+        served.clone()
+    } else {
+        asked.to_vec()
+    };
+    let c = policy.config();
+    for t in &tasks {
+        anyhow::ensure!(
+            served.contains(t),
+            "remote environment `{name}` does not serve task `{t}`; it serves {served:?}"
+        );
+        anyhow::ensure!(
+            c.tasks.contains(t),
+            "the policy has no task `{t}` (its tasks: {:?}); evaluate it on its own tasks with \
+             --task, or train one on this environment's data",
+            c.tasks
+        );
+        let spec = env.spec(t)?;
+        anyhow::ensure!(
+            spec.obs_dim == c.obs_dim && spec.action_dim == c.action_dim,
+            "remote environment `{name}` task `{t}` has obs {} / action {}, the policy takes obs \
+             {} / action {}; it was trained for another robot or observation layout",
+            spec.obs_dim,
+            spec.action_dim,
+            c.obs_dim,
+            c.action_dim
+        );
+    }
+    Ok(tasks)
+}
+
+/// `eval --env remote:NAME`: the same trials and report as on the embedded suite, over the
+/// bridge; one episode at a time (one environment server serves one episode).
+fn eval_remote(
+    args: &EvalArgs,
+    name: &str,
+    policy: &foresight_policy::AnyPolicy,
+    settings: RolloutSettings,
+) -> anyhow::Result<Vec<foresight_actor::eval::TaskResult>> {
+    use foresight_common::config::{ZenohConfig, ZenohMode};
+    let mut z = match &args.zenoh_config {
+        Some(path) => {
+            #[derive(serde::Deserialize)]
+            struct File {
+                #[serde(default)]
+                zenoh: ZenohConfig,
+            }
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| anyhow::anyhow!("cannot read {}: {e}", path.display()))?;
+            let f: File = toml::from_str(&text).map_err(|e| {
+                anyhow::anyhow!(
+                    "{} is not a TOML file with a [zenoh] table: {e}",
+                    path.display()
+                )
+            })?;
+            f.zenoh
+        }
+        None => ZenohConfig::default(),
+    };
+    if !args.router.is_empty() {
+        z.mode = ZenohMode::Client;
+        z.connect = args.router.clone();
+    } else if !args.peers.is_empty() {
+        z.mode = ZenohMode::Peer;
+        z.connect = args.peers.clone();
+    }
+    z.namespace = args.namespace.clone();
+    let session = z.open()?;
+    let timeout = std::time::Duration::from_secs_f64(args.remote_timeout_s);
+    let make_env = || RemoteEnv::new(session.clone(), &args.namespace, name, timeout);
+    let tasks = remote_tasks(&make_env(), policy, &args.tasks, name)?;
+    if args.threads.is_some_and(|t| t > 1) {
+        println!(
+            "--threads ignored: a remote environment serves one episode at a time, so trials run \
+             one after another"
+        );
+    }
+    println!(
+        "evaluating on remote environment `{name}` ({}/env/{name}): tasks {tasks:?}",
+        args.namespace
+    );
+    let bar = episode_bar(tasks.len() * args.trials, "eval");
+    let results = evaluate(
+        policy,
+        &tasks,
+        args.trials,
+        settings,
+        1,
+        &make_env,
+        &|d, _| bar.set_position(d as u64),
+    )?;
+    bar.finish();
+    use zenoh::Wait;
+    let _ = session.close().wait();
+    Ok(results)
 }
