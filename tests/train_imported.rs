@@ -139,3 +139,56 @@ fn embedded_datasets_keep_the_embedded_suite() {
     std::fs::write(v1.join("fold_towel/e.mcap"), b"").unwrap();
     assert_eq!(dataset_kind(&v1).unwrap(), DatasetKind::Own);
 }
+
+/// Every command initialises tracing: `train` shows the learner's own messages (what `up`,
+/// `eval` and `reproduce` lost before), `-q` hides them, `-v` keeps them.
+#[test]
+fn train_logs_the_learners_messages_at_the_verbosity_asked_for() {
+    let tmp = tempfile::tempdir().unwrap();
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
+    let data = tmp.path().join("imported");
+    let (ok, out) = foresight(&[
+        "dataset",
+        "import",
+        "--from",
+        "lerobot",
+        s(&fixture),
+        "--out",
+        s(&data),
+    ]);
+    assert!(ok, "{out}");
+    let run = |out_dir: &str, flag: Option<&str>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_foresight"));
+        c.env_remove("RUST_LOG");
+        if let Some(f) = flag {
+            c.arg(f);
+        }
+        c.args([
+            "train",
+            "--dataset",
+            s(&data),
+            "--out",
+            s(&tmp.path().join(out_dir)),
+            "--steps",
+            "5",
+            "--set",
+            "model.horizon=4",
+            "--set",
+            "model.d_model=16",
+        ]);
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        String::from_utf8_lossy(&o.stdout).to_string()
+    };
+    let default = run("a", None);
+    assert!(
+        default.contains("INFO") && default.contains("offline pretraining: 5 steps on 10 chunks"),
+        "{default}"
+    );
+    assert!(!default.contains("DEBUG"), "{default}");
+    let quiet = run("b", Some("-q"));
+    assert!(!quiet.contains("offline pretraining"), "{quiet}");
+    assert!(quiet.contains("foresight train:"), "{quiet}");
+    let verbose = run("c", Some("-v"));
+    assert!(verbose.contains("offline pretraining"), "{verbose}");
+}
