@@ -250,15 +250,25 @@ fn closed_loop_ingests_from_both_actors_survives_kills_and_loses_nothing() {
     assert!(ckpt_at_kill >= ckpt);
     learner = c.learner();
     learner_m = learner.metrics_addr();
-    let resumed = wait_for(long, || {
+    // The step it restored, set once before its first training step (train_step - steps_total
+    // is no measure of it: two metrics are never read atomically while the learner trains, so
+    // a scrape between them sees a few more steps in one than the other).
+    let (start, step, taken) = wait_for(long, || {
         let step = metric(learner_m, "foresight_learner_train_step");
         let taken = metric(learner_m, "foresight_learner_train_steps_total");
-        (step >= 0.0 && taken >= 0.0 && step > 0.0).then_some(step - taken)
+        let start = metric(learner_m, "foresight_learner_start_step");
+        (step > 0.0 && taken > 0.0).then_some((start, step, taken))
     })
-    .unwrap();
+    .expect("the restarted learner trains");
     assert_eq!(
-        resumed as u64, ckpt_at_kill,
+        start as u64, ckpt_at_kill,
         "the learner must resume at its checkpoint's step"
+    );
+    // Training goes on from there: past it, and (the total read after the step) never more
+    // steps ahead of it than this process took.
+    assert!(
+        step > start && step - taken <= start,
+        "train_step {step} after {taken} steps of this process, resumed at {start}"
     );
     let replay_after = wait_for(long, || {
         let r = metric(learner_m, "foresight_replay_episodes");

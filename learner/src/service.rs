@@ -36,6 +36,9 @@ pub struct LearnerMetrics {
     pub steps: IntCounter,
     /// `foresight_learner_train_step` (the trainer's step, restored on resume).
     pub step: IntGauge,
+    /// `foresight_learner_start_step`: the trainer's step when this process built or restored
+    /// it (its checkpoint's on a resume, 0 for a new run); set once, before any training step.
+    pub start_step: IntGauge,
     /// `foresight_learner_train_steps_per_second`.
     pub steps_per_s: Gauge,
     /// `foresight_learner_loss{component=total|action|potential}`.
@@ -67,6 +70,7 @@ impl LearnerMetrics {
         LearnerMetrics {
             steps: base.counter("foresight_learner_train_steps_total", "Gradient steps taken by this process"),
             step: base.int_gauge("foresight_learner_train_step", "The trainer's step (restored on resume)"),
+            start_step: base.int_gauge("foresight_learner_start_step", "The trainer's step when this process built or restored it (the checkpoint's step on a resume)"),
             steps_per_s: base.gauge("foresight_learner_train_steps_per_second", "Gradient steps per second (last status period)"),
             loss: base.gauge_vec("foresight_learner_loss", "Loss of the last step by component", &["component"]),
             weight_mean: base.gauge("foresight_learner_awr_weight_mean", "Mean AWR weight of the last batch"),
@@ -291,6 +295,9 @@ pub fn prepare(
             Trainer::new(config, normalizer)?
         }
     };
+    if let Some(m) = metrics {
+        m.start_step.set(trainer.step as i64);
+    }
     let offline = chunk_dataset(&trainer.config, &trainer.normalizer, &episodes)?;
     let (params, head) = foresight_policy::parameter_counts(&trainer.model);
     tracing::info!(
