@@ -5,8 +5,17 @@
 use std::path::{Path, PathBuf};
 
 /// The roles that get a certificate; each certificate's common name is the role's name, which
-/// the router's access-control rules name.
-pub const CERT_ROLES: [&str; 5] = ["router", "learner", "labeler", "actor", "env"];
+/// the router's access-control rules name. `policy` is a policy server (`foresight serve`,
+/// docs/serve.md), `policy-client` a robot's control loop that asks it for chunks.
+pub const CERT_ROLES: [&str; 7] = [
+    "router",
+    "learner",
+    "labeler",
+    "actor",
+    "env",
+    "policy",
+    "policy-client",
+];
 
 /// Options of [`init_certs`].
 #[derive(Debug, Clone)]
@@ -242,6 +251,10 @@ pub struct AccessControlConfig {
     pub actor_ids: Vec<String>,
     /// Environment servers (docs/env-bridge.md) allowed to serve `<ns>/env/**`.
     pub env_servers: Vec<String>,
+    /// Policy servers (`foresight serve`, docs/serve.md) allowed to serve `<ns>/policy/**`.
+    pub policy_servers: Vec<String>,
+    /// Clients of the policy servers (a robot's control loop): may query `<ns>/policy/**`.
+    pub policy_clients: Vec<String>,
 }
 
 impl Default for AccessControlConfig {
@@ -254,6 +267,8 @@ impl Default for AccessControlConfig {
             actors: one("actor"),
             actor_ids: Vec::new(),
             env_servers: one("env"),
+            policy_servers: one("policy"),
+            policy_clients: one("policy-client"),
         }
     }
 }
@@ -267,17 +282,18 @@ impl AccessControlConfig {
         for id in &self.actor_ids {
             crate::protocol::validate_key_chunk("access_control.actor_ids", id)?;
         }
-        for (key, v) in [
-            ("learners", &self.learners),
-            ("labelers", &self.labelers),
-            ("actors", &self.actors),
-            ("env_servers", &self.env_servers),
+        for (key, v, made) in [
+            ("learners", &self.learners, "learner"),
+            ("labelers", &self.labelers, "labeler"),
+            ("actors", &self.actors, "actor"),
+            ("env_servers", &self.env_servers, "env"),
+            ("policy_servers", &self.policy_servers, "policy"),
+            ("policy_clients", &self.policy_clients, "policy-client"),
         ] {
             if v.is_empty() || v.iter().any(|s| s.trim().is_empty()) {
                 return Err(format!(
                     "access_control.{key} is empty or has an empty name; give the certificate \
-                     common names of that role (`foresight certs init` makes `{}`)",
-                    key.trim_end_matches('s').trim_end_matches("_server")
+                     common names of that role (`foresight certs init` makes `{made}`)"
                 ));
             }
         }
@@ -293,8 +309,11 @@ impl AccessControlConfig {
     /// | labeler | put `labeled/*`, subscribe `raw/*` | `raw/*`, the learner's subscription |
     /// | learner | put `ack/*` and `weights/**`, queryable and replies on `weights/**`, subscribe `labeled/*` | `labeled/*`, weights queries, the actors' subscriptions |
     /// | env | queryable and replies on `env/**` | queries on `env/**` |
+    /// | policy | queryable and replies on `policy/**` | queries on `policy/**` |
+    /// | policy-client | get `policy/**` | replies and queryables on `policy/**` |
     ///
-    /// Every role also puts its own `status/<role>/*` and holds `alive/<role>/*`.
+    /// Every role but `policy-client` also puts its own `status/<role>/*` and holds
+    /// `alive/<role>/*`.
     pub fn zenoh_json(&self, ns: &str) -> serde_json::Value {
         use serde_json::json;
         let k = |s: &str| format!("{ns}/{s}");
@@ -480,9 +499,45 @@ impl AccessControlConfig {
                     ),
                 ],
             ),
+            (
+                "policy",
+                &self.policy_servers,
+                vec![
+                    rule(
+                        "policy_serve".into(),
+                        "ingress",
+                        &["declare_queryable", "reply"],
+                        vec![k("policy/**")],
+                    ),
+                    rule(
+                        "policy_queries".into(),
+                        "egress",
+                        &["query"],
+                        vec![k("policy/**")],
+                    ),
+                ],
+            ),
+            (
+                "policy-client",
+                &self.policy_clients,
+                vec![
+                    rule(
+                        "policy_client_get".into(),
+                        "ingress",
+                        &["query"],
+                        vec![k("policy/**")],
+                    ),
+                    rule(
+                        "policy_client_replies".into(),
+                        "egress",
+                        &["reply", "declare_queryable"],
+                        vec![k("policy/**")],
+                    ),
+                ],
+            ),
         ];
         for (role, names, mut ids) in roles {
-            if role != "actor" {
+            if role != "actor" && role != "policy-client" {
                 ids.push(rule(
                     format!("{role}_status"),
                     "ingress",
@@ -580,11 +635,26 @@ mod tests {
             .unwrap();
         let text = acl.zenoh_json("lab/a").to_string();
         assert!(text.contains("lab/a/episodes/raw/*"), "{text}");
+        assert!(text.contains("lab/a/policy/**"), "{text}");
+        assert!(
+            text.contains(r#""cert_common_names":["policy-client"]"#),
+            "{text}"
+        );
         let empty = AccessControlConfig {
             enabled: true,
             actors: vec![],
             ..Default::default()
         };
         assert!(empty.validate().unwrap_err().contains("actors"));
+        let no_clients = AccessControlConfig {
+            enabled: true,
+            policy_clients: vec![],
+            ..Default::default()
+        };
+        let e = no_clients.validate().unwrap_err();
+        assert!(
+            e.contains("policy_clients") && e.contains("`policy-client`"),
+            "{e}"
+        );
     }
 }

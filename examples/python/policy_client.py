@@ -13,6 +13,7 @@ for while the current one is still being executed (what `--demo` shows).
 import argparse
 import json
 import math
+import os
 import random
 import sys
 import time
@@ -119,6 +120,14 @@ def open_session(a):
         conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
         conf.insert_json5("listen/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if a.certs:
+        # mutual TLS with a certificate of `foresight certs init` (docs/serve.md): through a
+        # router with access control only the `policy-client` certificate may ask for chunks
+        tls = lambda k, v: conf.insert_json5(f"transport/link/tls/{k}", json.dumps(v))  # noqa: E731
+        tls("root_ca_certificate", os.path.join(a.certs, "ca.pem"))
+        tls("connect_certificate", os.path.join(a.certs, f"{a.cert}.pem"))
+        tls("connect_private_key", os.path.join(a.certs, f"{a.cert}.key"))
+        conf.insert_json5("transport/link/tls/enable_mtls", "true")
     return zenoh.open(conf)
 
 
@@ -210,6 +219,8 @@ def main():
     ap.add_argument("--connect", default="tcp/127.0.0.1:7460", help="the server's endpoint (peer mode)")
     ap.add_argument("--namespace", default="foresight")
     ap.add_argument("--name", default="default")
+    ap.add_argument("--certs", help="a `foresight certs init` directory: connect with mutual TLS (tls/ endpoints)")
+    ap.add_argument("--cert", default="policy-client", help="the certificate in --certs (default policy-client)")
     ap.add_argument("--timeout", type=float, default=5.0)
     ap.add_argument("--task")
     ap.add_argument("--demo", action="store_true")

@@ -1,7 +1,7 @@
 //! `foresight certs init DIR`: the TLS certificates of a cluster (docs/security.md): a CA and
-//! a certificate + key per role (router, learner, labeler, actor, env), PEM, made in Rust
-//! (rcgen). Each certificate's common name is its role, which the router's access control
-//! names.
+//! a certificate + key per role (router, learner, labeler, actor, env, policy, policy-client),
+//! PEM, made in Rust (rcgen). Each certificate's common name is its role, which the router's
+//! access control names.
 
 use foresight_common::tls::{CERT_ROLES, CertOptions, cert_files, init_certs};
 use std::path::{Path, PathBuf};
@@ -32,7 +32,8 @@ pub enum CertsCommand {
         /// ca.key) instead of making a new one: new role certificates every service trusts.
         #[arg(long = "ca", value_name = "DIR")]
         ca_from: Option<PathBuf>,
-        /// Do nothing when every file exists already (for a deployment's init step).
+        /// Do nothing when every file exists already (for a deployment's init step); with the
+        /// CA there, make only the pairs that are missing (a role added since), from that CA.
         #[arg(long)]
         if_missing: bool,
     },
@@ -52,6 +53,16 @@ pub fn run(cmd: CertsCommand) -> anyhow::Result<()> {
             let files = cert_files(&dir, &actors);
             if if_missing && files.iter().all(|f| f.exists()) {
                 println!("certificates in {} exist; kept", dir.display());
+                return Ok(());
+            }
+            if if_missing && files[..2].iter().all(|f| f.exists()) {
+                // A CA from an earlier init, some roles without their pair (a role this
+                // version added, e.g. `policy`): those pairs from the same CA, the rest kept.
+                let written = add_missing(&dir, &actors, hosts, days)?;
+                for f in &written {
+                    println!("wrote {}", f.display());
+                }
+                println!("{}", settings(&dir));
                 return Ok(());
             }
             let written = init_certs(
@@ -74,10 +85,55 @@ pub fn run(cmd: CertsCommand) -> anyhow::Result<()> {
     }
 }
 
+/// Makes, from the CA in `dir`, the certificate pair of every role (and actor id) that lacks
+/// one of its two files; the other pairs are kept. Returns the files written.
+fn add_missing(
+    dir: &Path,
+    actors: &[String],
+    hosts: Vec<String>,
+    days: u32,
+) -> anyhow::Result<Vec<PathBuf>> {
+    let files = cert_files(dir, actors);
+    let missing: Vec<&PathBuf> = files[2..]
+        .chunks(2)
+        .filter(|pair| pair.iter().any(|f| !f.exists()))
+        .flatten()
+        .collect();
+    // Every pair is made in a directory beside the others, from the same CA, and only the
+    // missing ones are moved in (a rename within one directory tree).
+    let tmp = dir.join(format!(".certs-missing-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    let made = init_certs(
+        &tmp,
+        &CertOptions {
+            hosts,
+            actors: actors.to_vec(),
+            days,
+            force: false,
+            ca_from: Some(dir.to_path_buf()),
+        },
+    )
+    .map_err(anyhow::Error::msg);
+    let moved = made.and_then(|_| {
+        let mut written = Vec::new();
+        for f in missing {
+            let name = f.file_name().expect("a certificate file name");
+            std::fs::rename(tmp.join(name), f)
+                .map_err(|e| anyhow::anyhow!("cannot move {} into place: {e}", f.display()))?;
+            written.push(f.clone());
+        }
+        foresight_common::durable::sync_dir(dir)
+            .map_err(|e| anyhow::anyhow!("cannot sync {}: {e}", dir.display()))?;
+        Ok(written)
+    });
+    let _ = std::fs::remove_dir_all(&tmp);
+    moved
+}
+
 /// The variables that point each role at its certificate in `dir`.
 pub fn settings(dir: &Path) -> String {
     let d = dir.display();
-    let mut s = String::from("set, per service (ROLE = router, learner, labeler, actor, env):");
+    let mut s = format!("set, per service (ROLE = {}):", CERT_ROLES[..].join(", "));
     s.push_str(&format!(
         "\n  FORESIGHT_ZENOH__TLS__CA={d}/ca.pem FORESIGHT_ZENOH__TLS__CERT={d}/ROLE.pem \
          FORESIGHT_ZENOH__TLS__KEY={d}/ROLE.key, endpoints tls/<host>:7447"
