@@ -1,7 +1,9 @@
 //! The gymnasium adapter (examples/python/gym_env.py) through a real router: `foresight eval
 //! --env remote:NAME` on gymnasium's own `Pendulum-v1` with the suite's report, stage events
 //! from a reward threshold and from `info["is_success"]`, the action mapping onto the Box,
-//! pacing, and a step that misses its deadline answered with an error naming the step.
+//! pacing, and a step that misses its deadline answered with an error naming the step; and
+//! docs/byo.md's path: a policy trained on an imported LeRobotDataset, evaluated on a gymnasium
+//! environment of the same interface (examples/python/byo_arm_env.py).
 //! Needs a Python with `eclipse-zenoh` and `gymnasium`: FORESIGHT_PYTHON, or `python3` if it
 //! imports both (.ci/run makes one); CI_REQUIRE_PYTHON_GYMNASIUM=1 makes their absence a failure.
 
@@ -314,4 +316,89 @@ fn a_step_past_its_deadline_is_an_error_naming_the_step() {
         let r = env.step(&[0.0]).unwrap();
         assert_eq!(r.observation.state[0], (t + 1) as f32);
     }
+}
+
+/// `foresight dataset import` then `foresight train` on the two-task LeRobotDataset fixture.
+fn trained_on_imported(dir: &Path) -> std::path::PathBuf {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
+    let data = dir.join("imported");
+    let run = dir.join("run");
+    let steps: [&[&str]; 2] = [
+        &[
+            "dataset",
+            "import",
+            "--from",
+            "lerobot",
+            fixture.to_str().unwrap(),
+            "--out",
+            data.to_str().unwrap(),
+        ],
+        &[
+            "train",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--steps",
+            "20",
+            "--batch-size",
+            "16",
+            "--set",
+            "model.horizon=4",
+            "--set",
+            "model.d_model=32",
+        ],
+    ];
+    for args in steps {
+        let out = Proc::foresight_command(args).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    run.join("checkpoints/latest")
+}
+
+/// docs/byo.md's path: a policy trained on an imported two-task LeRobotDataset, evaluated on
+/// a gymnasium environment of the same interface (examples/python/byo_arm_env.py) that the
+/// adapter serves under one of the dataset's task names.
+#[test]
+fn a_policy_trained_on_imported_data_evaluates_on_a_served_gymnasium_env() {
+    let Some(python) = python_with_gymnasium() else {
+        return;
+    };
+    let tmp = TempDir::new("gym-byo");
+    let ckpt = trained_on_imported(tmp.path());
+    let ns = namespace("gymbyo");
+    let (_router, endpoint) = Proc::router(&ns);
+    let arm = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/python/byo_arm_env.py"
+    );
+    let _server = adapter(
+        &python,
+        &endpoint,
+        &ns,
+        "arm-pick",
+        &[
+            "--import",
+            arm,
+            "--env",
+            "ByoArm-v0",
+            "--env-kwargs",
+            r#"{"task": "pick"}"#,
+            "--task",
+            "pick_up_the_red_cube",
+            "--no-pace",
+        ],
+    );
+    let json = tmp.path().join("r.json");
+    let (ok, out, results) = eval(&ckpt, "arm-pick", &ns, &endpoint, &json);
+    assert!(ok, "{out}");
+    assert!(out.contains("tasks [\"pick_up_the_red_cube\"]"), "{out}");
+    assert!(out.contains("| pick_up_the_red_cube | 3 | "), "{out}");
+    assert_eq!(results[0]["task"], "pick_up_the_red_cube");
+    assert_eq!(results[0]["trials"], 3);
 }
