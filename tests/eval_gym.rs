@@ -25,15 +25,7 @@ const FIXTURE: &str = concat!(
 );
 
 fn python_with_gymnasium() -> Option<String> {
-    let found = std::env::var("FORESIGHT_PYTHON")
-        .into_iter()
-        .chain(["python3".to_string()])
-        .find(|p| {
-            Command::new(p)
-                .args(["-c", "import zenoh, gymnasium"])
-                .status()
-                .is_ok_and(|s| s.success())
-        });
+    let found = python_with("zenoh, gymnasium");
     if found.is_none() {
         eprintln!(
             "SKIPPED: no Python with eclipse-zenoh and gymnasium (set FORESIGHT_PYTHON; .ci/run \

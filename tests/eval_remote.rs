@@ -12,17 +12,6 @@ use std::process::Command;
 use std::time::Duration;
 use support::*;
 
-fn python_with_zenoh() -> Option<String> {
-    std::env::var("FORESIGHT_PYTHON")
-        .into_iter()
-        .chain(["python3".to_string()])
-        .find(|p| {
-            Command::new(p)
-                .args(["-c", "import zenoh"])
-                .status()
-                .is_ok_and(|s| s.success())
-        })
-}
 
 /// A checkpoint of a policy for task `reach` with `obs_dim` observations and 3 actions.
 fn checkpoint(dir: &Path, obs_dim: usize) {
@@ -37,7 +26,7 @@ fn checkpoint(dir: &Path, obs_dim: usize) {
 
 #[test]
 fn eval_runs_over_the_env_bridge_with_the_suite_report() {
-    let Some(python) = python_with_zenoh() else {
+    let Some(python) = python_with("zenoh") else {
         eprintln!(
             "SKIPPED: no Python with eclipse-zenoh (set FORESIGHT_PYTHON; .ci/run installs one)"
         );

@@ -16,21 +16,9 @@ use std::sync::Arc;
 use std::time::Duration;
 use support::*;
 
-fn python_with_zenoh() -> Option<String> {
-    let candidates = std::env::var("FORESIGHT_PYTHON")
-        .into_iter()
-        .chain(["python3".to_string()]);
-    candidates.into_iter().find(|p| {
-        Command::new(p)
-            .args(["-c", "import zenoh"])
-            .status()
-            .is_ok_and(|s| s.success())
-    })
-}
-
 #[test]
 fn actor_drives_the_python_remote_environment() {
-    let Some(python) = python_with_zenoh() else {
+    let Some(python) = python_with("zenoh") else {
         eprintln!(
             "SKIPPED: no Python with eclipse-zenoh (set FORESIGHT_PYTHON; .ci/run installs one)"
         );

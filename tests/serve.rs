@@ -59,17 +59,6 @@ fn body(v: serde_json::Value) -> Vec<u8> {
     serde_json::to_vec(&v).unwrap()
 }
 
-fn python_with_zenoh() -> Option<String> {
-    std::env::var("FORESIGHT_PYTHON")
-        .into_iter()
-        .chain(["python3".to_string()])
-        .find(|p| {
-            Command::new(p)
-                .args(["-c", "import zenoh"])
-                .status()
-                .is_ok_and(|s| s.success())
-        })
-}
 
 #[test]
 fn serve_answers_chunks_and_refuses_bad_requests_over_zenoh() {
@@ -255,7 +244,7 @@ fn serve_answers_chunks_and_refuses_bad_requests_over_zenoh() {
     assert_eq!(count("other", "refused"), 1.0, "{text}");
     assert_eq!(count("act", "ok"), 4.0, "{text}");
 
-    if let Some(python) = python_with_zenoh() {
+    if let Some(python) = python_with("zenoh") {
         let mut cmd = Command::new(python);
         cmd.arg(concat!(
             env!("CARGO_MANIFEST_DIR"),

@@ -80,17 +80,6 @@ fn act(
     Ok(serde_json::from_slice(&bytes)?)
 }
 
-fn python_with_zenoh() -> Option<String> {
-    std::env::var("FORESIGHT_PYTHON")
-        .into_iter()
-        .chain(["python3".to_string()])
-        .find(|p| {
-            std::process::Command::new(p)
-                .args(["-c", "import zenoh"])
-                .status()
-                .is_ok_and(|s| s.success())
-        })
-}
 
 #[test]
 fn policy_client_certificate_is_served_and_actor_certificate_is_refused() {
@@ -186,7 +175,7 @@ fn policy_client_certificate_is_served_and_actor_certificate_is_refused() {
     // The Python client (examples/python/policy_client.py --certs) the same way, when there is
     // a Python with eclipse-zenoh: chunks with the policy-client certificate, none with the
     // actor's.
-    match python_with_zenoh() {
+    match python_with("zenoh") {
         None => {
             eprintln!(
                 "SKIPPED the Python client: no Python with eclipse-zenoh (set FORESIGHT_PYTHON; \

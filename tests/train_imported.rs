@@ -27,11 +27,10 @@ fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-#[test]
-fn a_policy_trains_on_an_imported_two_task_dataset_and_acts() {
-    let tmp = tempfile::tempdir().unwrap();
+/// `foresight dataset import --from lerobot` of the lerobot-v3-success fixture into `dir/imported`.
+fn import_success_fixture(dir: &Path) -> std::path::PathBuf {
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
-    let data = tmp.path().join("imported");
+    let data = dir.join("imported");
     let (ok, out) = foresight(&[
         "dataset",
         "import",
@@ -42,6 +41,13 @@ fn a_policy_trains_on_an_imported_two_task_dataset_and_acts() {
         s(&data),
     ]);
     assert!(ok, "{out}");
+    data
+}
+
+#[test]
+fn a_policy_trains_on_an_imported_two_task_dataset_and_acts() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = import_success_fixture(tmp.path());
     assert_eq!(dataset_kind(&data).unwrap(), DatasetKind::Own);
 
     // The fixture's episodes are 5 to 8 frames long: the default horizon (16) leaves no chunk,
@@ -145,18 +151,7 @@ fn embedded_datasets_keep_the_embedded_suite() {
 #[test]
 fn train_logs_the_learners_messages_at_the_verbosity_asked_for() {
     let tmp = tempfile::tempdir().unwrap();
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
-    let data = tmp.path().join("imported");
-    let (ok, out) = foresight(&[
-        "dataset",
-        "import",
-        "--from",
-        "lerobot",
-        s(&fixture),
-        "--out",
-        s(&data),
-    ]);
-    assert!(ok, "{out}");
+    let data = import_success_fixture(tmp.path());
     let run = |out_dir: &str, flag: Option<&str>| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_foresight"));
         c.env_remove("RUST_LOG");

@@ -360,3 +360,17 @@ pub fn self_child(name: &str, test: &str, env: &[(&str, String)]) -> Proc {
     }
     Proc::spawn(name, cmd)
 }
+
+/// A Python interpreter that can `import {modules}` (e.g. `"zenoh"` or `"zenoh, gymnasium"`):
+/// `FORESIGHT_PYTHON` first (`.ci/run` sets it to its venv), then `python3`.
+pub fn python_with(modules: &str) -> Option<String> {
+    std::env::var("FORESIGHT_PYTHON")
+        .into_iter()
+        .chain(["python3".to_string()])
+        .find(|p| {
+            Command::new(p)
+                .args(["-c", &format!("import {modules}")])
+                .status()
+                .is_ok_and(|s| s.success())
+        })
+}
