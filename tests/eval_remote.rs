@@ -12,7 +12,6 @@ use std::process::Command;
 use std::time::Duration;
 use support::*;
 
-
 /// A checkpoint of a policy for task `reach` with `obs_dim` observations and 3 actions.
 fn checkpoint(dir: &Path, obs_dim: usize) {
     let config = PolicyConfig::new(3, obs_dim, vec!["reach".into()])

@@ -59,7 +59,6 @@ fn body(v: serde_json::Value) -> Vec<u8> {
     serde_json::to_vec(&v).unwrap()
 }
 
-
 #[test]
 fn serve_answers_chunks_and_refuses_bad_requests_over_zenoh() {
     let tmp = TempDir::new("serve");

@@ -80,7 +80,6 @@ fn act(
     Ok(serde_json::from_slice(&bytes)?)
 }
 
-
 #[test]
 fn policy_client_certificate_is_served_and_actor_certificate_is_refused() {
     let tmp = TempDir::new("serve-acl");
