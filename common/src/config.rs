@@ -561,6 +561,14 @@ pub struct LabelerConfig {
     pub rescan_s: f64,
     /// How many recently labeled episodes are kept to answer duplicates without relabeling.
     pub dedup_cache: usize,
+    /// Byte bound of that cache (the labeled payloads it holds in memory); the oldest entries
+    /// leave first (a duplicate of one is labeled again, identically).
+    pub dedup_cache_max_bytes: u64,
+    /// Byte bound of the hold directory: an unlabeled episode that would take it past this is
+    /// not held (`foresight_labeler_unlabeled_total{reason="hold_full"}`, and
+    /// `foresight_refused_messages_total{reason="hold_full"}`); nothing held is evicted, and
+    /// the actor keeps the refused episode in its spool (no ack comes for it).
+    pub hold_max_bytes: u64,
     /// Period of the status message, in seconds.
     pub status_period_s: f64,
     /// The labeler's ed25519 secret key file (`foresight keys init DIR` makes
@@ -586,6 +594,8 @@ impl Default for LabelerConfig {
             hold_dir: PathBuf::from("runs/labeler/unlabeled"),
             rescan_s: 5.0,
             dedup_cache: 4096,
+            dedup_cache_max_bytes: 256 << 20,
+            hold_max_bytes: 1 << 30,
             status_period_s: 2.0,
             signing_key: None,
             quarantine_dir: None,
@@ -613,6 +623,13 @@ impl ServiceConfig for LabelerConfig {
         validate_key_chunk("instance", &self.instance)?;
         if !self.rescan_s.is_finite() || self.rescan_s <= 0.0 {
             return Err(format!("rescan_s is {}; it must be > 0", self.rescan_s));
+        }
+        if self.hold_max_bytes == 0 || self.dedup_cache_max_bytes == 0 {
+            return Err(
+                "hold_max_bytes and dedup_cache_max_bytes must be > 0 (defaults 1 GiB and \
+                 256 MiB)"
+                    .into(),
+            );
         }
         if !self.status_period_s.is_finite() || self.status_period_s <= 0.0 {
             return Err(format!(

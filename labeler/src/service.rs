@@ -15,6 +15,10 @@
 //!   quarantined to `quarantine_dir`, counted by reason, and never labeled or acked.
 //! - Every labeled episode is signed with the labeler's key (`signing_key`); the learner
 //!   accepts labeled episodes signed by that key only.
+//! - Bounded by bytes: the hold directory by `hold_max_bytes` (an episode that would pass it
+//!   is not held, counted as `hold_full`; nothing held is evicted and the actor keeps it), the
+//!   duplicate cache by `dedup_cache_max_bytes` as well as by `dedup_cache` entries. An
+//!   episode's size is its payload's length, taken once when it arrives.
 
 use crate::annotation::AnnotationDir;
 use crate::label::{LabelOutcome, label_in_place};
@@ -48,6 +52,10 @@ pub struct LabelerMetrics {
     pub unlabeled: IntCounterVec,
     /// `foresight_labeler_held_episodes`: episodes in the hold directory now.
     pub held: IntGauge,
+    /// `foresight_labeler_held_bytes`: bytes of the episodes in the hold directory.
+    pub held_bytes: IntGauge,
+    /// `foresight_labeler_cache_bytes`: bytes of labeled payloads in the duplicate cache.
+    pub cache_bytes: IntGauge,
     /// `foresight_labeler_duplicates_total`: raw episodes seen before, answered from cache.
     pub duplicates: IntCounter,
     /// `foresight_labeler_published_total`: labeled messages published (duplicates included).
@@ -77,6 +85,14 @@ impl LabelerMetrics {
             held: base.int_gauge(
                 "foresight_labeler_held_episodes",
                 "Episodes waiting in the hold directory for labels",
+            ),
+            held_bytes: base.int_gauge(
+                "foresight_labeler_held_bytes",
+                "Bytes of the episodes waiting in the hold directory (bounded by hold_max_bytes)",
+            ),
+            cache_bytes: base.int_gauge(
+                "foresight_labeler_cache_bytes",
+                "Bytes of labeled payloads in the duplicate cache (bounded by dedup_cache_max_bytes)",
             ),
             duplicates: base.counter(
                 "foresight_labeler_duplicates_total",
@@ -112,8 +128,8 @@ pub enum Handled {
     Duplicate(Publish),
     /// Could not be labeled; kept in the hold directory.
     Held { episode_id: String, reason: String },
-    /// Could not be labeled and could not be held (disk error); the actor still has it and
-    /// will send it again.
+    /// Could not be labeled and could not be held (disk error, or the hold directory at its
+    /// byte bound); the actor still has it and will send it again.
     NotHeld { episode_id: String, error: String },
     /// Not a valid raw episode; counted and dropped.
     Refused { reason: &'static str },
@@ -128,6 +144,10 @@ pub struct LabelerCore {
     annotations: Option<AnnotationDir>,
     hold_dir: PathBuf,
     cache_cap: usize,
+    cache_max_bytes: u64,
+    cache_bytes: u64,
+    hold_max_bytes: u64,
+    held_bytes: u64,
     cache_order: VecDeque<String>,
     /// Episode id -> (digest of the raw episode, what was published for it).
     cache: HashMap<String, ([u8; 32], Publish)>,
@@ -162,11 +182,15 @@ impl LabelerCore {
             cfg.quarantine_max_bytes,
             &metrics.base,
         )?;
-        let core = LabelerCore {
+        let mut core = LabelerCore {
             keys,
             annotations: cfg.annotation_dir.as_ref().map(AnnotationDir::new),
             hold_dir: cfg.hold_dir.clone(),
             cache_cap: cfg.dedup_cache.max(1),
+            cache_max_bytes: cfg.dedup_cache_max_bytes.max(1),
+            cache_bytes: 0,
+            hold_max_bytes: cfg.hold_max_bytes.max(1),
+            held_bytes: 0,
             cache_order: VecDeque::new(),
             cache: HashMap::new(),
             limits: cfg.limits.clone(),
@@ -174,7 +198,7 @@ impl LabelerCore {
             quarantine,
             metrics,
         };
-        core.metrics.held.set(core.held_files()?.len() as i64);
+        core.update_held()?;
         Ok(core)
     }
 
@@ -198,6 +222,30 @@ impl LabelerCore {
     /// How many episodes wait in the hold directory.
     pub fn held_count(&self) -> usize {
         self.held_files().map(|v| v.len()).unwrap_or(0)
+    }
+
+    /// Bytes of the episodes in the hold directory (as last counted).
+    pub fn held_bytes(&self) -> u64 {
+        self.held_bytes
+    }
+
+    /// Counts the hold directory again: the gauges and the byte total the bound is checked on.
+    fn update_held(&mut self) -> std::io::Result<()> {
+        let files = self.held_files()?;
+        self.held_bytes = files
+            .iter()
+            .filter_map(|p| std::fs::metadata(p).ok())
+            .map(|m| m.len())
+            .sum();
+        self.metrics.held.set(files.len() as i64);
+        self.metrics.held_bytes.set(self.held_bytes as i64);
+        Ok(())
+    }
+
+    fn refresh_held(&mut self) {
+        if let Err(e) = self.update_held() {
+            tracing::error!("cannot list {}: {e}", self.hold_dir.display());
+        }
     }
 
     /// Handles one payload received on `key`.
@@ -250,12 +298,12 @@ impl LabelerCore {
                     if let Err(e) = remove_durable(&hp) {
                         tracing::warn!("cannot remove held {}: {e}", hp.display());
                     }
-                    self.metrics.held.set(self.held_count() as i64);
+                    self.refresh_held();
                 }
                 self.remember(id, digest, p.clone());
                 Handled::Labeled(p)
             }
-            Err((raw, reason, label)) => self.hold(&raw, payload, reason, &label),
+            Err((raw, reason, label)) => self.hold(key, &raw, payload, reason, &label),
         }
     }
 
@@ -354,10 +402,40 @@ impl LabelerCore {
         }
     }
 
-    fn hold(&self, raw: &RawEpisode, payload: &[u8], reason: &str, why: &str) -> Handled {
+    fn hold(
+        &mut self,
+        key: &str,
+        raw: &RawEpisode,
+        payload: &[u8],
+        reason: &str,
+        why: &str,
+    ) -> Handled {
         let id = raw.episode.id.clone();
         let path = hold_path(&self.hold_dir, &id);
         let already = path.exists();
+        let size = payload.len() as u64;
+        if !already && self.held_bytes.saturating_add(size) > self.hold_max_bytes {
+            // At the bound: refuse, evict nothing. No ack comes for it, so its actor keeps it
+            // and sends it again; it is held once room is made (held episodes labeled).
+            let error = format!(
+                "cannot hold unlabeled episode `{id}` ({size} bytes): the hold directory {} \
+                 holds {} bytes, hold_max_bytes is {}; the actor keeps it and sends it again. \
+                 Add annotations for the held episodes (docs/labeling.md) or raise \
+                 hold_max_bytes (FORESIGHT_LABELER__HOLD_MAX_BYTES)",
+                self.hold_dir.display(),
+                self.held_bytes,
+                self.hold_max_bytes
+            );
+            self.metrics
+                .unlabeled
+                .with_label_values(&["hold_full"])
+                .inc();
+            self.metrics.base.refuse(key, "hold_full", &error);
+            return Handled::NotHeld {
+                episode_id: id,
+                error,
+            };
+        }
         if !already && let Err(e) = write_atomic(&path, payload) {
             let error = format!(
                 "cannot hold unlabeled episode `{id}` in {}: {e}; the actor keeps it and sends \
@@ -378,7 +456,7 @@ impl LabelerCore {
             self.metrics.unlabeled.with_label_values(&[reason]).inc();
             tracing::warn!("unlabeled: {why}");
         }
-        self.metrics.held.set(self.held_count() as i64);
+        self.refresh_held();
         Handled::Held {
             episode_id: id,
             reason: why.to_string(),
@@ -386,14 +464,22 @@ impl LabelerCore {
     }
 
     fn remember(&mut self, id: String, digest: [u8; 32], p: Publish) {
-        if self.cache.insert(id.clone(), (digest, p)).is_none() {
-            self.cache_order.push_back(id);
+        let size = p.payload.len() as u64;
+        match self.cache.insert(id.clone(), (digest, p)) {
+            None => self.cache_order.push_back(id),
+            Some((_, old)) => self.cache_bytes -= old.payload.len() as u64,
         }
-        while self.cache_order.len() > self.cache_cap {
-            if let Some(old) = self.cache_order.pop_front() {
-                self.cache.remove(&old);
+        self.cache_bytes += size;
+        while self.cache_order.len() > self.cache_cap
+            || (self.cache_bytes > self.cache_max_bytes && !self.cache_order.is_empty())
+        {
+            if let Some(old) = self.cache_order.pop_front()
+                && let Some((_, p)) = self.cache.remove(&old)
+            {
+                self.cache_bytes -= p.payload.len() as u64;
             }
         }
+        self.metrics.cache_bytes.set(self.cache_bytes as i64);
     }
 
     /// Tries every held episode again (annotations may have appeared); returns what to
@@ -433,7 +519,7 @@ impl LabelerCore {
                 out.push(p);
             }
         }
-        self.metrics.held.set(self.held_count() as i64);
+        self.refresh_held();
         out
     }
 }
@@ -802,6 +888,69 @@ mod tests {
         assert!(matches!(
             c.handle_raw("k", &raw("robot/1", false)),
             Handled::Duplicate(_)
+        ));
+    }
+
+    #[test]
+    fn hold_and_cache_are_bounded_by_bytes_and_evict_nothing_held() {
+        let dir = tempfile::tempdir().unwrap();
+        let size = raw("s0", false).len() as u64;
+        let cfg = LabelerConfig {
+            hold_dir: dir.path().join("hold"),
+            quarantine_dir: Some(dir.path().join("quarantine")),
+            hold_max_bytes: 3 * size,
+            dedup_cache_max_bytes: 2 * raw("s0", true).len() as u64 + 400,
+            ..Default::default()
+        };
+        let mut c = LabelerCore::new(
+            &cfg,
+            LabelerMetrics::new(ServiceMetrics::new("labeler")),
+            Signer::from_seed([5; 32]),
+        )
+        .unwrap();
+        let key = "foresight/episodes/raw/a0";
+        for id in ["s0", "s1", "s2"] {
+            assert!(matches!(
+                c.handle_raw(key, &raw(id, false)),
+                Handled::Held { .. }
+            ));
+        }
+        let h = c.handle_raw(key, &raw("s3", false));
+        let Handled::NotHeld { error, .. } = h else {
+            panic!("{h:?}")
+        };
+        assert!(error.contains("hold_max_bytes"), "{error}");
+        assert_eq!(c.metrics.base.refused_count(key, "hold_full"), 1);
+        assert_eq!((c.held_count(), c.held_bytes()), (3, 3 * size));
+        // A resend of a held one is still held (no new bytes).
+        assert!(matches!(
+            c.handle_raw(key, &raw("s1", false)),
+            Handled::Held { .. }
+        ));
+        // A restarted labeler counts the same bytes.
+        drop(c);
+        let mut c = LabelerCore::new(
+            &cfg,
+            LabelerMetrics::new(ServiceMetrics::new("labeler")),
+            Signer::from_seed([5; 32]),
+        )
+        .unwrap();
+        assert_eq!(c.metrics.held_bytes.get() as u64, 3 * size);
+        // The cache keeps about two labeled payloads.
+        for id in ["c0", "c1", "c2", "c3"] {
+            assert!(matches!(
+                c.handle_raw(key, &raw(id, true)),
+                Handled::Labeled(_)
+            ));
+        }
+        assert!(c.metrics.cache_bytes.get() as u64 <= cfg.dedup_cache_max_bytes);
+        assert!(matches!(
+            c.handle_raw(key, &raw("c3", true)),
+            Handled::Duplicate(_)
+        ));
+        assert!(matches!(
+            c.handle_raw(key, &raw("c0", true)),
+            Handled::Labeled(_)
         ));
     }
 

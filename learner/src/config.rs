@@ -64,6 +64,9 @@ impl Default for ModelSettings {
     }
 }
 
+/// The default byte bound of the replay log (64 GiB).
+pub const DEFAULT_REPLAY_MAX_BYTES: u64 = 64 << 30;
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearnerConfig {
@@ -112,6 +115,11 @@ pub struct LearnerConfig {
     pub quarantine_max_bytes: u64,
     /// Bounds every labeled episode must keep before it is stored (docs/security.md).
     pub limits: foresight_common::validate::EpisodeLimits,
+    /// Byte bound of the replay log (`run_dir/replay/replay.log`): an episode that would take
+    /// it past this is refused and not acked (`foresight_refused_messages_total{reason=
+    /// "replay_full"}`, `foresight_replay_full`); nothing stored is evicted, the actors' spools
+    /// keep the refused episodes and the actors pause at their spool quota.
+    pub replay_max_bytes: u64,
     pub zenoh: ZenohConfig,
     pub metrics: MetricsConfig,
 }
@@ -139,6 +147,7 @@ impl Default for LearnerConfig {
             quarantine_dir: None,
             quarantine_max_bytes: foresight_common::quarantine::DEFAULT_QUARANTINE_BYTES,
             limits: foresight_common::validate::EpisodeLimits::default(),
+            replay_max_bytes: DEFAULT_REPLAY_MAX_BYTES,
             zenoh: ZenohConfig::default(),
             metrics: MetricsConfig::on_port(9104),
         }
@@ -171,6 +180,11 @@ impl ServiceConfig for LearnerConfig {
                     "{key} is {lr}; it must be a positive number (the default is 1e-3)"
                 ));
             }
+        }
+        if self.replay_max_bytes == 0 {
+            return Err(format!(
+                "replay_max_bytes is 0; set a byte bound for the replay log (default {DEFAULT_REPLAY_MAX_BYTES})"
+            ));
         }
         if self.publish_every == 0 || self.checkpoint_every == 0 {
             return Err("publish_every and checkpoint_every must be >= 1".into());

@@ -17,7 +17,7 @@
 //!
 //! Every ack is signed with the learner's key and names the actor it is for.
 
-use crate::replay::{Appended, ReplayStore};
+use crate::replay::{Appended, ReplayError, ReplayStore};
 use foresight_common::metrics::ServiceMetrics;
 use foresight_common::protocol::{
     EpisodeAck, Keys, LabeledEpisode, SignedMessage, WireMessage, episode_digest, unix_ms,
@@ -194,9 +194,22 @@ pub fn store_batch(
                 }
                 acks.entry(msg.actor_id).or_default().push(msg.episode.id);
             }
+            Err(e @ ReplayError::Full { .. }) => {
+                // At the byte bound: refused, not acked, nothing stored is evicted; the
+                // actor's spool keeps the episode and sends it again.
+                metrics.base.refuse(&key, "replay_full", &e);
+            }
             Err(e) => {
+                // A write error (a full disk, a file size limit): not acked, the actor
+                // resends; the store cut its log back, so the next append starts clean.
+                // Counted, and logged rate-limited (resends of a full disk would flood it).
                 metrics.store_errors.inc();
-                tracing::error!("cannot store episode `{}`: {e}; not acked", msg.episode.id);
+                let detail = format!(
+                    "cannot store episode `{}`: {e}; not acked (free space on the replay \
+                     store's disk; the actor resends)",
+                    msg.episode.id
+                );
+                metrics.base.refuse(&key, "store_error", &detail);
             }
         }
     }

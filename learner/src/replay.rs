@@ -14,13 +14,21 @@
 //!   the learner may ack the episode. Idempotent by episode id: a duplicate returns the index
 //!   of the stored copy and writes nothing.
 //! - On open, the records are scanned and checked; a torn tail (a record cut by a crash
-//!   mid-write, the only place a crash can leave one since every append is synced) is cut off,
-//!   logged and counted. A bad record followed by good ones is corruption, not a crash: open
-//!   refuses and says so, instead of cutting good episodes.
+//!   mid-write, the only place a crash can leave one since every append is synced) is copied
+//!   to `<dir>/quarantine/` and cut off, logged and counted. A bad record followed by good ones
+//!   is corruption, not a crash: its bytes are moved aside the same way (copied to
+//!   `<dir>/quarantine/replay.log.at-<offset>.bad`, fsynced, then the log is rewritten
+//!   without them), logged with the file and offset, and counted in
+//!   `foresight_replay_corrupt_records_total`; every intact record is kept.
+//! - [`ReplayStore::set_aside`] moves intact records the learner can't use (NaN, wrong
+//!   dimensions, absurd values stored by an older build) out of the log the same way.
+//! - A byte bound ([`ReplayStore::set_max_bytes`], `replay_max_bytes`): an append that would
+//!   take the log past it is refused ([`ReplayError::Full`]); nothing stored is evicted, so
+//!   nothing acked is lost, and the actor's spool keeps what was refused.
 //! - Records are read back by index with positioned reads; [`ReplayPosition`] identifies a
 //!   prefix of the store exactly (length and a chained digest of the ids), for checkpoints.
 
-use foresight_common::durable::sync_dir;
+use foresight_common::durable::{sync_dir, write_atomic};
 use foresight_common::metrics::{ServiceMetrics, latency_buckets};
 use foresight_common::protocol::{LabeledEpisode, WireMessage, sha256};
 use prometheus::{Histogram, IntCounter, IntGauge};
@@ -44,6 +52,9 @@ const MAX_PAYLOAD_LEN: u32 = 1 << 30;
 
 /// The file name of the log inside the store directory.
 pub const LOG_FILE: &str = "replay.log";
+/// Where bytes taken out of the log (torn tails, corrupt or unusable records) are kept,
+/// inside the store directory.
+pub const QUARANTINE_DIR: &str = "quarantine";
 
 /// Metrics of a replay store, registered on the service's registry.
 #[derive(Clone)]
@@ -60,6 +71,15 @@ pub struct ReplayMetrics {
     pub torn_bytes: IntCounter,
     /// `foresight_replay_append_seconds`: write + fsync time per stored episode.
     pub append_seconds: Histogram,
+    /// `foresight_replay_corrupt_records_total`: corrupt regions found on open and moved aside.
+    pub corrupt: IntCounter,
+    /// `foresight_replay_set_aside_total`: intact records moved out of the log because the
+    /// learner can't use them.
+    pub set_aside: IntCounter,
+    /// `foresight_replay_full`: 1 while the log is at its byte bound (`replay_max_bytes`).
+    pub full: IntGauge,
+    /// `foresight_replay_max_bytes`: the byte bound.
+    pub max_bytes: IntGauge,
 }
 
 impl ReplayMetrics {
@@ -84,6 +104,22 @@ impl ReplayMetrics {
                 "Time to write and fsync one episode",
                 latency_buckets(),
             ),
+            corrupt: m.counter(
+                "foresight_replay_corrupt_records_total",
+                "Corrupt regions of the replay log found on open and moved to its quarantine directory",
+            ),
+            set_aside: m.counter(
+                "foresight_replay_set_aside_total",
+                "Intact stored episodes moved out of the replay log because the learner can't use them",
+            ),
+            full: m.int_gauge(
+                "foresight_replay_full",
+                "1 while the replay log is at its byte bound (new episodes refused, not acked)",
+            ),
+            max_bytes: m.int_gauge(
+                "foresight_replay_max_bytes",
+                "The replay log's byte bound (replay_max_bytes)",
+            ),
         }
     }
 }
@@ -95,6 +131,9 @@ pub struct OpenReport {
     pub records: usize,
     /// Bytes of torn tail cut off (0 when the log was clean).
     pub truncated_bytes: u64,
+    /// Files in `<dir>/quarantine/` that the corrupt regions and torn tail found on this open
+    /// were moved to.
+    pub moved_aside: Vec<PathBuf>,
 }
 
 /// An exact prefix of the store, to save in a checkpoint and check on resume.
@@ -139,6 +178,7 @@ pub struct ReplayStore {
     by_id: HashMap<String, usize>,
     digests: Vec<[u8; 32]>,
     metrics: Option<ReplayMetrics>,
+    max_bytes: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -159,16 +199,6 @@ pub enum ReplayError {
          the foresight version that wrote it"
     )]
     Version { path: String, found: u32 },
-    #[error(
-        "replay store {path} is corrupt at byte {offset} ({problem}) but has intact records after \
-         it, so this is not a torn tail from a crash; nothing was changed. Copy the file away \
-         and inspect it before deleting anything"
-    )]
-    Corrupt {
-        path: String,
-        offset: u64,
-        problem: String,
-    },
     #[error("replay store {path}: another process holds it; run one learner per replay directory")]
     Locked { path: String },
     #[error("replay store {path}: record {index} does not decode: {detail}")]
@@ -183,6 +213,18 @@ pub enum ReplayError {
     IdTooLong { len: usize },
     #[error("episode `{id}` encodes to {len} bytes; at most {MAX_PAYLOAD_LEN} are allowed")]
     TooLarge { id: String, len: usize },
+    #[error(
+        "replay store {path} is at its byte bound: {bytes} bytes stored, episode `{id}` needs \
+         {need} more, replay_max_bytes is {max}; not stored and not acked (the actor keeps it). \
+         Raise replay_max_bytes (FORESIGHT_LEARNER__REPLAY_MAX_BYTES) or start a new run_dir"
+    )]
+    Full {
+        path: String,
+        id: String,
+        bytes: u64,
+        need: u64,
+        max: u64,
+    },
     #[error(
         "checkpoint replay position (len {want_len}) does not match this store ({have}); the \
          checkpoint belongs to another replay directory"
@@ -263,8 +305,8 @@ fn scan_at(file: &File, offset: u64, file_len: u64) -> std::io::Result<Scan> {
     })
 }
 
-/// True when some intact record starts after `offset`.
-fn intact_record_after(file: &File, offset: u64, file_len: u64) -> std::io::Result<bool> {
+/// Where the first intact record after `offset` starts, if any.
+fn next_intact_record(file: &File, offset: u64, file_len: u64) -> std::io::Result<Option<u64>> {
     let magic = RECORD_MAGIC.to_le_bytes();
     let mut data = Vec::new();
     let mut f = file.try_clone()?;
@@ -275,12 +317,29 @@ fn intact_record_after(file: &File, offset: u64, file_len: u64) -> std::io::Resu
         if data[i..i + 4] == magic {
             let at = offset + 1 + i as u64;
             if let Scan::Record { .. } = scan_at(file, at, file_len)? {
-                return Ok(true);
+                return Ok(Some(at));
             }
         }
         i += 1;
     }
-    Ok(false)
+    Ok(None)
+}
+
+/// Copies `len` bytes at `offset` of `file` to `<dir>/quarantine/<name>`, durably.
+fn move_aside(
+    file: &File,
+    dir: &Path,
+    name: &str,
+    offset: u64,
+    len: u64,
+) -> std::io::Result<PathBuf> {
+    let qdir = dir.join(QUARANTINE_DIR);
+    std::fs::create_dir_all(&qdir)?;
+    let mut buf = vec![0u8; len as usize];
+    file.read_exact_at(&mut buf, offset)?;
+    let path = qdir.join(name);
+    write_atomic(&path, &buf)?;
+    Ok(path)
 }
 
 impl ReplayStore {
@@ -347,6 +406,9 @@ impl ReplayStore {
         let mut digests = Vec::new();
         let mut offset = FILE_HEADER_LEN;
         let mut truncated_bytes = 0;
+        let mut moved_aside = Vec::new();
+        // Corrupt regions followed by intact records: (offset, length, problem).
+        let mut corrupt: Vec<(u64, u64, String)> = Vec::new();
         loop {
             match scan_at(&file, offset, file_len).map_err(io)? {
                 Scan::End => break,
@@ -367,17 +429,26 @@ impl ReplayStore {
                     offset = next;
                 }
                 Scan::Bad(problem) => {
-                    if intact_record_after(&file, offset, file_len).map_err(io)? {
-                        return Err(ReplayError::Corrupt {
-                            path: p,
-                            offset,
-                            problem,
-                        });
+                    if let Some(next) = next_intact_record(&file, offset, file_len).map_err(io)? {
+                        corrupt.push((offset, next - offset, problem));
+                        offset = next;
+                        continue;
                     }
                     truncated_bytes = file_len - offset;
+                    // A torn tail is a record whose append never returned (so never acked):
+                    // it is cut off even when the copy can't be written (a full disk).
+                    let name = format!("{LOG_FILE}.at-{offset}.torn");
+                    let kept = match move_aside(&file, dir, &name, offset, truncated_bytes) {
+                        Ok(aside) => {
+                            let shown = aside.display().to_string();
+                            moved_aside.push(aside);
+                            format!("moved to {shown}")
+                        }
+                        Err(e) => format!("not copied aside ({e})"),
+                    };
                     tracing::warn!(
-                        "replay store {p}: torn tail at byte {offset} ({problem}); cutting off \
-                         {truncated_bytes} bytes, {} intact episodes kept",
+                        "replay store {p}: torn tail at byte {offset} ({problem}); {truncated_bytes} \
+                         bytes {kept} and cut off, {} intact episodes kept",
                         entries.len()
                     );
                     file.set_len(offset).map_err(io)?;
@@ -390,8 +461,36 @@ impl ReplayStore {
                 }
             }
         }
+        // Corrupt regions: copied aside, then the log is rewritten without them. When a copy
+        // or the rewrite fails (a full disk), the log stays as it is and the regions are
+        // skipped in memory; the next open tries again.
+        let mut all_copied = true;
+        for (at, len, problem) in &corrupt {
+            if let Some(m) = &metrics {
+                m.corrupt.inc();
+            }
+            match move_aside(&file, dir, &format!("{LOG_FILE}.at-{at}.bad"), *at, *len) {
+                Ok(aside) => {
+                    tracing::error!(
+                        "replay store {p}: corrupt record at byte {at} ({problem}), {len} bytes \
+                         up to the next intact record; moved to {} and left out of the log, {} \
+                         intact episodes kept",
+                        aside.display(),
+                        entries.len()
+                    );
+                    moved_aside.push(aside);
+                }
+                Err(e) => {
+                    all_copied = false;
+                    tracing::error!(
+                        "replay store {p}: corrupt record at byte {at} ({problem}), {len} bytes; \
+                         cannot copy it aside ({e}), so it stays in the log and is skipped"
+                    );
+                }
+            }
+        }
         file.seek(SeekFrom::Start(offset)).map_err(io)?;
-        let store = ReplayStore {
+        let mut store = ReplayStore {
             dir: dir.to_path_buf(),
             file,
             end: offset,
@@ -399,13 +498,142 @@ impl ReplayStore {
             by_id,
             digests,
             metrics,
+            max_bytes: u64::MAX,
         };
+        if !corrupt.is_empty()
+            && all_copied
+            && let Err(e) = store.rewrite(&[])
+        {
+            tracing::error!(
+                "replay store {p}: cannot rewrite the log without its corrupt records ({e}); \
+                 they stay in it and are skipped"
+            );
+        }
         store.update_gauges();
         let report = OpenReport {
             records: store.entries.len(),
             truncated_bytes,
+            moved_aside,
         };
         Ok((store, report))
+    }
+
+    /// Sets the byte bound of the log: appends that would pass it are refused.
+    pub fn set_max_bytes(&mut self, max_bytes: u64) {
+        self.max_bytes = max_bytes;
+        self.update_gauges();
+    }
+
+    /// True when the log is at its byte bound (no further record fits).
+    pub fn is_full(&self) -> bool {
+        self.end.saturating_add(RECORD_HEADER_LEN + 1) > self.max_bytes
+    }
+
+    /// Bytes of the log.
+    pub fn bytes(&self) -> u64 {
+        self.end
+    }
+
+    /// Moves the records at `indices` out of the log: each is copied to
+    /// `<dir>/quarantine/replay.log.<id digest>.<reason>` (fsynced), then the log is rewritten
+    /// without them. Later records move down; returns the files written.
+    pub fn set_aside(
+        &mut self,
+        indices: &[usize],
+        reason: &str,
+    ) -> Result<Vec<PathBuf>, ReplayError> {
+        let p = self.path();
+        let io = |source| ReplayError::Io {
+            path: p.clone(),
+            source,
+        };
+        let mut files = Vec::new();
+        for &i in indices {
+            let e = self.entries.get(i).ok_or(ReplayError::OutOfRange {
+                index: i,
+                len: self.entries.len(),
+            })?;
+            let start = e.payload_offset - RECORD_HEADER_LEN - e.id.len() as u64;
+            let len = RECORD_HEADER_LEN + e.id.len() as u64 + e.payload_len as u64;
+            let name = format!(
+                "{LOG_FILE}.{}.{reason}",
+                foresight_common::protocol::hex(&sha256(e.id.as_bytes()))
+            );
+            files.push(move_aside(&self.file, &self.dir, &name, start, len).map_err(io)?);
+        }
+        self.rewrite(indices)?;
+        if let Some(m) = &self.metrics {
+            m.set_aside.inc_by(indices.len() as u64);
+        }
+        self.update_gauges();
+        Ok(files)
+    }
+
+    /// Rewrites the log with every record but those at `drop`: a new file beside it, locked,
+    /// written and fsynced, renamed over the log, the directory fsynced. A crash leaves the old
+    /// log or the new one.
+    fn rewrite(&mut self, drop: &[usize]) -> Result<(), ReplayError> {
+        let tmp_path = self.dir.join(format!("{LOG_FILE}.rewrite"));
+        let result = self.rewrite_into(&tmp_path, drop);
+        if result.is_err() {
+            let _ = std::fs::remove_file(&tmp_path);
+        }
+        result
+    }
+
+    fn rewrite_into(&mut self, tmp_path: &Path, drop: &[usize]) -> Result<(), ReplayError> {
+        let p = self.path();
+        let io = |source| ReplayError::Io {
+            path: p.clone(),
+            source,
+        };
+        let tmp = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(tmp_path)
+            .map_err(io)?;
+        tmp.try_lock().map_err(|e| match e {
+            std::fs::TryLockError::WouldBlock => ReplayError::Locked { path: p.clone() },
+            std::fs::TryLockError::Error(e) => io(e),
+        })?;
+        let mut header = Vec::with_capacity(FILE_HEADER_LEN as usize);
+        header.extend_from_slice(FILE_MAGIC);
+        header.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        tmp.write_all_at(&header, 0).map_err(io)?;
+        let mut end = FILE_HEADER_LEN;
+        let mut entries = Vec::with_capacity(self.entries.len());
+        let mut by_id = HashMap::new();
+        let mut digests = Vec::with_capacity(self.entries.len());
+        for (i, e) in self.entries.iter().enumerate() {
+            if drop.contains(&i) {
+                continue;
+            }
+            let start = e.payload_offset - RECORD_HEADER_LEN - e.id.len() as u64;
+            let len = RECORD_HEADER_LEN + e.id.len() as u64 + e.payload_len as u64;
+            let mut buf = vec![0u8; len as usize];
+            self.file.read_exact_at(&mut buf, start).map_err(io)?;
+            tmp.write_all_at(&buf, end).map_err(io)?;
+            let prev = digests.last().copied().unwrap_or([0u8; 32]);
+            digests.push(chain(&prev, &e.id));
+            by_id.entry(e.id.clone()).or_insert(entries.len());
+            entries.push(Entry {
+                id: e.id.clone(),
+                payload_offset: end + RECORD_HEADER_LEN + e.id.len() as u64,
+                payload_len: e.payload_len,
+            });
+            end += len;
+        }
+        tmp.sync_all().map_err(io)?;
+        std::fs::rename(tmp_path, self.dir.join(LOG_FILE)).map_err(io)?;
+        sync_dir(&self.dir).map_err(io)?;
+        self.file = tmp;
+        self.end = end;
+        self.entries = entries;
+        self.by_id = by_id;
+        self.digests = digests;
+        Ok(())
     }
 
     fn path(&self) -> String {
@@ -416,6 +644,8 @@ impl ReplayStore {
         if let Some(m) = &self.metrics {
             m.episodes.set(self.entries.len() as i64);
             m.bytes.set(self.end as i64);
+            m.full.set(self.is_full() as i64);
+            m.max_bytes.set(self.max_bytes.min(i64::MAX as u64) as i64);
         }
     }
 
@@ -467,6 +697,18 @@ impl ReplayStore {
         rec.extend_from_slice(&crc(id.as_bytes(), &payload).to_le_bytes());
         rec.extend_from_slice(id.as_bytes());
         rec.extend_from_slice(&payload);
+        if self.end.saturating_add(rec.len() as u64) > self.max_bytes {
+            if let Some(m) = &self.metrics {
+                m.full.set(1);
+            }
+            return Err(ReplayError::Full {
+                path: self.path(),
+                id: id.clone(),
+                bytes: self.end,
+                need: rec.len() as u64,
+                max: self.max_bytes,
+            });
+        }
         let result = self
             .file
             .write_all_at(&rec, self.end)
@@ -634,7 +876,8 @@ mod tests {
             r,
             OpenReport {
                 records: 0,
-                truncated_bytes: 0
+                truncated_bytes: 0,
+                moved_aside: vec![],
             }
         );
         assert_eq!(s.append(&labeled("a", 5)).unwrap(), Appended::Stored(0));
@@ -731,6 +974,15 @@ mod tests {
             let torn = !ends.contains(&cut);
             assert_eq!(r.truncated_bytes > 0, torn, "cut at {cut}");
             assert_eq!(m.torn_tails.get(), torn as u64);
+            if torn {
+                // The cut-off bytes are kept aside, not deleted.
+                assert_eq!(r.moved_aside.len(), 1);
+                assert_eq!(
+                    std::fs::read(&r.moved_aside[0]).unwrap(),
+                    full[ends.iter().filter(|&&e| e <= cut).max().copied().unwrap() as usize
+                        ..cut as usize]
+                );
+            }
             for i in 0..whole {
                 assert_eq!(s.get(i).unwrap(), labeled(&format!("ep-{i}"), 3 + i));
             }
@@ -746,7 +998,8 @@ mod tests {
                 r,
                 OpenReport {
                     records: whole + 1,
-                    truncated_bytes: 0
+                    truncated_bytes: 0,
+                    moved_aside: vec![],
                 }
             );
             assert_eq!(s.get(whole).unwrap().episode.id, format!("ep-{whole}"));
@@ -754,22 +1007,72 @@ mod tests {
     }
 
     #[test]
-    fn corruption_in_the_middle_is_refused_not_truncated() {
+    fn corruption_in_the_middle_is_moved_aside_and_the_rest_kept() {
         let dir = tempfile::tempdir().unwrap();
         let (mut s, _) = ReplayStore::open(dir.path(), None).unwrap();
-        for i in 0..3 {
+        for i in 0..4 {
             s.append(&labeled(&format!("e{i}"), 4)).unwrap();
         }
         let second = s.entries[1].payload_offset;
+        let record_start = second - RECORD_HEADER_LEN - 2;
+        let third = s.entries[2].payload_offset - RECORD_HEADER_LEN - 2;
         drop(s);
         let path = dir.path().join(LOG_FILE);
         let mut bytes = std::fs::read(&path).unwrap();
         bytes[second as usize + 5] ^= 0xff;
         std::fs::write(&path, &bytes).unwrap();
-        let Err(e) = ReplayStore::open(dir.path(), None) else {
-            panic!("must refuse")
+        let m = ReplayMetrics::new(&ServiceMetrics::new("learner"));
+        let (mut s, r) = ReplayStore::open(dir.path(), Some(m.clone())).unwrap();
+        assert_eq!(r.records, 3);
+        assert_eq!(m.corrupt.get(), 1);
+        assert_eq!(r.moved_aside.len(), 1);
+        assert_eq!(
+            std::fs::read(&r.moved_aside[0]).unwrap(),
+            &bytes[record_start as usize..third as usize],
+            "the corrupt record's bytes are kept aside"
+        );
+        let ids: Vec<&str> = (0..3).map(|i| s.id_at(i).unwrap()).collect();
+        assert_eq!(ids, ["e0", "e2", "e3"]);
+        assert_eq!(s.get(2).unwrap(), labeled("e3", 4));
+        s.append(&labeled("e4", 4)).unwrap();
+        drop(s);
+        let (s, r) = ReplayStore::open(dir.path(), Some(m.clone())).unwrap();
+        assert_eq!((r.records, r.moved_aside.len()), (4, 0), "clean after");
+        assert_eq!(m.corrupt.get(), 1);
+        assert_eq!(s.get(3).unwrap(), labeled("e4", 4));
+    }
+
+    #[test]
+    fn set_aside_moves_records_out_and_the_byte_bound_refuses() {
+        let dir = tempfile::tempdir().unwrap();
+        let m = ReplayMetrics::new(&ServiceMetrics::new("learner"));
+        let (mut s, _) = ReplayStore::open(dir.path(), Some(m.clone())).unwrap();
+        for i in 0..3 {
+            s.append(&labeled(&format!("e{i}"), 4)).unwrap();
+        }
+        let files = s.set_aside(&[1], "unusable").unwrap();
+        assert_eq!(files.len(), 1);
+        assert!(files[0].exists());
+        assert_eq!(
+            (s.len(), s.index_of("e2"), s.index_of("e1")),
+            (2, Some(1), None)
+        );
+        assert_eq!(m.set_aside.get(), 1);
+        let one = s.bytes() / 2;
+        s.set_max_bytes(s.bytes() + one);
+        let Err(e) = s.append(&labeled("big", 40)) else {
+            panic!("past the bound")
         };
-        assert!(matches!(e, ReplayError::Corrupt { .. }), "{e}");
-        assert_eq!(std::fs::read(&path).unwrap(), bytes, "nothing changed");
+        assert!(matches!(e, ReplayError::Full { .. }), "{e}");
+        assert!(e.to_string().contains("replay_max_bytes"), "{e}");
+        assert_eq!(m.full.get(), 1);
+        assert_eq!(s.len(), 2, "nothing evicted");
+        s.set_max_bytes(u64::MAX);
+        assert_eq!(m.full.get(), 0);
+        s.append(&labeled("big", 40)).unwrap();
+        drop(s);
+        let (s, _) = ReplayStore::open(dir.path(), None).unwrap();
+        let ids: Vec<&str> = (0..3).map(|i| s.id_at(i).unwrap()).collect();
+        assert_eq!(ids, ["e0", "e2", "big"]);
     }
 }

@@ -60,6 +60,9 @@ pub struct LearnerMetrics {
     /// `foresight_learner_restores_total`: trainer restored from its checkpoint after
     /// [`MAX_CONSECUTIVE_SKIPS`] skipped batches in a row.
     pub restores: IntCounter,
+    /// `foresight_learner_disk_errors_total{what=checkpoint|weights_version}`: writes that
+    /// failed (a full disk); the learner goes on training.
+    pub disk_errors: IntCounterVec,
 }
 
 /// Skipped batches in a row after which the trainer is restored from its last checkpoint.
@@ -94,6 +97,11 @@ impl LearnerMetrics {
             restores: base.counter(
                 "foresight_learner_restores_total",
                 "Trainer restored from its last checkpoint after repeated skipped batches",
+            ),
+            disk_errors: base.counter_vec(
+                "foresight_learner_disk_errors_total",
+                "Checkpoint and weights-version writes that failed (a full disk); training goes on",
+                &["what"],
             ),
             base: base.clone(),
         }
@@ -345,6 +353,79 @@ fn read_version(path: &Path) -> u64 {
         .unwrap_or(0)
 }
 
+/// Saves a checkpoint; a failure (a full disk) is logged and counted, and training goes on
+/// from the last checkpoint that was saved.
+fn checkpoint(trainer: &Trainer, cfg: &LearnerConfig, metrics: &LearnerMetrics) {
+    if let Err(e) = save_checkpoint(trainer, &cfg.checkpoint_dir()) {
+        metrics.disk_errors.with_label_values(&["checkpoint"]).inc();
+        tracing::error!(
+            "cannot save the checkpoint of step {} in {}: {e:#}; training goes on, the last \
+             saved checkpoint stands (free space on the run_dir's disk)",
+            trainer.step,
+            cfg.checkpoint_dir().display()
+        );
+    }
+}
+
+/// Checks every stored episode against the policy; the ones it can't use are logged (the
+/// log file, index and id), counted in `foresight_learner_skipped_episodes_total` and
+/// `foresight_refused_messages_total{key="replay",reason}`, and moved out of the log
+/// ([`ReplayStore::set_aside`]). `consumed` is lowered by those below it. Returns the ids of
+/// the ones that could not be moved (to skip without counting them again).
+fn set_aside_unusable(
+    store: &mut ReplayStore,
+    cfg: &LearnerConfig,
+    shape: &EpisodeShape,
+    metrics: &LearnerMetrics,
+    consumed: &mut usize,
+) -> std::collections::HashSet<String> {
+    let log = cfg.replay_dir().join(crate::replay::LOG_FILE);
+    let mut bad = Vec::new();
+    for i in 0..store.len() {
+        let problem = match store.get(i) {
+            Err(e) => Some(("undecodable", e.to_string())),
+            Ok(msg) => check_episode(&msg.episode, &cfg.limits, Some(shape), true)
+                .err()
+                .map(|b| (b.reason, b.detail)),
+        };
+        if let Some((reason, detail)) = problem {
+            let id = store.id_at(i).unwrap_or_default().to_string();
+            tracing::error!(
+                "replay store {}: stored episode {i} (`{id}`) is unusable ({reason}: {detail}); \
+                 skipped and moved to {}",
+                log.display(),
+                cfg.replay_dir()
+                    .join(crate::replay::QUARANTINE_DIR)
+                    .display()
+            );
+            metrics.skipped_episodes.inc();
+            metrics.base.refuse("replay", reason, &detail);
+            bad.push((i, id));
+        }
+    }
+    if bad.is_empty() {
+        return Default::default();
+    }
+    let indices: Vec<usize> = bad.iter().map(|(i, _)| *i).collect();
+    match store.set_aside(&indices, "unusable") {
+        Ok(files) => {
+            for f in files {
+                tracing::warn!("unusable stored episode kept as {}", f.display());
+            }
+            *consumed -= indices.iter().filter(|&&i| i < *consumed).count();
+            Default::default()
+        }
+        Err(e) => {
+            tracing::error!(
+                "cannot move unusable episodes out of {}: {e}; they stay in the log and are \
+                 skipped",
+                log.display()
+            );
+            bad.into_iter().map(|(_, id)| id).collect()
+        }
+    }
+}
+
 /// Runs the learner until `stop` is set or `max_steps` is reached.
 pub fn run(
     cfg: LearnerConfig,
@@ -396,8 +477,20 @@ pub fn run(
         tasks: trainer.config.tasks.clone(),
     };
 
-    let (store, report) = ReplayStore::open(&cfg.replay_dir(), Some(ReplayMetrics::new(&base)))?;
+    let (mut store, report) =
+        ReplayStore::open(&cfg.replay_dir(), Some(ReplayMetrics::new(&base)))?;
+    store.set_max_bytes(cfg.replay_max_bytes);
     tracing::info!("replay store {}: {report:?}", cfg.replay_dir().display());
+    let mut consumed = trainer
+        .extra
+        .get("replay_consumed")
+        .and_then(|v| v.as_u64())
+        .unwrap_or(0) as usize;
+    // Stored episodes the policy can't use (NaN, 3e38, wrong dimensions, a record that does
+    // not decode: written by an older build, or a disk that changed it) are skipped, counted
+    // and moved out of the log into its quarantine directory before anything else: the
+    // learner always starts and trains on the rest.
+    let known_bad = set_aside_unusable(&mut store, &cfg, &shape, &metrics, &mut consumed);
     let store = Arc::new(Mutex::new(store));
     let session = cfg.zenoh.open()?;
     let _ingest = Ingest::start(
@@ -426,8 +519,26 @@ pub fn run(
     let version_file = cfg.run_dir.join("weights_version");
     let mut version = read_version(&version_file);
     let publish = |trainer: &Trainer, version: &mut u64| -> anyhow::Result<()> {
+        // The version is on disk before it is published, so versions only increase across
+        // restarts; when it can't be written (a full disk) this version is not published and
+        // training goes on.
+        if let Err(e) = foresight_common::durable::write_atomic(
+            &version_file,
+            (*version + 1).to_string().as_bytes(),
+        ) {
+            metrics
+                .disk_errors
+                .with_label_values(&["weights_version"])
+                .inc();
+            tracing::error!(
+                "cannot write {} ({e}); weights version {} not published, training goes on \
+                 (free space on the run_dir's disk)",
+                version_file.display(),
+                *version + 1
+            );
+            return Ok(());
+        }
         *version += 1;
-        foresight_common::durable::write_atomic(&version_file, version.to_string().as_bytes())?;
         let payload = encode_payload(&trainer.policy())?;
         publisher.publish(
             &WeightsMsg::new(*version, trainer.step, interface.hash(), payload).signed(&signer),
@@ -443,14 +554,12 @@ pub fn run(
 
     // Online chunks: replay entries [0, consumed) in replay order; restored on resume.
     let mut online = ChunkDataset::new(&trainer.config, trainer.normalizer.clone());
-    let mut consumed = trainer
-        .extra
-        .get("replay_consumed")
-        .and_then(|v| v.as_u64())
-        .unwrap_or(0) as usize;
     // A stored episode the policy can't use (a bad record, or one stored before validation)
     // is skipped and counted: the learner always starts.
     let usable = |i: usize, s: &ReplayStore, online: &mut ChunkDataset| {
+        if s.id_at(i).is_some_and(|id| known_bad.contains(id)) {
+            return;
+        }
         let result = s.get(i).map_err(anyhow::Error::from).and_then(|msg| {
             check_episode(&msg.episode, &cfg.limits, Some(&shape), true)?;
             online.push(&msg.episode)
@@ -540,7 +649,7 @@ pub fn run(
         if trainer.step % cfg.checkpoint_every == 0 {
             trainer.extra =
                 serde_json::json!({ "replay_consumed": consumed, "weights_version": version });
-            save_checkpoint(&trainer, &cfg.checkpoint_dir())?;
+            checkpoint(&trainer, &cfg, &metrics);
         }
         let now = Instant::now();
         let since = now.duration_since(last_status.0).as_secs_f64();
@@ -570,7 +679,7 @@ pub fn run(
         }
     }
     trainer.extra = serde_json::json!({ "replay_consumed": consumed, "weights_version": version });
-    save_checkpoint(&trainer, &cfg.checkpoint_dir())?;
+    checkpoint(&trainer, &cfg, &metrics);
     drop(publisher);
     let _ = session.close().wait();
     Ok(())
