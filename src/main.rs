@@ -101,6 +101,12 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
+    // A file size limit (`ulimit -f`, RLIMIT_FSIZE) must reach the services as a write error
+    // (EFBIG), handled like a full disk, not kill the process with SIGXFSZ.
+    // SAFETY: setting a signal's disposition to SIG_IGN at start, before any thread exists.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
     let cli = Cli::parse();
     init_tracing(cli.verbose, cli.quiet);
     match cli.command {

@@ -96,6 +96,56 @@ impl PolicySource for FromReceiver {
     }
 }
 
+/// Writes `episode` to the spool; while that fails (a full disk: ENOSPC, or a file size
+/// limit) it logs, counts (`foresight_spool_write_errors_total`, `foresight_spool_write_failing`)
+/// and tries again every second with the episode in memory, no new rollout started, while the
+/// sender goes on resending and acks go on deleting. False when `stop` came first (the
+/// episode was never stored nor acked; it is lost with the process, and said so).
+fn spool_durably(
+    sender: &SpoolSender,
+    episode: &foresight_common::Episode,
+    stop: &AtomicBool,
+) -> anyhow::Result<bool> {
+    let mut failing: Option<Instant> = None;
+    let mut last_log: Option<Instant> = None;
+    loop {
+        match sender.put(episode) {
+            Ok(()) => {
+                if let Some(since) = failing {
+                    tracing::info!(
+                        "spool writes again after {:?}; episode `{}` stored, rollouts resume",
+                        since.elapsed(),
+                        episode.id
+                    );
+                }
+                return Ok(true);
+            }
+            // Not a disk problem: the episode itself breaks the wire limits.
+            Err(e @ crate::spool::SpoolError::Invalid(_)) => return Err(e.into()),
+            Err(e) => {
+                failing.get_or_insert_with(Instant::now);
+                if last_log.is_none_or(|t| t.elapsed() >= Duration::from_secs(30)) {
+                    tracing::error!(
+                        "cannot spool episode `{}`: {e}; kept in memory and tried again every \
+                         second, rollouts paused, resends and acks go on",
+                        episode.id
+                    );
+                    last_log = Some(Instant::now());
+                }
+            }
+        }
+        if stop.load(Ordering::Relaxed) {
+            tracing::error!(
+                "stopping with episode `{}` not spooled (the spool could not write it); it is \
+                 lost",
+                episode.id
+            );
+            return Ok(false);
+        }
+        std::thread::sleep(Duration::from_secs(1));
+    }
+}
+
 /// Runs the actor until `stop` is set or `max_episodes` are done; returns how many episodes it
 /// finished (each is stored by the learner or still in the spool).
 pub fn run(
@@ -246,7 +296,9 @@ pub fn run(
                     .inc();
             }
         }
-        sender.put(&episode)?;
+        if !spool_durably(&sender, &episode, &stop)? {
+            break;
+        }
         done += 1;
         if Instant::now() >= next_status {
             let status = StatusMsg {

@@ -81,6 +81,11 @@ pub struct SpoolMetrics {
     pub bytes: IntGauge,
     /// `foresight_spool_full`: 1 while the spool is at its byte quota (rollouts paused).
     pub full: IntGauge,
+    /// `foresight_spool_write_errors_total`: writes that failed (a full disk), every try
+    /// counted; the actor keeps the episode in memory and tries again.
+    pub write_errors: IntCounter,
+    /// `foresight_spool_write_failing`: 1 while the last write failed (rollouts paused).
+    pub write_failing: IntGauge,
 }
 
 impl SpoolMetrics {
@@ -113,6 +118,14 @@ impl SpoolMetrics {
             full: m.int_gauge(
                 "foresight_spool_full",
                 "1 while the spool is at its byte quota and the actor pauses rollouts",
+            ),
+            write_errors: m.counter(
+                "foresight_spool_write_errors_total",
+                "Spool writes of finished episodes that failed (full disk); each is tried again",
+            ),
+            write_failing: m.int_gauge(
+                "foresight_spool_write_failing",
+                "1 while the spool cannot write (full disk): rollouts paused, resends and acks go on",
             ),
         }
     }
@@ -302,10 +315,19 @@ impl Spool {
         msg.validate().map_err(SpoolError::Invalid)?;
         let path = file_for(&self.dir, &episode.id);
         let bytes = msg.encode();
-        write_atomic(&path, &bytes).map_err(|source| SpoolError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
+        if let Err(source) = write_atomic(&path, &bytes) {
+            if let Some(m) = &self.metrics {
+                m.write_errors.inc();
+                m.write_failing.set(1);
+            }
+            return Err(SpoolError::Io {
+                path: path.display().to_string(),
+                source,
+            });
+        }
+        if let Some(m) = &self.metrics {
+            m.write_failing.set(0);
+        }
         self.bytes += bytes.len() as u64;
         self.pending.insert(
             episode.id.clone(),

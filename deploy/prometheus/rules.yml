@@ -64,6 +64,24 @@ groups:
         annotations:
           summary: "actor {{ $labels.instance }} paused rollouts: its spool is at its byte quota"
 
+      - alert: ForesightReplayFull
+        # The learner's replay log reached replay_max_bytes: new episodes are refused, not
+        # acked, and wait in the actors' spools (docs/security.md, "Byte bounds").
+        expr: foresight_replay_full == 1
+        for: 2m
+        labels: {severity: warning}
+        annotations:
+          summary: "learner {{ $labels.instance }} refuses new episodes: its replay log is at replay_max_bytes"
+
+      - alert: ForesightDiskWriteErrors
+        # A full disk (or a file size limit): the spool, the replay store or checkpoints can't
+        # be written; services keep running and nothing unstored is acked.
+        expr: foresight_spool_write_failing == 1 or increase(foresight_learner_store_errors_total[5m]) > 0 or increase(foresight_learner_disk_errors_total[5m]) > 0
+        for: 1m
+        labels: {severity: critical}
+        annotations:
+          summary: "{{ $labels.instance }} cannot write to its disk (free space there)"
+
       - alert: ForesightForgedMessages
         # Messages with no, a foreign or a broken signature (docs/security.md): someone who is
         # not the learner or the labeler publishes on their keys, or keys are out of step.
