@@ -119,11 +119,13 @@ pub struct BaseInfo {
 
 impl BaseInfo {
     /// Whether this base is the one `settings` asks for. The sampler's noise scale is
-    /// inference only and the fine-tuning rate is its users', so neither counts.
+    /// inference only, the fine-tuning rate is its users', and the AWR temperature weights
+    /// nothing in BC, so none of them counts (`reproduce --tau` reuses the base).
     pub fn matches(&self, settings: &PretrainSettings) -> bool {
         let mut model = settings.base_model();
         model.noise_scale = self.settings.model.noise_scale;
         model.fine_tune_learning_rate = self.settings.model.fine_tune_learning_rate;
+        model.tau = self.settings.model.tau;
         let wanted = PretrainSettings {
             model,
             threads: self.settings.threads,
@@ -362,4 +364,48 @@ pub fn fine_tune(config: PolicyConfig, base: &Policy, base_dir: &Path) -> anyhow
         );
     }
     foresight_policy::fine_tune_trainer(config, base)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn info(settings: PretrainSettings) -> BaseInfo {
+        BaseInfo {
+            suite_version: foresight_sim::SUITE_VERSION,
+            settings: PretrainSettings {
+                model: settings.base_model(),
+                ..settings
+            },
+            policy: String::new(),
+            episodes: 0,
+            expert_successes: 0,
+            chunks: 0,
+            generate_s: 0.0,
+            train_s: 0.0,
+            wall_s: 0.0,
+            steps_per_s: 0.0,
+            final_loss: 0.0,
+            content_hash: String::new(),
+        }
+    }
+
+    #[test]
+    fn a_base_is_reused_across_inference_and_fine_tuning_knobs_but_not_training_ones() {
+        let base = info(PretrainSettings::default());
+        let mut asked = PretrainSettings::default();
+        asked.model.tau = 0.1;
+        asked.model.noise_scale = 0.0;
+        asked.model.fine_tune_learning_rate = 3e-4;
+        assert!(
+            base.matches(&asked),
+            "tau, noise scale and fine-tuning rate"
+        );
+        let mut asked = PretrainSettings::default();
+        asked.model.learning_rate *= 2.0;
+        assert!(!base.matches(&asked), "the base's own learning rate counts");
+        let mut asked = PretrainSettings::default();
+        asked.steps += 1;
+        assert!(!base.matches(&asked), "its steps count");
+    }
 }
