@@ -11,27 +11,9 @@
 
 mod support;
 
-use foresight_common::metrics::{sample_value, scrape};
-use std::net::SocketAddr;
-use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 use support::*;
-
-fn metric(addr: SocketAddr, name: &str) -> f64 {
-    scrape(addr)
-        .ok()
-        .and_then(|t| sample_value(&t, name, &[]))
-        .unwrap_or(-1.0)
-}
-
-fn checkpoint_step(run_dir: &Path) -> u64 {
-    let dir = foresight_policy::checkpoint::resolve_checkpoint(&run_dir.join("checkpoints/latest"))
-        .expect("a checkpoint");
-    let m: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
-    m["step"].as_u64().unwrap()
-}
 
 struct Cluster {
     endpoint: String,
@@ -125,28 +107,10 @@ impl Cluster {
     }
 }
 
-/// A dataset of a few set_paper_roll episodes in `dir/dataset`.
-fn small_dataset(dir: &TempDir) {
-    let status = Command::new(env!("CARGO_BIN_EXE_foresight"))
-        .args(["dataset", "generate", "--out"])
-        .arg(dir.path().join("dataset"))
-        .args([
-            "--expert",
-            "3",
-            "--autonomous",
-            "2",
-            "--tasks",
-            "set_paper_roll",
-        ])
-        .status()
-        .unwrap();
-    assert!(status.success());
-}
-
 #[test]
 fn peers_without_a_router_close_the_loop() {
     let dir = TempDir::new("mesh");
-    small_dataset(&dir);
+    small_dataset(&dir.path().join("dataset"), 2);
     let c = Cluster {
         endpoint: String::new(),
         ns: namespace("mesh"),
@@ -178,7 +142,7 @@ fn peers_without_a_router_close_the_loop() {
 #[test]
 fn closed_loop_ingests_from_both_actors_survives_kills_and_loses_nothing() {
     let dir = TempDir::new("loop");
-    small_dataset(&dir);
+    small_dataset(&dir.path().join("dataset"), 2);
     let c = Cluster {
         endpoint: format!("tcp/127.0.0.1:{}", free_port()),
         ns: namespace("loop"),

@@ -310,49 +310,6 @@ fn a_step_past_its_deadline_is_an_error_naming_the_step() {
     }
 }
 
-/// `foresight dataset import` then `foresight train` on the two-task LeRobotDataset fixture.
-fn trained_on_imported(dir: &Path) -> std::path::PathBuf {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
-    let data = dir.join("imported");
-    let run = dir.join("run");
-    let steps: [&[&str]; 2] = [
-        &[
-            "dataset",
-            "import",
-            "--from",
-            "lerobot",
-            fixture.to_str().unwrap(),
-            "--out",
-            data.to_str().unwrap(),
-        ],
-        &[
-            "train",
-            "--dataset",
-            data.to_str().unwrap(),
-            "--out",
-            run.to_str().unwrap(),
-            "--steps",
-            "20",
-            "--batch-size",
-            "16",
-            "--set",
-            "model.horizon=4",
-            "--set",
-            "model.d_model=32",
-        ],
-    ];
-    for args in steps {
-        let out = Proc::foresight_command(args).output().unwrap();
-        assert!(
-            out.status.success(),
-            "{args:?}: {}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    run.join("checkpoints/latest")
-}
-
 /// docs/byo.md's path: a policy trained on an imported two-task LeRobotDataset, evaluated on
 /// a gymnasium environment of the same interface (examples/python/byo_arm_env.py) that the
 /// adapter serves under one of the dataset's task names.
@@ -362,7 +319,7 @@ fn a_policy_trained_on_imported_data_evaluates_on_a_served_gymnasium_env() {
         return;
     };
     let tmp = TempDir::new("gym-byo");
-    let ckpt = trained_on_imported(tmp.path());
+    let ckpt = trained_on_imported_fixture(tmp.path());
     let ns = namespace("gymbyo");
     let (_router, endpoint) = Proc::router(&ns);
     let arm = concat!(

@@ -19,19 +19,10 @@
 
 mod support;
 
-use foresight_common::metrics::{sample_value, scrape};
-use std::net::SocketAddr;
 use std::os::unix::process::CommandExt;
 use std::process::Command;
 use std::time::Duration;
 use support::*;
-
-fn metric(addr: SocketAddr, name: &str) -> f64 {
-    scrape(addr)
-        .ok()
-        .and_then(|t| sample_value(&t, name, &[]))
-        .unwrap_or(-1.0)
-}
 
 /// `cmd` with its soft file size limit at `bytes` (the hard limit stays unlimited, so the
 /// test can raise it again).
@@ -95,20 +86,7 @@ fn command(role: &str, common: &[String], extra: &[String]) -> Command {
 fn a_full_disk_degrades_the_actor_and_the_learner_and_both_recover() {
     let dir = TempDir::new("full-disk");
     let d = dir.path();
-    let status = Command::new(env!("CARGO_BIN_EXE_foresight"))
-        .args(["dataset", "generate", "--out"])
-        .arg(d.join("dataset"))
-        .args([
-            "--expert",
-            "3",
-            "--autonomous",
-            "1",
-            "--tasks",
-            "set_paper_roll",
-        ])
-        .status()
-        .unwrap();
-    assert!(status.success());
+    small_dataset(&d.join("dataset"), 1);
     let ns = namespace("fulldisk");
     let (_router, endpoint) = Proc::router(&ns);
     let common = common_args(&endpoint, &ns);

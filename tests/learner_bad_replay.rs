@@ -9,30 +9,13 @@
 mod support;
 
 use foresight_common::Episode;
-use foresight_common::metrics::{sample_value, scrape};
+use foresight_common::metrics::scrape;
 use foresight_common::protocol::{LabeledEpisode, SignedMessage};
 use foresight_common::signing::Sig;
 use foresight_learner::ReplayStore;
-use std::net::SocketAddr;
 use std::path::Path;
-use std::process::Command;
 use std::time::Duration;
 use support::*;
-
-fn metric(addr: SocketAddr, name: &str) -> f64 {
-    scrape(addr)
-        .ok()
-        .and_then(|t| sample_value(&t, name, &[]))
-        .unwrap_or(-1.0)
-}
-
-fn checkpoint_step(run_dir: &Path) -> u64 {
-    let dir = foresight_policy::checkpoint::resolve_checkpoint(&run_dir.join("checkpoints/latest"))
-        .expect("a checkpoint");
-    let m: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
-    m["step"].as_u64().unwrap()
-}
 
 fn learner_args(endpoint: &str, ns: &str, d: &Path, extra: &[&str]) -> Vec<String> {
     let mut v: Vec<String> = [
@@ -72,20 +55,7 @@ fn learner_args(endpoint: &str, ns: &str, d: &Path, extra: &[&str]) -> Vec<Strin
 fn a_restarted_learner_sets_bad_stored_episodes_aside_and_trains_on() {
     let dir = TempDir::new("bad-replay");
     let d = dir.path();
-    let status = Command::new(env!("CARGO_BIN_EXE_foresight"))
-        .args(["dataset", "generate", "--out"])
-        .arg(d.join("dataset"))
-        .args([
-            "--expert",
-            "3",
-            "--autonomous",
-            "1",
-            "--tasks",
-            "set_paper_roll",
-        ])
-        .status()
-        .unwrap();
-    assert!(status.success());
+    small_dataset(&d.join("dataset"), 1);
     let ns = namespace("badreplay");
     let (_router, endpoint) = Proc::router(&ns);
 

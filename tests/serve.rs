@@ -7,53 +7,9 @@ mod support;
 
 use foresight_actor::serve::{ActReply, request};
 use foresight_common::config::ZenohConfig;
-use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 use support::*;
-
-/// A checkpoint of the two-task fixture (obs 4, action 3, horizon 4), trained as a user does.
-fn trained_checkpoint(dir: &Path) -> PathBuf {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
-    let data = dir.join("imported");
-    let run = dir.join("run");
-    let steps: [&[&str]; 2] = [
-        &[
-            "dataset",
-            "import",
-            "--from",
-            "lerobot",
-            fixture.to_str().unwrap(),
-            "--out",
-            data.to_str().unwrap(),
-        ],
-        &[
-            "train",
-            "--dataset",
-            data.to_str().unwrap(),
-            "--out",
-            run.to_str().unwrap(),
-            "--steps",
-            "20",
-            "--batch-size",
-            "16",
-            "--set",
-            "model.horizon=4",
-            "--set",
-            "model.d_model=32",
-        ],
-    ];
-    for args in steps {
-        let out = Proc::foresight_command(args).output().unwrap();
-        assert!(
-            out.status.success(),
-            "{args:?}: {}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    run.join("checkpoints/latest")
-}
 
 fn body(v: serde_json::Value) -> Vec<u8> {
     serde_json::to_vec(&v).unwrap()
@@ -62,7 +18,7 @@ fn body(v: serde_json::Value) -> Vec<u8> {
 #[test]
 fn serve_answers_chunks_and_refuses_bad_requests_over_zenoh() {
     let tmp = TempDir::new("serve");
-    let ckpt = trained_checkpoint(tmp.path());
+    let ckpt = trained_on_imported_fixture(tmp.path());
     let ns = namespace("serve");
     let (_router, endpoint) = Proc::router(&ns);
     let mut server = Proc::foresight(

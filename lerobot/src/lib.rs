@@ -162,7 +162,8 @@ pub(crate) fn stage_columns(
 /// when given, the stage attempted at each step. The first event is `Entered` of the first
 /// step's stage at step 0 (as the simulator emits it), so an episode read from stage columns
 /// always has an event and is labeled even when nothing was completed. A change of points gives
-/// `Completed` (to 1), `Partial` (to 0.5 from 0) or `Failed` (down); a further `Entered` event
+/// `Completed` (to 1), `Partial` (to 0.5 from 0) or `Failed` (down; followed by `Partial` when it
+/// falls to 0.5, a completed stage undone to partial credit); a further `Entered` event
 /// is added only where the labeler's pointer would otherwise disagree with the attempted stage,
 /// so events that the labels do not depend on are not invented.
 pub(crate) fn events_from_columns(
@@ -182,24 +183,29 @@ pub(crate) fn events_from_columns(
     let mut before = vec![0.0f32; num_stages as usize];
     for (t, now) in points.iter().enumerate() {
         for (s, (&a, &b)) in before.iter().zip(now).enumerate() {
-            let kind = if b > a {
+            let kinds: &[StageEventKind] = if b > a {
                 if b >= 1.0 {
-                    StageEventKind::Completed
+                    &[StageEventKind::Completed]
                 } else {
-                    StageEventKind::Partial
+                    &[StageEventKind::Partial]
                 }
+            } else if b < a && b > 0.0 {
+                // undone to partial credit: the simulator emits Failed, then Partial
+                &[StageEventKind::Failed, StageEventKind::Partial]
             } else if b < a {
-                StageEventKind::Failed
+                &[StageEventKind::Failed]
             } else {
                 continue;
             };
-            let ev = StageEvent {
-                step: t as u32,
-                stage: s as u32,
-                kind,
-            };
-            pointer.apply(&ev);
-            events.push(ev);
+            for &kind in kinds {
+                let ev = StageEvent {
+                    step: t as u32,
+                    stage: s as u32,
+                    kind,
+                };
+                pointer.apply(&ev);
+                events.push(ev);
+            }
         }
         before.clone_from(now);
         if let Some(idx) = stage_index
@@ -266,5 +272,25 @@ mod tests {
         assert_eq!(stage_columns(9, 3, &plain).0, points);
         // A second pass changes nothing.
         assert_eq!(events_from_columns(&points2, Some(&stages2)), back);
+    }
+
+    #[test]
+    fn a_completed_stage_undone_to_partial_credit_keeps_its_half_point() {
+        // as the simulator emits it: completed, then undone to partial credit in one step
+        let events = vec![
+            ev(0, 0, Entered),
+            ev(1, 0, Partial),
+            ev(2, 0, Completed),
+            ev(4, 0, Failed),
+            ev(4, 0, Partial),
+        ];
+        let (points, _) = stage_columns(6, 2, &events);
+        assert_eq!(points[5], vec![0.5, 0.0]);
+        let back = events_from_columns(&points, None);
+        assert!(
+            back.ends_with(&[ev(4, 0, Failed), ev(4, 0, Partial)]),
+            "{back:?}"
+        );
+        assert_eq!(stage_columns(6, 2, &back).0, points);
     }
 }

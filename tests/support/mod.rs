@@ -374,3 +374,79 @@ pub fn python_with(modules: &str) -> Option<String> {
                 .is_ok_and(|s| s.success())
         })
 }
+
+/// The value of the unlabeled metric `name` on the service at `addr`, -1 when it cannot be read.
+pub fn metric(addr: SocketAddr, name: &str) -> f64 {
+    foresight_common::metrics::scrape(addr)
+        .ok()
+        .and_then(|t| foresight_common::metrics::sample_value(&t, name, &[]))
+        .unwrap_or(-1.0)
+}
+
+/// The training step of the checkpoint a run directory's `checkpoints/latest` points to.
+pub fn checkpoint_step(run_dir: &Path) -> u64 {
+    let dir = foresight_policy::checkpoint::resolve_checkpoint(&run_dir.join("checkpoints/latest"))
+        .expect("a checkpoint");
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("manifest.json")).unwrap()).unwrap();
+    m["step"].as_u64().unwrap()
+}
+
+/// `foresight dataset generate` of 3 expert and `autonomous` autonomous set_paper_roll episodes
+/// into `out`.
+pub fn small_dataset(out: &Path, autonomous: usize) {
+    let status = Command::new(env!("CARGO_BIN_EXE_foresight"))
+        .args(["dataset", "generate", "--out"])
+        .arg(out)
+        .args(["--expert", "3", "--autonomous"])
+        .arg(autonomous.to_string())
+        .args(["--tasks", "set_paper_roll"])
+        .status()
+        .unwrap();
+    assert!(status.success(), "dataset generate into {}", out.display());
+}
+
+/// `foresight dataset import` then `foresight train` (20 steps, horizon 4, d_model 32) on the
+/// two-task LeRobotDataset fixture tests/fixtures/lerobot-v3-success, as a user does; the
+/// checkpoint it wrote.
+pub fn trained_on_imported_fixture(dir: &Path) -> PathBuf {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
+    let data = dir.join("imported");
+    let run = dir.join("run");
+    let steps: [&[&str]; 2] = [
+        &[
+            "dataset",
+            "import",
+            "--from",
+            "lerobot",
+            fixture.to_str().unwrap(),
+            "--out",
+            data.to_str().unwrap(),
+        ],
+        &[
+            "train",
+            "--dataset",
+            data.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+            "--steps",
+            "20",
+            "--batch-size",
+            "16",
+            "--set",
+            "model.horizon=4",
+            "--set",
+            "model.d_model=32",
+        ],
+    ];
+    for args in steps {
+        let out = Proc::foresight_command(args).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    run.join("checkpoints/latest")
+}
