@@ -19,6 +19,10 @@ pub const CONTROL_HZ: f32 = 20.0;
 pub const CONTROL_DT: f32 = 1.0 / CONTROL_HZ;
 /// Physics sub-steps per control step.
 pub const SUBSTEPS: usize = 3;
+/// How far (m, any axis) from the origin a body may be before it is parked as launched.
+pub const WORLD_LIMIT: f32 = 10.0;
+/// How fast (m/s) a body may move before it is parked as launched.
+pub const SPEED_LIMIT: f32 = 50.0;
 /// Top TCP speed (m/s) on each base-frame axis while it tracks its position target.
 pub const VMAX: f32 = 0.4;
 /// Top wrist rotation rate (rad/s) while it tracks its angle target.
@@ -376,6 +380,31 @@ impl World {
             }
             self.update_lid(t, &from, &to);
             self.pw.step();
+            self.park_runaways();
+        }
+    }
+
+    /// A body the solver has launched out of the world (non-finite, beyond [`WORLD_LIMIT`], or
+    /// faster than [`SPEED_LIMIT`]) is parked at rest under the table: the task sees it fallen
+    /// (unrecoverable), and the physics never steps a body at absurd coordinates, which can make
+    /// a broad phase allocate without bound.
+    fn park_runaways(&mut self) {
+        for o in &self.objs {
+            let b = &mut self.pw.bodies[o.body];
+            if !b.is_dynamic() {
+                continue;
+            }
+            let p = b.translation();
+            let v = b.linvel();
+            let out = !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
+                || p.x.abs().max(p.y.abs()).max(p.z.abs()) > WORLD_LIMIT
+                || !(v.length() <= SPEED_LIMIT);
+            if out {
+                b.set_translation(Vector::new(0.0, 0.0, -1.0), true);
+                b.set_linvel(Vector::ZERO, true);
+                b.set_angvel(Vector::ZERO, true);
+                b.set_gravity_scale(0.0, true);
+            }
         }
     }
 

@@ -282,3 +282,18 @@ fn an_episode_ends_after_stall_steps_without_a_completed_stage() {
         "the cube on the plate completed stage 0"
     );
 }
+
+#[test]
+fn a_body_launched_out_of_the_world_is_parked_and_ends_the_episode() {
+    let mut s = sim("cube_stack", 1);
+    let cube = obj(&s, "red_cube");
+    put(&mut s, cube, Vector::new(1.0e6, 0.0, 0.5));
+    let r = hold_step(&mut s);
+    let p = s.world().unwrap().pos(cube);
+    assert_eq!(
+        (p.x, p.y, p.z),
+        (0.0, 0.0, -1.0),
+        "parked under the table, at rest"
+    );
+    assert!(r.done, "a fallen cube is unrecoverable: the episode ends");
+}
