@@ -398,7 +398,8 @@ impl World {
             let v = b.linvel();
             let out = !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
                 || p.x.abs().max(p.y.abs()).max(p.z.abs()) > WORLD_LIMIT
-                || !(v.length() <= SPEED_LIMIT);
+                || !v.length().is_finite()
+                || v.length() > SPEED_LIMIT;
             if out {
                 b.set_translation(Vector::new(0.0, 0.0, -1.0), true);
                 b.set_linvel(Vector::ZERO, true);
