@@ -75,17 +75,7 @@ impl Cluster {
             "--offline-steps".into(),
             "10".into(),
         ];
-        for kv in [
-            "batch_size=8",
-            "publish_every=5",
-            "checkpoint_every=10",
-            "model.d_model=16",
-            "model.depth=1",
-            "model.horizon=8",
-            "model.nfe=2",
-        ] {
-            extra.extend(["--set".into(), kv.into()]);
-        }
+        extra.extend(tiny_learner_sets());
         self.start("learner", "learner", &extra)
     }
 

@@ -107,17 +107,7 @@ fn a_full_disk_degrades_the_actor_and_the_learner_and_both_recover() {
         "--offline-steps".into(),
         "10".into(),
     ];
-    for kv in [
-        "batch_size=8",
-        "publish_every=5",
-        "checkpoint_every=10",
-        "model.d_model=16",
-        "model.depth=1",
-        "model.horizon=8",
-        "model.nfe=2",
-    ] {
-        learner_extra.extend(["--set".into(), kv.into()]);
-    }
+    learner_extra.extend(tiny_learner_sets());
     let mut learner = Proc::spawn("learner", command("learner", &common, &learner_extra));
     let lm = learner.metrics_addr();
 

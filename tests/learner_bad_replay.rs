@@ -36,17 +36,7 @@ fn learner_args(endpoint: &str, ns: &str, d: &Path, extra: &[&str]) -> Vec<Strin
     .iter()
     .map(|s| s.to_string())
     .collect();
-    for kv in [
-        "batch_size=8",
-        "publish_every=5",
-        "checkpoint_every=10",
-        "model.d_model=16",
-        "model.depth=1",
-        "model.horizon=8",
-        "model.nfe=2",
-    ] {
-        v.extend(["--set".into(), kv.into()]);
-    }
+    v.extend(tiny_learner_sets());
     v.extend(extra.iter().map(|s| s.to_string()));
     v
 }

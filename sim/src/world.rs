@@ -395,11 +395,11 @@ impl World {
                 continue;
             }
             let p = b.translation();
-            let v = b.linvel();
-            let out = !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite())
-                || p.x.abs().max(p.y.abs()).max(p.z.abs()) > WORLD_LIMIT
-                || !v.length().is_finite()
-                || v.length() > SPEED_LIMIT;
+            let speed = b.linvel().length();
+            let out = !p.is_finite()
+                || p.abs().max_element() > WORLD_LIMIT
+                || !speed.is_finite()
+                || speed > SPEED_LIMIT;
             if out {
                 b.set_translation(Vector::new(0.0, 0.0, -1.0), true);
                 b.set_linvel(Vector::ZERO, true);

@@ -450,3 +450,20 @@ pub fn trained_on_imported_fixture(dir: &Path) -> PathBuf {
     }
     run.join("checkpoints/latest")
 }
+
+/// The `--set` flags of a learner small enough for a test: batch 8, weights every 5 steps, a
+/// checkpoint every 10, a 16-wide one-block model with horizon 8 and 2 sampler steps.
+pub fn tiny_learner_sets() -> Vec<String> {
+    [
+        "batch_size=8",
+        "publish_every=5",
+        "checkpoint_every=10",
+        "model.d_model=16",
+        "model.depth=1",
+        "model.horizon=8",
+        "model.nfe=2",
+    ]
+    .iter()
+    .flat_map(|kv| ["--set".to_string(), kv.to_string()])
+    .collect()
+}
