@@ -1,5 +1,5 @@
-//! Actor-side plumbing that does not need the model: the durable episode spool ([`spool`])
-//! and validated weight swaps ([`weights`]).
+//! The actor: the durable episode spool ([`spool`]), validated weight swaps ([`weights`]), and
+//! the parts that run the policy (`foresight-policy`): rollouts, evaluation and the policy server.
 
 pub mod config;
 pub mod eval;

@@ -1,6 +1,7 @@
-//! Learner-side plumbing that does not need the model: the durable replay store of labeled
-//! episodes ([`replay`]), online ingest with acks ([`ingest`]) and the weights publisher
-//! ([`weights`]), and the base policy every method fine-tunes from ([`pretrain`]).
+//! The learner, built on the model (`foresight-policy`): the durable replay store of labeled
+//! episodes ([`replay`]), online ingest with acks ([`ingest`]), the weights publisher
+//! ([`weights`]), the base policy every method fine-tunes from ([`pretrain`]), offline and
+//! online training ([`offline`], [`service`]) and the separate-critic baselines ([`baselines`]).
 
 pub mod baselines;
 pub mod config;

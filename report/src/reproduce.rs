@@ -27,8 +27,9 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
-/// A method of the comparison. IDQL and FQL join as variants once they are built: each variant
-/// says how it trains ([`train_method`]) and how it is deployed ([`Method::deployed_k`]).
+/// A method of the comparison. IDQL and FQL are built and selectable with `--method`, outside
+/// the default set [`Method::ALL`]: each variant says how it trains ([`train_method`]) and how it
+/// is deployed ([`Method::deployed_k`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Method {
