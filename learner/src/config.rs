@@ -88,6 +88,10 @@ pub struct LearnerConfig {
     pub online_fraction: f64,
     /// Publish weights every this many steps.
     pub publish_every: u64,
+    /// And at most once per this many seconds: a version is megabytes to every actor, and a
+    /// flood of them closes zenoh transports under congestion (docs/security.md, "Known
+    /// problems"). A step count that comes sooner waits for the interval (0: no floor).
+    pub publish_min_interval_s: f64,
     /// Checkpoint every this many steps.
     pub checkpoint_every: u64,
     /// Stop after this many total steps (0: run until stopped).
@@ -135,6 +139,7 @@ impl Default for LearnerConfig {
             batch_size: 128,
             online_fraction: 0.5,
             publish_every: 25,
+            publish_min_interval_s: 1.0,
             checkpoint_every: 100,
             max_steps: 0,
             keep_versions: 8,
@@ -184,6 +189,12 @@ impl ServiceConfig for LearnerConfig {
         if self.replay_max_bytes == 0 {
             return Err(format!(
                 "replay_max_bytes is 0; set a byte bound for the replay log (default {DEFAULT_REPLAY_MAX_BYTES})"
+            ));
+        }
+        if !(self.publish_min_interval_s.is_finite() && self.publish_min_interval_s >= 0.0) {
+            return Err(format!(
+                "publish_min_interval_s is {}; it must be a number of seconds >= 0 (default 1)",
+                self.publish_min_interval_s
             ));
         }
         if self.publish_every == 0 || self.checkpoint_every == 0 {

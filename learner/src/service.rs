@@ -580,6 +580,9 @@ pub fn run(
     let mut skips_in_a_row = 0u32;
     let started = Instant::now();
     let mut last_status = (Instant::now(), trainer.step);
+    let publish_floor = Duration::from_secs_f64(cfg.publish_min_interval_s);
+    let mut last_publish: Option<Instant> = None;
+    let mut next_publish_step = (trainer.step / cfg.publish_every + 1) * cfg.publish_every;
     while !stop.load(Ordering::Relaxed) && (cfg.max_steps == 0 || trainer.step < cfg.max_steps) {
         {
             let s = store.lock().expect("replay lock");
@@ -643,8 +646,13 @@ pub fn run(
             }
         };
         metrics.record(&stats);
-        if trainer.step % cfg.publish_every == 0 {
+        // every `publish_every` steps, but never sooner than the floor after the last one
+        if trainer.step >= next_publish_step
+            && last_publish.is_none_or(|t: Instant| t.elapsed() >= publish_floor)
+        {
             publish(&trainer, &mut version)?;
+            last_publish = Some(Instant::now());
+            next_publish_step = trainer.step + cfg.publish_every;
         }
         if trainer.step % cfg.checkpoint_every == 0 {
             trainer.extra =
