@@ -8,12 +8,12 @@
 
 mod support;
 
-use foresight_actor::policy_weights::{Interface, decode_payload};
 use foresight_common::protocol::{
     EpisodeAck, LabeledEpisode, RawEpisode, StatusMsg, WeightsMsg, WireMessage,
 };
 use foresight_common::signing::Sig;
 use foresight_common::validate::{EpisodeLimits, check_episode};
+use foresight_policy::wire::{Interface, decode_payload};
 use proptest::prelude::*;
 use proptest::test_runner::Config;
 use std::alloc::{GlobalAlloc, Layout, System};

@@ -2,7 +2,7 @@
 //! episode durably, publish it until the learner acks it.
 
 use crate::config::ActorConfig;
-use crate::policy_weights::{Interface, PolicyDecoder};
+use crate::policy_weights::PolicyDecoder;
 use crate::rollout::{PolicySource, RolloutSettings, run_episode};
 use crate::spool::{Backoff, Spool, SpoolMetrics, SpoolSender};
 use crate::weights::{WeightsListener, WeightsMetrics, WeightsReceiver};
@@ -10,6 +10,7 @@ use foresight_common::Environment;
 use foresight_common::metrics::ServiceMetrics;
 use foresight_common::protocol::{StatusMsg, WireMessage, unix_ms};
 use foresight_policy::Policy;
+use foresight_policy::wire::Interface;
 use prometheus::{HistogramVec, IntCounterVec, IntGauge};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -14,11 +14,11 @@ use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, mixed_
 use crate::replay::{ReplayMetrics, ReplayStore};
 use crate::weights::WeightsPublisher;
 use anyhow::Context as _;
-use foresight_actor::policy_weights::{Interface, encode_payload};
 use foresight_common::Episode;
 use foresight_common::metrics::ServiceMetrics;
 use foresight_common::protocol::{SignedMessage, StatusMsg, WeightsMsg, WireMessage, unix_ms};
 use foresight_common::validate::{EpisodeShape, check_episode};
+use foresight_policy::wire::{Interface, encode_payload};
 use foresight_policy::{
     ChunkDataset, NormalizationMode, PolicyConfig, StepStats, Trainer, load_trainer,
     save_checkpoint,

@@ -59,9 +59,8 @@ fn main() {
     let probe = Trainer::new(config.clone(), Normalizer::identity(OBS_DIM, ACTION_DIM)).unwrap();
     let (total, head) = parameter_counts(&probe.model);
     println!(
-        "default model: {} | params {total} | potential head {head} | cores {threads} | backend {}",
-        config.shape_signature(),
-        std::env::var("FORESIGHT_BACKEND").unwrap_or_else(|_| "flex".into())
+        "default model: {} | params {total} | potential head {head} | cores {threads} | backend flex",
+        config.shape_signature()
     );
 
     let mut rng = ChaCha8Rng::seed_from_u64(0);

@@ -12,6 +12,7 @@
 //! | chunks (i, t) and stage targets y (Eq. 10) | `batch.rs` |
 //! | chunk-relative action targets (openpi's delta actions) | `anchors.rs` |
 //! | normalization, checkpoints | `normalize.rs`, `checkpoint.rs` |
+//! | weights messages' payload: encode, decode, interface hash | `wire.rs` |
 //! | separate critics: twin Q, V, expectile, TD (B.4, B.5) | `critic.rs`, `transitions.rs` |
 //! | IDQL and FQL baselines; one interface over the three | `idql.rs`, `fql.rs`, `method.rs` |
 
@@ -31,6 +32,7 @@ pub mod normalize;
 pub mod sampler;
 pub mod trainer;
 pub mod transitions;
+pub mod wire;
 
 pub use batch::{Batch, ChunkDataset};
 pub use checkpoint::{WeightsBlob, fine_tune_trainer, load_policy, load_trainer, save_checkpoint};

@@ -57,15 +57,10 @@ pub struct Trainer {
     pub extra: serde_json::Value,
 }
 
-/// The CPU device the policy runs on: burn's pure-Rust flex backend, or, in a build with the
-/// `ndarray` feature and `FORESIGHT_BACKEND=ndarray`, burn's ndarray backend (with OpenBLAS
-/// under the `openblas` feature); docs/benchmarks.md compares them.
+/// The CPU device the policy runs on: burn's pure-Rust flex backend, single-threaded. The
+/// alternatives (ndarray with OpenBLAS, flex's `rayon` and AVX-512 kernels) were measured as no
+/// gain and removed; docs/benchmarks.md keeps their figures.
 pub fn cpu_device() -> Device {
-    #[cfg(feature = "ndarray")]
-    if std::env::var("FORESIGHT_BACKEND").as_deref() == Ok("ndarray") {
-        #[allow(deprecated)] // burn 0.22 deprecates ndarray in favour of flex; we measure both
-        return Device::ndarray();
-    }
     Device::flex()
 }
 
