@@ -149,3 +149,23 @@ fn the_focus_points_at_the_first_cube_and_the_plate() {
     assert!((d[1] - (plate_b.y - red_b.y)).abs() < 1e-3);
     assert_eq!(&obs[126..130], &[0.0; 4], "no stage done at the start");
 }
+
+#[test]
+fn a_demonstration_replays_from_its_recorded_actions() {
+    // the recorded action is what the controller executed: replaying it reproduces the episode
+    for task in TASKS {
+        let ep = foresight_sim::expert_episode(task, 11);
+        assert!(ep.is_success(), "{task}: the expert failed seed 11");
+        let mut sim = Sim::new();
+        let mut obs = sim.reset(task, 11).unwrap().state;
+        for (i, step) in ep.steps.iter().enumerate() {
+            let drift = obs
+                .iter()
+                .zip(&step.obs)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(drift < 1e-5, "{task} step {i}: observation differs by {drift}");
+            obs = sim.step(&step.action).unwrap().observation.state;
+        }
+    }
+}
