@@ -13,33 +13,8 @@ use foresight_common::metrics::scrape;
 use foresight_common::protocol::{LabeledEpisode, SignedMessage};
 use foresight_common::signing::Sig;
 use foresight_learner::ReplayStore;
-use std::path::Path;
 use std::time::Duration;
 use support::*;
-
-fn learner_args(endpoint: &str, ns: &str, d: &Path, extra: &[&str]) -> Vec<String> {
-    let mut v: Vec<String> = [
-        "learner",
-        "--router",
-        endpoint,
-        "--namespace",
-        ns,
-        "--metrics",
-        "127.0.0.1:0",
-        "--dataset-dir",
-        d.join("dataset").to_str().unwrap(),
-        "--run-dir",
-        d.join("run").to_str().unwrap(),
-        "--offline-steps",
-        "10",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    v.extend(tiny_learner_sets());
-    v.extend(extra.iter().map(|s| s.to_string()));
-    v
-}
 
 #[test]
 fn a_restarted_learner_sets_bad_stored_episodes_aside_and_trains_on() {

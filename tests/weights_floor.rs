@@ -14,29 +14,16 @@ fn weights_come_no_faster_than_the_floor_whatever_the_step_rate() {
     small_dataset(&d.join("dataset"), 1);
     let ns = namespace("wfloor");
     let (_router, endpoint) = Proc::router(&ns);
-    let mut args: Vec<String> = [
-        "learner",
-        "--router",
+    let args = learner_args(
         &endpoint,
-        "--namespace",
         &ns,
-        "--metrics",
-        "127.0.0.1:0",
-        "--dataset-dir",
-        d.join("dataset").to_str().unwrap(),
-        "--run-dir",
-        d.join("run").to_str().unwrap(),
-        "--offline-steps",
-        "10",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    args.extend(tiny_learner_sets());
-    args.extend(
-        ["publish_every=1", "publish_min_interval_s=1.5"]
-            .iter()
-            .flat_map(|kv| ["--set".to_string(), kv.to_string()]),
+        d,
+        &[
+            "--set",
+            "publish_every=1",
+            "--set",
+            "publish_min_interval_s=1.5",
+        ],
     );
     let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let learner = Proc::foresight("learner", &args);

@@ -164,7 +164,10 @@ fn a_demonstration_replays_from_its_recorded_actions() {
                 .zip(&step.obs)
                 .map(|(a, b)| (a - b).abs())
                 .fold(0.0f32, f32::max);
-            assert!(drift < 1e-5, "{task} step {i}: observation differs by {drift}");
+            assert!(
+                drift < 1e-5,
+                "{task} step {i}: observation differs by {drift}"
+            );
             obs = sim.step(&step.action).unwrap().observation.state;
         }
     }
