@@ -60,23 +60,9 @@ fn set_file_size_limit(pid: u32, bytes: u64) {
     assert_eq!(rc, 0, "prlimit: {}", std::io::Error::last_os_error());
 }
 
-fn common_args(endpoint: &str, ns: &str) -> Vec<String> {
-    [
-        "--router",
-        endpoint,
-        "--namespace",
-        ns,
-        "--metrics",
-        "127.0.0.1:0",
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect()
-}
-
-fn command(role: &str, common: &[String], extra: &[String]) -> Command {
-    let mut v = vec![role.to_string()];
-    v.extend(common.iter().cloned());
+/// `foresight ROLE` on the test's router and namespace, then `extra`.
+fn command(role: &str, endpoint: &str, ns: &str, extra: &[String]) -> Command {
+    let mut v = service_args(role, endpoint, ns);
     v.extend(extra.iter().cloned());
     let args: Vec<&str> = v.iter().map(String::as_str).collect();
     Proc::foresight_command(&args)
@@ -89,12 +75,12 @@ fn a_full_disk_degrades_the_actor_and_the_learner_and_both_recover() {
     small_dataset(&d.join("dataset"), 1);
     let ns = namespace("fulldisk");
     let (_router, endpoint) = Proc::router(&ns);
-    let common = common_args(&endpoint, &ns);
     let labeler = Proc::spawn(
         "labeler",
         command(
             "labeler",
-            &common,
+            &endpoint,
+            &ns,
             &["--hold-dir".into(), d.join("hold").display().to_string()],
         ),
     );
@@ -108,13 +94,17 @@ fn a_full_disk_degrades_the_actor_and_the_learner_and_both_recover() {
         "10".into(),
     ];
     learner_extra.extend(tiny_learner_sets());
-    let mut learner = Proc::spawn("learner", command("learner", &common, &learner_extra));
+    let mut learner = Proc::spawn(
+        "learner",
+        command("learner", &endpoint, &ns, &learner_extra),
+    );
     let lm = learner.metrics_addr();
 
     // The actor starts on a "full disk": no spool file (each episode is KBs) fits in 1 KB.
     let mut actor_cmd = command(
         "actor",
-        &common,
+        &endpoint,
+        &ns,
         &[
             "--instance".into(),
             "a0".into(),

@@ -468,27 +468,38 @@ pub fn tiny_learner_sets() -> Vec<String> {
     .collect()
 }
 
-/// `foresight learner` on `endpoint` in namespace `ns` with its dataset in `d/dataset` and its
-/// run in `d/run`, 10 offline steps, the tiny test model ([`tiny_learner_sets`]), then `extra`.
-pub fn learner_args(endpoint: &str, ns: &str, d: &std::path::Path, extra: &[&str]) -> Vec<String> {
-    let mut v: Vec<String> = [
-        "learner",
+/// `foresight ROLE` on `endpoint` in namespace `ns`, its metrics on a free port.
+pub fn service_args(role: &str, endpoint: &str, ns: &str) -> Vec<String> {
+    [
+        role,
         "--router",
         endpoint,
         "--namespace",
         ns,
         "--metrics",
         "127.0.0.1:0",
-        "--dataset-dir",
-        d.join("dataset").to_str().unwrap(),
-        "--run-dir",
-        d.join("run").to_str().unwrap(),
-        "--offline-steps",
-        "10",
     ]
     .iter()
     .map(|s| s.to_string())
-    .collect();
+    .collect()
+}
+
+/// `foresight learner` on `endpoint` in namespace `ns` with its dataset in `d/dataset` and its
+/// run in `d/run`, 10 offline steps, the tiny test model ([`tiny_learner_sets`]), then `extra`.
+pub fn learner_args(endpoint: &str, ns: &str, d: &std::path::Path, extra: &[&str]) -> Vec<String> {
+    let mut v = service_args("learner", endpoint, ns);
+    v.extend(
+        [
+            "--dataset-dir",
+            d.join("dataset").to_str().unwrap(),
+            "--run-dir",
+            d.join("run").to_str().unwrap(),
+            "--offline-steps",
+            "10",
+        ]
+        .iter()
+        .map(|s| s.to_string()),
+    );
     v.extend(tiny_learner_sets());
     v.extend(extra.iter().map(|s| s.to_string()));
     v
