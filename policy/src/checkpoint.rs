@@ -494,23 +494,28 @@ impl WeightsBlob {
         let config_json = serde_json::to_string_pretty(&policy.config)?;
         let normalizer_json = serde_json::to_string_pretty(&policy.normalizer)?;
         let model = model_bytes(&policy.model)?;
-        let content_hash =
-            sha256_hex(&[config_json.as_bytes(), normalizer_json.as_bytes(), &model]);
-        Ok(Self {
+        let mut blob = Self {
             config_json,
             normalizer_json,
             model,
-            content_hash,
-        })
+            content_hash: String::new(),
+        };
+        blob.content_hash = blob.computed_hash();
+        Ok(blob)
+    }
+
+    /// The content hash of the blob's config, normalizer and model as they are now.
+    pub(crate) fn computed_hash(&self) -> String {
+        sha256_hex(&[
+            self.config_json.as_bytes(),
+            self.normalizer_json.as_bytes(),
+            &self.model,
+        ])
     }
 
     /// Decodes and validates: the hash matches, the shapes fit, every weight is finite.
     pub fn into_policy(self, expected: Option<&PolicyConfig>) -> anyhow::Result<Policy> {
-        let hash = sha256_hex(&[
-            self.config_json.as_bytes(),
-            self.normalizer_json.as_bytes(),
-            &self.model,
-        ]);
+        let hash = self.computed_hash();
         anyhow::ensure!(
             hash == self.content_hash,
             "weights checksum mismatch: got {hash}, blob says {}",

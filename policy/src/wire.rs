@@ -72,20 +72,6 @@ pub fn decode_payload(bytes: &[u8], interface: &Interface) -> anyhow::Result<Pol
 mod tests {
     use super::*;
     use crate::{Normalizer, Trainer};
-    use sha2::{Digest, Sha256};
-
-    fn content_hash(b: &WeightsBlob) -> String {
-        let mut h = Sha256::new();
-        for p in [
-            b.config_json.as_bytes(),
-            b.normalizer_json.as_bytes(),
-            &b.model,
-        ] {
-            h.update((p.len() as u64).to_le_bytes());
-            h.update(p);
-        }
-        format!("{:x}", h.finalize())
-    }
 
     fn tiny() -> (Policy, Interface) {
         let config = PolicyConfig::new(2, 3, vec!["t".into()])
@@ -111,7 +97,7 @@ mod tests {
         f(&mut cfg, &mut norm);
         b.config_json = cfg.to_string();
         b.normalizer_json = norm.to_string();
-        b.content_hash = content_hash(&b);
+        b.content_hash = b.computed_hash();
         bincode::serde::encode_to_vec(&b, bincode::config::standard()).unwrap()
     }
 
