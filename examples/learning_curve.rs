@@ -14,7 +14,8 @@
 //! noise scale; a list evaluates each),
 //! Each line also gives the chunk error: the median distance between the planned and the
 //! expert's TCP targets `EXEC` steps into a chunk, on held-out expert states.
-//! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP backbone), EMA (the policy's
+//! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP, 2 = residual MLP backbone),
+//! MLP_RATIO (2: the residual blocks' and the transformer's feed-forward width over D_MODEL), EMA (the policy's
 //! `ema_decay`, 0.999), WARMUP (0), DECAY (0: constant LR after the warm-up), MIN_LR (0.1),
 //! DART (the demonstrations' executed, unrecorded noise; default `EXPERT_EXEC_NOISE`).
 use foresight_actor::eval::evaluate;
@@ -103,10 +104,11 @@ fn main() -> anyhow::Result<()> {
         .with_depth(env("DEPTH", 2))
         .with_learning_rate(env("LR", 3e-4))
         .with_loss_mode(loss_mode)
-        .with_backbone(if env("MLP", 0) == 1 {
-            foresight_policy::Backbone::Mlp
-        } else {
-            foresight_policy::Backbone::Transformer
+        .with_mlp_ratio(env("MLP_RATIO", 2))
+        .with_backbone(match env("MLP", 0) {
+            1 => foresight_policy::Backbone::Mlp,
+            2 => foresight_policy::Backbone::ResidualMlp,
+            _ => foresight_policy::Backbone::Transformer,
         });
     // held-out expert episodes (seeds the training set does not use) for the chunk error
     let held: Vec<Vec<Episode>> = train_tasks

@@ -11,12 +11,14 @@ use std::path::PathBuf;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ModelSettings {
-    /// `transformer` (the paper's action expert) or `mlp`.
+    /// `transformer` (the paper's action expert), `mlp` or `residual_mlp`.
     pub backbone: Backbone,
     pub horizon: usize,
     pub d_model: usize,
     pub depth: usize,
     pub heads: usize,
+    /// Feed-forward width of a block over `d_model` (residual MLP and transformer).
+    pub mlp_ratio: usize,
     pub loss_mode: LossMode,
     pub learning_rate: f64,
     /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the
@@ -38,17 +40,18 @@ pub struct ModelSettings {
 }
 
 impl Default for ModelSettings {
-    /// The policy's own defaults, but for the recipe chosen on suite v2's measured learning
-    /// curves (docs/benchmarks.md): an MLP trunk 256 wide at learning rate 1e-3 with a 200-step
-    /// warm-up and cosine decay, sampled at noise scale 0.5.
+    /// The policy's own defaults, but for the recipe chosen on measured learning curves
+    /// (docs/benchmarks.md): a residual MLP trunk 512 wide, 3 blocks of ratio 1, at learning
+    /// rate 1e-3 with a 200-step warm-up and cosine decay, sampled at noise scale 0.5.
     fn default() -> Self {
         let p = foresight_policy::PolicyConfig::new(1, 1, vec![String::new()]);
         ModelSettings {
-            backbone: foresight_policy::Backbone::Mlp,
+            backbone: foresight_policy::Backbone::ResidualMlp,
             horizon: p.horizon,
-            d_model: 256,
-            depth: p.depth,
+            d_model: 512,
+            depth: 3,
             heads: p.heads,
+            mlp_ratio: 1,
             loss_mode: p.loss_mode,
             learning_rate: 1e-3,
             fine_tune_learning_rate: 1e-3,

@@ -209,6 +209,7 @@ pub fn policy_config(
         .with_d_model(m.d_model)
         .with_depth(m.depth)
         .with_heads(m.heads)
+        .with_mlp_ratio(m.mlp_ratio)
         .with_loss_mode(m.loss_mode)
         .with_learning_rate(if cfg.init_checkpoint.is_some() {
             m.fine_tune_learning_rate

@@ -12,6 +12,9 @@ pub enum Backbone {
     Transformer,
     /// A small MLP over the flattened chunk; for tests and tiny tasks.
     Mlp,
+    /// Pre-norm residual MLP blocks over the flattened chunk, with a narrow per-step output
+    /// (model/mlp.rs): more depth and width for the same compute as `Mlp`.
+    ResidualMlp,
 }
 
 /// How the flow time sigma is drawn during training.
@@ -228,7 +231,7 @@ impl PolicyConfig {
             "policy config: `d_model` and `depth` must be > 0".into(),
         )?;
         check(
-            self.backbone == Backbone::Mlp || self.d_model.is_multiple_of(self.heads),
+            self.backbone != Backbone::Transformer || self.d_model.is_multiple_of(self.heads),
             format!(
                 "policy config: `d_model` ({}) must be divisible by `heads` ({})",
                 self.d_model, self.heads

@@ -7,7 +7,7 @@
 //! head (Table 4). Everything here is extra parameters and extra training compute.
 
 use crate::config::{Backbone, PolicyConfig};
-use crate::model::{ActionExpert, Context, ContextEncoder, MlpTrunk};
+use crate::model::{ActionExpert, Context, ContextEncoder, MlpTrunk, token_width};
 use burn::config::Config;
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::{Linear, LinearConfig};
@@ -71,7 +71,7 @@ impl CriticConfig {
             "critic config: `d_model` and `depth` must be > 0"
         );
         anyhow::ensure!(
-            self.backbone == Backbone::Mlp || self.d_model.is_multiple_of(self.heads),
+            self.backbone != Backbone::Transformer || self.d_model.is_multiple_of(self.heads),
             "critic config: `d_model` ({}) must be divisible by `heads` ({})",
             self.d_model,
             self.heads
@@ -112,13 +112,13 @@ impl QNetwork {
         let d = trunk.d_model;
         let (expert, mlp) = match trunk.backbone {
             Backbone::Transformer => (Some(ActionExpert::new(&trunk, device)), None),
-            Backbone::Mlp => (None, Some(MlpTrunk::new(&trunk, device))),
+            Backbone::Mlp | Backbone::ResidualMlp => (None, Some(MlpTrunk::new(&trunk, device))),
         };
         Self {
             context: ContextEncoder::new(&trunk, device),
             expert,
             mlp,
-            head_in: LinearConfig::new(2 * d, d).init(device),
+            head_in: LinearConfig::new(token_width(&trunk) + d, d).init(device),
             head_out: LinearConfig::new(d, 1).init(device),
         }
     }

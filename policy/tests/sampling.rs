@@ -1,4 +1,5 @@
-//! Best-of-K selection and checkpoints, on the default transformer backbone.
+//! Best-of-K selection and checkpoints, on the default transformer backbone (checkpoints on
+//! the residual MLP too).
 
 use foresight_policy::sampler::select_best;
 use foresight_policy::{
@@ -119,9 +120,19 @@ fn k_equal_one_is_plain_sampling_from_the_same_noise() {
     );
 }
 
+/// The residual MLP trunk at the same small size.
+fn small_residual_mlp() -> PolicyConfig {
+    small_transformer().with_backbone(foresight_policy::Backbone::ResidualMlp)
+}
+
 #[test]
 fn checkpoint_round_trip_gives_bit_identical_samples_and_resumes_training_exactly() {
-    let config = small_transformer();
+    for config in [small_transformer(), small_residual_mlp()] {
+        checkpoint_round_trip(config);
+    }
+}
+
+fn checkpoint_round_trip(config: PolicyConfig) {
     let mut t = trained(&config, 15);
     let dir = tempfile::tempdir().unwrap();
     let ckpt = dir.path().join("ckpt");
@@ -244,4 +255,9 @@ fn parameter_counts_are_reported() {
         "the potential head is d_model -> 1 with a bias"
     );
     assert!(total > 100 * head);
+    // The residual MLP's heads read its narrow per-step features.
+    let config = config.with_backbone(foresight_policy::Backbone::ResidualMlp);
+    let t = Trainer::new(config, Normalizer::identity(48, 10)).unwrap();
+    let (_, head) = foresight_policy::parameter_counts(&t.model);
+    assert_eq!(head, foresight_policy::model::RESIDUAL_TOKEN_WIDTH + 1);
 }

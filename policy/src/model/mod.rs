@@ -6,7 +6,7 @@ mod mlp;
 mod transformer;
 
 pub use context::ContextEncoder;
-pub use mlp::MlpTrunk;
+pub use mlp::{MlpTrunk, RESIDUAL_TOKEN_WIDTH, token_width};
 pub use transformer::ActionExpert;
 
 use crate::config::{Backbone, PolicyConfig};
@@ -45,25 +45,25 @@ pub struct VelocityField {
     pub context: ContextEncoder,
     pub expert: Option<ActionExpert>,
     pub mlp: Option<MlpTrunk>,
-    /// d_model -> d_a, applied to every chunk token.
+    /// token features -> d_a, applied to every chunk token.
     pub action_head: Linear,
-    /// d_model -> 1, applied to every chunk token (the paper's ~1K-parameter head).
+    /// token features -> 1, applied to every chunk token (the paper's ~1K-parameter head).
     pub potential_head: Linear,
 }
 
 impl VelocityField {
     pub fn new(config: &PolicyConfig, device: &Device) -> Self {
-        let d = config.d_model;
         let (expert, mlp) = match config.backbone {
             Backbone::Transformer => (Some(ActionExpert::new(config, device)), None),
-            Backbone::Mlp => (None, Some(MlpTrunk::new(config, device))),
+            Backbone::Mlp | Backbone::ResidualMlp => (None, Some(MlpTrunk::new(config, device))),
         };
+        let features = token_width(config);
         Self {
             context: ContextEncoder::new(config, device),
             expert,
             mlp,
-            action_head: LinearConfig::new(d, config.action_dim).init(device),
-            potential_head: LinearConfig::new(d, 1).init(device),
+            action_head: LinearConfig::new(features, config.action_dim).init(device),
+            potential_head: LinearConfig::new(features, 1).init(device),
         }
     }
 
