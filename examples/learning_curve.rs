@@ -17,7 +17,8 @@
 //! D_MODEL (64), DEPTH (2), LR (3e-4), MLP (0 = transformer, 1 = MLP, 2 = residual MLP backbone),
 //! MLP_RATIO (2: the residual blocks' and the transformer's feed-forward width over D_MODEL), EMA (the policy's
 //! `ema_decay`, 0.999), WARMUP (0), DECAY (0: constant LR after the warm-up), MIN_LR (0.1),
-//! DART (the demonstrations' executed, unrecorded noise; default `EXPERT_EXEC_NOISE`).
+//! DART and DART_HOLD (the demonstrations' executed, unrecorded noise and the steps each draw is
+//! held; default `EXPERT_DART`).
 use foresight_actor::eval::evaluate;
 use foresight_actor::rollout::RolloutSettings;
 use foresight_common::Episode;
@@ -44,7 +45,10 @@ fn main() -> anyhow::Result<()> {
     let n_exp: u64 = env("EXPERT", 200);
     let n_auto: u64 = env("AUTO", 0);
     let loss: String = env("LOSS", "bc".to_string());
-    let dart: f32 = env("DART", foresight_sim::EXPERT_EXEC_NOISE);
+    let dart = foresight_sim::Dart {
+        amplitude: env("DART", foresight_sim::EXPERT_DART.amplitude),
+        hold: env("DART_HOLD", foresight_sim::EXPERT_DART.hold),
+    };
     let execs: Vec<usize> = env("EXEC", "8".to_string())
         .split(',')
         .map(|v| v.trim().parse())
@@ -68,7 +72,7 @@ fn main() -> anyhow::Result<()> {
     };
     let mut eps: Vec<Episode> = Vec::new();
     for t in &train_tasks {
-        eps.extend((0..n_exp).map(|s| foresight_sim::expert_episode_with_noise(t, s, dart)));
+        eps.extend((0..n_exp).map(|s| foresight_sim::expert_episode_with_dart(t, s, dart)));
         eps.extend((0..n_auto).map(|s| foresight_sim::autonomous_episode(t, 1_000_000 + s)));
     }
     for e in &mut eps {

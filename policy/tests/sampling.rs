@@ -255,9 +255,15 @@ fn parameter_counts_are_reported() {
         "the potential head is d_model -> 1 with a bias"
     );
     assert!(total > 100 * head);
-    // The residual MLP's heads read its narrow per-step features.
+    // The residual MLP's heads read its narrow per-step features, never wider than the trunk.
     let config = config.with_backbone(foresight_policy::Backbone::ResidualMlp);
-    let t = Trainer::new(config, Normalizer::identity(48, 10)).unwrap();
-    let (_, head) = foresight_policy::parameter_counts(&t.model);
-    assert_eq!(head, foresight_policy::model::RESIDUAL_TOKEN_WIDTH + 1);
+    for (d_model, width) in [
+        (512, foresight_policy::model::RESIDUAL_TOKEN_WIDTH),
+        (16, 16),
+    ] {
+        let config = config.clone().with_d_model(d_model);
+        let t = Trainer::new(config, Normalizer::identity(48, 10)).unwrap();
+        let (_, head) = foresight_policy::parameter_counts(&t.model);
+        assert_eq!(head, width + 1, "d_model {d_model}");
+    }
 }

@@ -1,7 +1,8 @@
 //! Prints expert and autonomous outcome rates per task (a development aid):
-//! `expert_rates [TRIALS] [TASK]`; DART=x sets the experts' executed noise. The longest stall is
+//! `expert_rates [TRIALS] [TASK]`; DART=x sets the experts' executed noise, DART_HOLD=n the steps
+//! each draw of it is held. The longest stall is
 //! the most steps an expert went without completing a stage (`stall_limit` ends an episode).
-use foresight_sim::{TASKS, autonomous_episode, expert_episode_with_noise, longest_stall};
+use foresight_sim::{Dart, TASKS, autonomous_episode, expert_episode_with_dart, longest_stall};
 
 fn main() {
     let n: u64 = std::env::args()
@@ -9,10 +10,13 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(40);
     let only: Option<String> = std::env::args().nth(2);
-    let dart: f32 = std::env::var("DART")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(foresight_sim::EXPERT_EXEC_NOISE);
+    let var = |k: &str| std::env::var(k).ok().and_then(|v| v.parse().ok());
+    let dart = Dart {
+        amplitude: var("DART").unwrap_or(foresight_sim::EXPERT_DART.amplitude),
+        hold: var("DART_HOLD")
+            .map(|h: f32| h as u32)
+            .unwrap_or(foresight_sim::EXPERT_DART.hold),
+    };
     for task in TASKS {
         if only.as_deref().is_some_and(|o| o != task) {
             continue;
@@ -22,7 +26,7 @@ fn main() {
         let mut fails = Vec::new();
         let mut stall = 0;
         for s in 0..n {
-            let e = expert_episode_with_noise(task, s, dart);
+            let e = expert_episode_with_dart(task, s, dart);
             len += e.len();
             stall = stall.max(longest_stall(&e));
             if e.is_success() {

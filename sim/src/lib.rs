@@ -42,6 +42,7 @@
 
 pub mod dataset;
 pub mod script;
+pub use script::Dart;
 pub mod tasks;
 pub mod world;
 
@@ -397,7 +398,7 @@ fn rollout(
         &Style,
         &mut ChaCha8Rng,
     ) -> Option<f32>,
-    exec_noise: f32,
+    dart: Dart,
 ) -> Episode {
     let idx = task_index(task).unwrap_or_else(|| panic!("unknown task `{task}`"));
     let mut sim = Sim::new();
@@ -409,7 +410,7 @@ fn rollout(
     let mut prng = scene_rng(idx, seed, 2);
     let noise = perturb(&mut blocks, w, t, &style, &mut prng).unwrap_or(0.0);
     let mut runner = Runner::new(blocks, style.gain, noise, scene_rng(idx, seed, 3));
-    runner.exec_noise = exec_noise;
+    runner.dart = dart;
     let spec = spec(task).expect("known task");
     let mut steps = Vec::new();
     let mut events = Vec::new();
@@ -458,22 +459,21 @@ fn rollout(
 /// A scripted expert demonstration of `task` on trial `seed`. Panics on an unknown task name
 /// (see [`TASKS`]).
 pub fn expert_episode(task: &str, seed: u64) -> Episode {
-    expert_episode_with_noise(task, seed, EXPERT_EXEC_NOISE)
+    expert_episode_with_dart(task, seed, EXPERT_DART)
 }
 
-/// Amplitude of the executed, unrecorded noise of [`expert_episode`] (DART), in the skills'
-/// velocity units (1 = the controller's full 2 cm step).
-pub const EXPERT_EXEC_NOISE: f32 = 0.0;
+/// The executed, unrecorded noise (DART) of [`expert_episode`].
+pub const EXPERT_DART: Dart = Dart::OFF;
 
-/// [`expert_episode`] with `exec_noise` as the executed, unrecorded noise amplitude.
-pub fn expert_episode_with_noise(task: &str, seed: u64, exec_noise: f32) -> Episode {
+/// [`expert_episode`] with `dart` as its executed, unrecorded noise.
+pub fn expert_episode_with_dart(task: &str, seed: u64, dart: Dart) -> Episode {
     rollout(
         task,
         seed,
         format!("{task}-expert-{seed}"),
         EpisodeSource::Expert,
         |_, _, _, _, _| None,
-        exec_noise,
+        dart,
     )
 }
 
@@ -653,6 +653,6 @@ pub fn autonomous_episode(task: &str, seed: u64) -> Episode {
             }
             Some(noise)
         },
-        0.0,
+        Dart::OFF,
     )
 }

@@ -176,11 +176,32 @@ pub struct Runner {
     /// Uniform action noise amplitude on the motion channels, executed and recorded (an
     /// autonomous rollout's own imprecision).
     pub noise: f32,
-    /// Uniform noise amplitude executed but not recorded (DART, Laskey et al. 2017): the
-    /// demonstration visits the states a slightly imprecise policy reaches and records the
-    /// expert's correction from each.
-    pub exec_noise: f32,
+    /// Noise executed but not recorded (DART, Laskey et al. 2017): the demonstration visits
+    /// the states a slightly imprecise policy reaches and records the expert's correction
+    /// from each.
+    pub dart: Dart,
+    dart_bias: [f32; 8],
+    dart_left: u32,
     rng: ChaCha8Rng,
+}
+
+/// The executed, unrecorded noise of a demonstration: uniform in `[-amplitude, amplitude]` on
+/// each motion channel (skill velocity units: 1 = the controller's full 2 cm step), drawn
+/// afresh every `hold` steps and held in between. A policy that executes open-loop chunks errs
+/// in the same direction for several steps; noise drawn every step averages out within a few
+/// steps and never takes the demonstration where such a policy goes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Dart {
+    pub amplitude: f32,
+    pub hold: u32,
+}
+
+impl Dart {
+    /// No noise: the plain demonstration.
+    pub const OFF: Dart = Dart {
+        amplitude: 0.0,
+        hold: 1,
+    };
 }
 
 /// One step of a plan: the action recorded in the episode and the action executed.
@@ -238,7 +259,9 @@ impl Runner {
             intended: [Vector::ZERO; 2],
             gain,
             noise,
-            exec_noise: 0.0,
+            dart: Dart::OFF,
+            dart_bias: [0.0; 8],
+            dart_left: 0,
             rng,
         }
     }
@@ -314,13 +337,25 @@ impl Runner {
         };
         noisy(&mut a, self.noise);
         let record = to_targets(w, a);
-        if self.exec_noise <= 0.0 {
+        if self.dart.amplitude <= 0.0 {
             return Some(Act {
                 record,
                 execute: record,
             });
         }
-        noisy(&mut a, self.exec_noise);
+        if self.dart_left == 0 {
+            let amplitude = self.dart.amplitude;
+            for b in &mut self.dart_bias {
+                *b = self.rng.random_range(-1.0..1.0f32) * amplitude;
+            }
+            self.dart_left = self.dart.hold.max(1);
+        }
+        self.dart_left -= 1;
+        for arm in 0..2 {
+            for k in 0..4 {
+                a[arm * 5 + k] = (a[arm * 5 + k] + self.dart_bias[arm * 4 + k]).clamp(-1.0, 1.0);
+            }
+        }
         Some(Act {
             record,
             execute: to_targets(w, a),

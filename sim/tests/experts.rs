@@ -76,14 +76,23 @@ fn seeds_randomize_scene_and_base() {
 
 #[test]
 fn demonstrations_record_the_expert_correction_not_the_executed_noise() {
-    use foresight_sim::expert_episode_with_noise;
-    for task in TASKS {
-        let clean = expert_episode_with_noise(task, 3, 0.0);
-        let dart = expert_episode_with_noise(task, 3, 0.15);
-        // the same first state, so the same recorded command: the noise is not in the record
-        assert_eq!(clean.steps[0].obs, dart.steps[0].obs, "{task}");
-        assert_eq!(clean.steps[0].action, dart.steps[0].action, "{task}");
-        // but it was executed: the states the demonstration visits differ
-        assert_ne!(clean.steps[5].obs, dart.steps[5].obs, "{task}");
+    use foresight_sim::{Dart, expert_episode_with_dart};
+    for hold in [1, 8] {
+        for task in TASKS {
+            let clean = expert_episode_with_dart(task, 3, Dart::OFF);
+            let dart = expert_episode_with_dart(
+                task,
+                3,
+                Dart {
+                    amplitude: 0.15,
+                    hold,
+                },
+            );
+            // the same first state, so the same recorded command: the noise is not in the record
+            assert_eq!(clean.steps[0].obs, dart.steps[0].obs, "{task}");
+            assert_eq!(clean.steps[0].action, dart.steps[0].action, "{task}");
+            // but it was executed: the states the demonstration visits differ
+            assert_ne!(clean.steps[5].obs, dart.steps[5].obs, "{task} hold {hold}");
+        }
     }
 }

@@ -1,7 +1,7 @@
 //! The MLP variants: the flattened chunk, sigma and the context in, one feature vector per
 //! chunk step out (so the same two heads apply). `Mlp` is a plain stack of layers whose output
 //! layer emits d_model features per step; `ResidualMlp` is a stack of pre-norm residual blocks
-//! (LayerNorm, d -> mlp_ratio * d -> d) with a narrow per-step output of
+//! (LayerNorm, d -> mlp_ratio * d -> d) with a narrow per-step output of at most
 //! [`RESIDUAL_TOKEN_WIDTH`], so its compute goes into depth and width instead of the output.
 
 use super::sigma_embedding;
@@ -10,7 +10,8 @@ use burn::nn::{LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::silu;
 
-/// Features per chunk step out of the residual trunk (the heads' input width).
+/// Features per chunk step out of the residual trunk (the heads' input width), or d_model where
+/// that is narrower (a tiny trunk stays tiny).
 pub const RESIDUAL_TOKEN_WIDTH: usize = 64;
 
 /// z + W2 silu(W1 LN(z)).
@@ -46,7 +47,7 @@ pub struct MlpTrunk {
 /// Width of the per-step features a trunk of `config` emits.
 pub fn token_width(config: &PolicyConfig) -> usize {
     match config.backbone {
-        Backbone::ResidualMlp => RESIDUAL_TOKEN_WIDTH,
+        Backbone::ResidualMlp => RESIDUAL_TOKEN_WIDTH.min(config.d_model),
         Backbone::Mlp | Backbone::Transformer => config.d_model,
     }
 }
