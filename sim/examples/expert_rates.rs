@@ -10,11 +10,13 @@ fn main() {
         .and_then(|s| s.parse().ok())
         .unwrap_or(40);
     let only: Option<String> = std::env::args().nth(2);
-    let var = |k: &str| std::env::var(k).ok().and_then(|v| v.parse().ok());
+    let var = |k: &str| std::env::var(k).ok();
     let dart = Dart {
-        amplitude: var("DART").unwrap_or(foresight_sim::EXPERT_DART.amplitude),
+        amplitude: var("DART")
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(foresight_sim::EXPERT_DART.amplitude),
         hold: var("DART_HOLD")
-            .map(|h: f32| h as u32)
+            .and_then(|v| v.parse().ok())
             .unwrap_or(foresight_sim::EXPERT_DART.hold),
     };
     for task in TASKS {

@@ -77,6 +77,20 @@ fn seeds_randomize_scene_and_base() {
 #[test]
 fn demonstrations_record_the_expert_correction_not_the_executed_noise() {
     use foresight_sim::{Dart, expert_episode_with_dart};
+    for task in TASKS {
+        let held = |hold| {
+            expert_episode_with_dart(
+                task,
+                3,
+                Dart {
+                    amplitude: 0.15,
+                    hold,
+                },
+            )
+        };
+        // noise held for 8 steps takes the demonstration elsewhere than noise drawn every step
+        assert_ne!(held(1).steps[5].obs, held(8).steps[5].obs, "{task}");
+    }
     for hold in [1, 8] {
         for task in TASKS {
             let clean = expert_episode_with_dart(task, 3, Dart::OFF);
