@@ -225,10 +225,9 @@ fn home_tgt(w: &World, arm: usize) -> Vector {
 // ---------------------------------------------------------------------------------------------
 // Cube-Stack
 
-/// Half the cube's edge. Suite v5 calibration: 25 mm (v1-v4: 20 mm), so that the 2.5 cm a cube
-/// may sit off the one below covers the base policy's median release error of 22 mm there
-/// (docs/results.md, "Suite v5").
-pub const CUBE_H: f32 = 0.025;
+/// Half the cube's edge. Suite v6 calibration: 20 mm (v5: 25 mm, v1-v4: 20 mm), about twice the
+/// residual base's p75 release error of 10 mm on the third cube (docs/results.md, "Suite v6").
+pub const CUBE_H: f32 = 0.020;
 /// A cube is released within this distance (m) of its goal, horizontally and vertically: well
 /// inside the 2 cm it may sit off the cube below.
 const CUBE_RELEASE: f32 = 0.008;
@@ -411,7 +410,9 @@ impl Task for CubeStack {
 // ---------------------------------------------------------------------------------------------
 // Pick-Trash
 
-const BIN_IN: [f32; 2] = [0.07, 0.07];
+/// Inner half-widths of the trash bin. Suite v6 calibration: 50 mm (v1-v5: 70 mm), about five
+/// times the residual base's p90 release error of 9 mm (docs/results.md, "Suite v6").
+const BIN_IN: [f32; 2] = [0.05, 0.05];
 const BIN_WALL: f32 = 0.10;
 const BIN_T: f32 = 0.008;
 const BALL_R: f32 = 0.022;
@@ -939,7 +940,9 @@ impl Task for SetPaperRoll {
 
 const SB_IN: [f32; 2] = [0.045, 0.045];
 const SB_WALL: f32 = 0.035;
-const LB_IN: [f32; 2] = [0.085, 0.085];
+/// Inner half-widths of the large bowl. Suite v6 calibration: 60 mm (v1-v5: 85 mm), about five
+/// times the residual base's release errors of 7-12 mm (docs/results.md, "Suite v6").
+const LB_IN: [f32; 2] = [0.06, 0.06];
 const LB_WALL: f32 = 0.045;
 const BOWL_T: f32 = 0.006;
 const PEANUT_R: f32 = 0.011;

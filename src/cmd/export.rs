@@ -22,7 +22,7 @@ pub enum ExportFormat {
 
 #[derive(Args)]
 pub struct ExportArgs {
-    /// A ForesightFlow policy checkpoint (e.g. data/base-v5).
+    /// A ForesightFlow policy checkpoint (e.g. data/base-v6).
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Target format.
