@@ -278,6 +278,49 @@ impl World {
         self.base_rot * Rotation::from_rotation_x(self.grippers[arm].wrist)
     }
 
+    /// Whether `obj`, placed at `pose`, overlaps a fixed object (a holder, a bin).
+    fn overlaps_fixed(&self, obj: usize, pose: &Pose) -> bool {
+        let shape = self.pw.colliders[self.objs[obj].collider].shape();
+        self.objs.iter().enumerate().any(|(i, o)| {
+            i != obj
+                && self.pw.bodies[o.body].is_fixed()
+                && rapier3d::parry::query::intersection_test(
+                    pose,
+                    shape,
+                    self.pw.colliders[o.collider].position(),
+                    self.pw.colliders[o.collider].shape(),
+                )
+                .is_ok_and(|hit| hit.intersecting)
+        })
+    }
+
+    /// The TCP height at which `arm`, moving down to `target` (world) with `obj` held, stops
+    /// on fixed furniture: a held object is kinematic and would pass through fixed bodies,
+    /// letting a policy push a paper roll through its holder's base, into states no expert
+    /// visits. A sideways move into furniture is left as it is (the table's clamp above
+    /// handles the table).
+    fn lowest_free_height(&self, obj: usize, target: Vector, rot: Rotation, arm: usize) -> f32 {
+        let g = &self.grippers[arm];
+        if target.z >= g.pos.z {
+            return target.z;
+        }
+        let at = |z: f32| Pose::from_parts(Vector::new(target.x, target.y, z), rot) * g.rel;
+        if self.overlaps_fixed(obj, &at(g.pos.z)) || !self.overlaps_fixed(obj, &at(target.z)) {
+            return target.z;
+        }
+        // bisection between a blocked height and a free one: 2 cm to 0.02 mm in 10 halvings
+        let (mut blocked, mut free) = (target.z, g.pos.z);
+        for _ in 0..10 {
+            let mid = 0.5 * (blocked + free);
+            if self.overlaps_fixed(obj, &at(mid)) {
+                blocked = mid;
+            } else {
+                free = mid;
+            }
+        }
+        free
+    }
+
     /// The action that holds both grippers where they are (current TCP and wrist as targets,
     /// grips as they are).
     pub fn hold_action(&self) -> [f32; 10] {
@@ -335,6 +378,7 @@ impl World {
                 if aabb.mins.z < 0.0 {
                     new_pos.z -= aabb.mins.z;
                 }
+                new_pos.z = self.lowest_free_height(obj, new_pos, rot, arm);
             }
             let g = &mut self.grippers[arm];
             g.vel = (new_pos - g.pos) / dt;

@@ -172,3 +172,63 @@ fn a_demonstration_replays_from_its_recorded_actions() {
         }
     }
 }
+
+/// set_paper_roll replayed from its expert until the left gripper holds the roll alone.
+fn left_holding_the_roll() -> (Sim, usize) {
+    let ep = foresight_sim::expert_episode("set_paper_roll", 4);
+    let mut sim = Sim::new();
+    sim.reset("set_paper_roll", 4).unwrap();
+    let roll = sim.world().unwrap().find("paper_roll").unwrap();
+    for step in &ep.steps {
+        sim.step(&step.action).unwrap();
+        let w = sim.world().unwrap();
+        if w.held_by(roll) == Some(LEFT) && w.grippers[RIGHT].held.is_none() {
+            return (sim, roll);
+        }
+    }
+    panic!("the expert never handed the roll to the left gripper");
+}
+
+/// Drives the left TCP so that the held roll's centre heads for `centre` (world), `steps` times;
+/// returns the lowest point of the roll.
+fn carry_roll_to(sim: &mut Sim, roll: usize, centre: [f32; 3], steps: usize) -> f32 {
+    for _ in 0..steps {
+        let w = sim.world().unwrap();
+        let offset = w.pos(roll) - w.grippers[LEFT].pos;
+        let c = rapier3d::prelude::Vector::new(centre[0], centre[1], centre[2]);
+        let tcp = w.to_base(c - offset);
+        let mut a = w.hold_action();
+        a[0..3].copy_from_slice(&[tcp.x, tcp.y, tcp.z]);
+        sim.step(&a).unwrap();
+    }
+    let w = sim.world().unwrap();
+    assert_eq!(w.held_by(roll), Some(LEFT), "the roll was dropped");
+    w.pw.colliders[w.objs[roll].collider].compute_aabb().mins.z
+}
+
+#[test]
+fn a_held_object_stops_on_fixed_furniture_instead_of_passing_through() {
+    // lowered 2 cm off the post's axis (clear of the post), the roll's wall lands on the
+    // holder's 10 mm base; before suite v6 it went through it down to the table
+    let (mut sim, roll) = left_holding_the_roll();
+    let holder = sim
+        .world()
+        .unwrap()
+        .pos(sim.world().unwrap().find("holder").unwrap());
+    let (x, y) = (holder.x + 0.02, holder.y);
+    carry_roll_to(&mut sim, roll, [x, y, 0.25], 25);
+    let bottom = carry_roll_to(&mut sim, roll, [x, y, -0.2], 25);
+    assert!(
+        (bottom - 0.010).abs() < 1e-3,
+        "the roll's bottom at {bottom} m, not on the holder's base (0.010 m)"
+    );
+    // the same descent away from the holder reaches the table
+    let (mut sim, roll) = left_holding_the_roll();
+    let (x, y) = (holder.x, holder.y - 0.22);
+    carry_roll_to(&mut sim, roll, [x, y, 0.25], 25);
+    let bottom = carry_roll_to(&mut sim, roll, [x, y, -0.2], 25);
+    assert!(
+        bottom.abs() < 2e-3,
+        "the roll's bottom at {bottom} m, not on the table"
+    );
+}
