@@ -61,14 +61,16 @@ use script::{Kind, Runner, Skill};
 use tasks::{Eval, Status, Style, Task};
 use world::World;
 
-/// Task names, in the order of the observation's one-hot.
-pub const TASKS: [&str; 5] = [
-    "cube_stack",
-    "pick_trash",
-    "set_paper_roll",
-    "transfer_food",
-    "wipe_whiteboard",
-];
+/// Task names, in the order of the observation's one-hot: the names of [`tasks::REGISTRY`].
+pub const TASKS: [&str; 5] = {
+    let mut names = [""; tasks::REGISTRY.len()];
+    let mut i = 0;
+    while i < names.len() {
+        names[i] = tasks::REGISTRY[i].name;
+        i += 1;
+    }
+    names
+};
 pub const ACTION_DIM: usize = 10;
 pub const MAX_SLOTS: usize = 10;
 /// Stages of the longest task (the observation's done flags).
@@ -203,17 +205,16 @@ impl Default for Sim {
 
 /// The spec of a task by name.
 pub fn spec(task: &str) -> anyhow::Result<EnvSpec> {
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let (_, t) = tasks::build(task, &mut rng).with_context(|| format!("unknown task `{task}`"))?;
+    let t = tasks::info(task).with_context(|| format!("unknown task `{task}`"))?;
     Ok(EnvSpec {
         task: task.to_string(),
-        instruction: t.instruction().to_string(),
+        instruction: t.instruction.to_string(),
         obs_dim: OBS_DIM,
         action_dim: ACTION_DIM,
         privileged_dim: PRIVILEGED_DIM,
         control_hz: world::CONTROL_HZ,
-        max_steps: t.max_steps(),
-        stage_names: t.stage_names().iter().map(|s| s.to_string()).collect(),
+        max_steps: t.max_steps,
+        stage_names: t.stage_names.iter().map(|s| s.to_string()).collect(),
         action_anchors: ACTION_ANCHORS.to_vec(),
     })
 }
