@@ -271,11 +271,13 @@ fn diagnose(policy: &foresight_policy::Policy, task: &str, exec: usize) -> anyho
             for (t, s) in ep.steps.iter().enumerate().step_by(2) {
                 if s.obs[arm * 6 + 5] > 0.5 || (t > 0 && ep.steps[t - 1].obs[arm * 6 + 5] > 0.5) {
                     println!(
-                        "      t{t} arm{arm} z {:.0} dest-active ({:.0}, {:.0}, {:.0}) grip {:.1} act z {:.0}",
+                        "      t{t} arm{arm} z {:.0} wrist {:.2} dest-active ({:.0}, {:.0}, {:.0}) slot 0 scalar {:.2} grip {:.1} act z {:.0}",
                         s.obs[arm * 6 + 2] * 1000.0,
+                        s.obs[arm * 6 + 3],
                         s.obs[123] * 1000.0,
                         s.obs[124] * 1000.0,
                         s.obs[125] * 1000.0,
+                        s.obs[20], // slot 0: x, y, z, scalar (the roll: its uprightness)
                         s.action[arm * 5 + 4],
                         s.action[arm * 5 + 2] * 1000.0
                     );

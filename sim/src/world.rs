@@ -278,47 +278,75 @@ impl World {
         self.base_rot * Rotation::from_rotation_x(self.grippers[arm].wrist)
     }
 
-    /// Whether `obj`, placed at `pose`, overlaps a fixed object (a holder, a bin).
-    fn overlaps_fixed(&self, obj: usize, pose: &Pose) -> bool {
-        let shape = self.pw.colliders[self.objs[obj].collider].shape();
-        self.objs.iter().enumerate().any(|(i, o)| {
-            i != obj
-                && self.pw.bodies[o.body].is_fixed()
-                && rapier3d::parry::query::intersection_test(
-                    pose,
-                    shape,
-                    self.pw.colliders[o.collider].position(),
-                    self.pw.colliders[o.collider].shape(),
-                )
-                .is_ok_and(|hit| hit.intersecting)
-        })
+    /// The fixed objects other than `obj` (a holder, a bin), as their convex parts (world poses):
+    /// a compound counts part by part, so a roll that already touches the holder's post still
+    /// lands on its base.
+    fn fixed_parts(&self, obj: usize) -> Vec<(Pose, &dyn Shape)> {
+        let mut parts = Vec::new();
+        for (i, o) in self.objs.iter().enumerate() {
+            if i == obj || !self.pw.bodies[o.body].is_fixed() {
+                continue;
+            }
+            let c = &self.pw.colliders[o.collider];
+            match c.shape().as_compound() {
+                Some(compound) => parts.extend(
+                    compound
+                        .shapes()
+                        .iter()
+                        .map(|(pose, shape)| (*c.position() * *pose, &**shape as &dyn Shape)),
+                ),
+                None => parts.push((*c.position(), c.shape())),
+            }
+        }
+        parts
     }
 
     /// The TCP height at which `arm`, moving down to `target` (world) with `obj` held, stops
     /// on fixed furniture: a held object is kinematic and would pass through fixed bodies,
     /// letting a policy push a paper roll through its holder's base, into states no expert
-    /// visits. A sideways move into furniture is left as it is (the table's clamp above
-    /// handles the table).
+    /// visits. Parts the object already overlaps (pushed into sideways) do not stop it.
     fn lowest_free_height(&self, obj: usize, target: Vector, rot: Rotation, arm: usize) -> f32 {
         let g = &self.grippers[arm];
         if target.z >= g.pos.z {
             return target.z;
         }
+        let held = self.pw.colliders[self.objs[obj].collider].shape();
         let at = |z: f32| Pose::from_parts(Vector::new(target.x, target.y, z), rot) * g.rel;
-        if self.overlaps_fixed(obj, &at(g.pos.z)) || !self.overlaps_fixed(obj, &at(target.z)) {
-            return target.z;
-        }
-        // bisection between a blocked height and a free one: 2 cm to 0.02 mm in 10 halvings
-        let (mut blocked, mut free) = (target.z, g.pos.z);
-        for _ in 0..10 {
-            let mid = 0.5 * (blocked + free);
-            if self.overlaps_fixed(obj, &at(mid)) {
-                blocked = mid;
-            } else {
-                free = mid;
+        let hits = |pose: &Pose, part: &(Pose, &dyn Shape)| {
+            rapier3d::parry::query::intersection_test(pose, held, &part.0, part.1)
+                .is_ok_and(|hit| hit.intersecting)
+        };
+        let start = at(g.pos.z);
+        let parts: Vec<_> = self
+            .fixed_parts(obj)
+            .into_iter()
+            .filter(|part| !hits(&start, part))
+            .collect();
+        let blocked = |z: f32| {
+            let pose = at(z);
+            parts.iter().any(|part| hits(&pose, part))
+        };
+        // sweep down in 2.5 mm samples (no part is thinner), then bisect the first contact
+        let samples = ((g.pos.z - target.z) / 0.0025).ceil().max(1.0) as usize;
+        let mut free = g.pos.z;
+        for k in 1..=samples {
+            let z = g.pos.z + (target.z - g.pos.z) * k as f32 / samples as f32;
+            if !blocked(z) {
+                free = z;
+                continue;
             }
+            let mut hit = z;
+            for _ in 0..10 {
+                let mid = 0.5 * (hit + free);
+                if blocked(mid) {
+                    hit = mid;
+                } else {
+                    free = mid;
+                }
+            }
+            return free;
         }
-        free
+        target.z
     }
 
     /// The action that holds both grippers where they are (current TCP and wrist as targets,

@@ -222,6 +222,15 @@ fn a_held_object_stops_on_fixed_furniture_instead_of_passing_through() {
         (bottom - 0.010).abs() < 1e-3,
         "the roll's bottom at {bottom} m, not on the holder's base (0.010 m)"
     );
+    // pushed on along the base until its wall runs into the post, it still rests on the base
+    for i in 1..=6 {
+        let bottom = carry_roll_to(&mut sim, roll, [x + 0.005 * i as f32, y, -0.2], 1);
+        assert!(
+            (bottom - 0.010).abs() < 1e-3,
+            "{} mm off the axis: the roll's bottom at {bottom} m, not on the base",
+            20 + 5 * i
+        );
+    }
     // the same descent away from the holder reaches the table
     let (mut sim, roll) = left_holding_the_roll();
     let (x, y) = (holder.x, holder.y - 0.22);

@@ -202,7 +202,40 @@ pub(crate) fn comparison(before: &[TaskResult], after: &[TaskResult]) -> String 
     s
 }
 
+/// Wall time of each phase, for the report: where a run's minutes go.
+struct Phases {
+    last: Instant,
+    done: Vec<(&'static str, f64)>,
+}
+
+impl Phases {
+    fn start() -> Self {
+        Phases {
+            last: Instant::now(),
+            done: Vec::new(),
+        }
+    }
+    /// Ends the phase called `name` now.
+    fn end(&mut self, name: &'static str) {
+        let now = Instant::now();
+        self.done.push((name, (now - self.last).as_secs_f64()));
+        self.last = now;
+    }
+    fn total_s(&self) -> f64 {
+        self.done.iter().map(|(_, s)| s).sum()
+    }
+    fn markdown(&self) -> String {
+        let mut t = String::from("| phase | wall time |\n|---|---|\n");
+        for (name, s) in &self.done {
+            t.push_str(&format!("| {name} | {:.0} s |\n", s));
+        }
+        t.push_str(&format!("| total | {:.1} min |\n", self.total_s() / 60.0));
+        t
+    }
+}
+
 pub fn run(args: UpArgs) -> anyhow::Result<()> {
+    let mut phases = Phases::start();
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {
         PathBuf::from(format!(
             "runs/up-{}",
@@ -244,6 +277,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         learner_cfg.init_checkpoint = Some(args.base.clone());
         format!("`{}`, {}", args.base.display(), base.summary())
     };
+    phases.end("base policy (cached or pretrained)");
     if !args.dataset.exists() {
         println!(
             "\n[2/6] generating the default dataset in {}",
@@ -258,6 +292,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     }
     let dataset_suite = foresight_sim::dataset::dataset_suite_version(&args.dataset)?
         .map_or("unknown".to_string(), |v| format!("v{v}"));
+    phases.end("dataset (cached or generated)");
 
     println!(
         "\n[3/6] offline {} ({} steps, batch {})",
@@ -296,6 +331,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     );
     let offline_policy = trainer.policy();
     drop(trainer);
+    phases.end("offline fine-tuning");
 
     // 3. Success rate of the offline policy.
     let settings = RolloutSettings {
@@ -318,6 +354,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         run_dir.join("eval-before.json"),
         serde_json::to_vec_pretty(&before)?,
     )?;
+    phases.end("evaluation before");
 
     // 4. The services, as processes over Zenoh on loopback: peers in a full mesh, with no
     // router. Each listens on its own port and connects to every service started before it
@@ -453,6 +490,8 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         anyhow::bail!("a service stopped early: {why}");
     }
 
+    phases.end("online improvement (services up to stopped)");
+
     // 5. Success rate after online improvement.
     let ckpt = learner_cfg.checkpoint_dir();
     let improved = foresight_policy::load_policy(&ckpt, None)?;
@@ -472,13 +511,15 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         run_dir.join("eval-after.json"),
         serde_json::to_vec_pretty(&after)?,
     )?;
+    phases.end("evaluation after");
 
     let table = comparison(&before, &after);
     let report = format!(
         "# foresight up\n\nEmbedded suite v{}, dataset {} suite {dataset_suite}; base policy \
          {base_line}; offline phase {} steps{}; {} evaluation trials per task before and after, \
          K = {}, {} steps of each chunk executed, the same trial seeds before and after.\n\n\
-         before (offline policy):\n\n{}\nafter {} min online with {} actors:\n\n{}\nchange:\n\n{}",
+         before (offline policy):\n\n{}\nafter {} min online with {} actors:\n\n{}\nchange:\n\n{}\n\
+         wall time:\n\n{}",
         foresight_sim::SUITE_VERSION,
         args.dataset.display(),
         args.offline_steps,
@@ -494,10 +535,12 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         args.minutes,
         args.actors,
         markdown(&after),
-        table
+        table,
+        phases.markdown()
     );
     std::fs::write(run_dir.join("report.md"), &report)?;
     println!("\n{table}");
+    println!("{}", phases.markdown());
     println!(
         "run directory: {} (checkpoints, episodes in the replay store, logs, metrics snapshot, report.md)",
         run_dir.display()
@@ -517,6 +560,19 @@ mod tests {
             stage_score: score,
             stage_completion: vec![],
         }
+    }
+
+    #[test]
+    fn phases_table_lists_each_phase_and_the_total() {
+        let mut p = Phases::start();
+        p.done = vec![("offline fine-tuning", 120.0), ("evaluation before", 60.4)];
+        let t = p.markdown();
+        assert!(t.contains("| offline fine-tuning | 120 s |"), "{t}");
+        assert!(t.contains("| evaluation before | 60 s |"), "{t}");
+        assert!(t.contains("| total | 3.0 min |"), "{t}");
+        p.end("next");
+        assert_eq!(p.done.len(), 3);
+        assert!(p.done[2].1 >= 0.0 && p.done[2].1 < 60.0);
     }
 
     #[test]
