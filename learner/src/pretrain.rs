@@ -28,10 +28,12 @@ use std::time::Instant;
 pub const BASE_SEED_BASE: u64 = 3_000_000;
 /// Where `foresight pretrain`, `reproduce` and `up` keep the base by default.
 pub const DEFAULT_BASE_DIR: &str = "data/base-v6";
-/// Gradient steps of the default base.
-pub const DEFAULT_BASE_STEPS: u64 = 24_000;
-/// Expert demonstrations per task of the default base.
-pub const DEFAULT_BASE_EXPERTS: usize = 200;
+/// Gradient steps of the default base. Suite v6: 12,000 (v5: 24,000), about 34 passes over its
+/// 44,612 chunks.
+pub const DEFAULT_BASE_STEPS: u64 = 12_000;
+/// Expert demonstrations per task of the default base. Suite v6 calibration: 50 (v1-v5: 200),
+/// so that the base leaves failures to learn from (docs/results.md, "Suite v6").
+pub const DEFAULT_BASE_EXPERTS: usize = 50;
 /// The base's record, beside the checkpoint's files.
 pub const BASE_FILE: &str = "base.json";
 

@@ -13,7 +13,8 @@ pub const AUTONOMOUS_SEED_BASE: u64 = 1_000_000;
 
 #[derive(Clone, Debug)]
 pub struct DatasetConfig {
-    /// Expert episodes per task (seeds `0..expert`).
+    /// Expert episodes per task (seeds `0..expert`). Suite v6 calibration: 50 by default (v1-v5:
+    /// 200), as many as the base learns from (docs/results.md, "Suite v6").
     pub expert: usize,
     /// Autonomous episodes per task (seeds `AUTONOMOUS_SEED_BASE + 0..autonomous`).
     pub autonomous: usize,
@@ -27,7 +28,7 @@ pub struct DatasetConfig {
 impl Default for DatasetConfig {
     fn default() -> Self {
         DatasetConfig {
-            expert: 200,
+            expert: 50,
             autonomous: 100,
             tasks: TASKS.iter().map(|s| s.to_string()).collect(),
             threads: 0,

@@ -316,7 +316,9 @@ impl World {
             rapier3d::parry::query::intersection_test(pose, held, &part.0, part.1)
                 .is_ok_and(|hit| hit.intersecting)
         };
-        let start = at(g.pos.z);
+        // parts it is pushed into: those it overlaps 1 mm above where it is (a part it rests on,
+        // within the contact test's tolerance, still counts as below it)
+        let start = at(g.pos.z + 0.001);
         let parts: Vec<_> = self
             .fixed_parts(obj)
             .into_iter()

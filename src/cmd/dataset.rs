@@ -16,8 +16,8 @@ pub enum DatasetCommand {
         /// Output directory (one sub-directory per task).
         #[arg(long, default_value = "data/dataset")]
         out: PathBuf,
-        /// Expert episodes per task.
-        #[arg(long, default_value_t = 200)]
+        /// Expert episodes per task (the default dataset's: suite v6 has 50).
+        #[arg(long, default_value_t = foresight_sim::dataset::DatasetConfig::default().expert)]
         expert: usize,
         /// Autonomous episodes per task.
         #[arg(long, default_value_t = 100)]
