@@ -1,5 +1,5 @@
 //! Control steps per second per core for each task, and the wall time to generate the default
-//! dataset (200 expert + 100 autonomous episodes per task, both cores).
+//! scripted dataset of suites v1-v5 (200 expert + 100 autonomous episodes per task, both cores).
 //!
 //! `cargo bench -p foresight-sim` (set FORESIGHT_BENCH_SKIP_DATASET=1 to skip the dataset part).
 
@@ -74,6 +74,8 @@ fn main() {
     }
     let dir = tempfile::tempdir().expect("tempdir");
     let cfg = DatasetConfig {
+        expert: 200,
+        autonomous: 100,
         resume: false,
         ..DatasetConfig::default()
     };

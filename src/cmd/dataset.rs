@@ -345,7 +345,7 @@ pub fn generate(out: &Path, cfg: &DatasetConfig) -> anyhow::Result<()> {
 /// Rollouts per task of `dataset rollouts` and of the base in the default dataset.
 pub const DEFAULT_ROLLOUTS: usize = 100;
 
-/// The default dataset of `up` and `reproduce`: 200 expert demonstrations per task and, given
+/// The default dataset of `up` and `reproduce`: 50 expert demonstrations per task (suite v6) and, given
 /// the base policy, 100 of its own rollouts per task at K = 1: the robot's own mixed-quality
 /// experience, the paper's fine-tuning data (the scripted failures of the generator taught BC
 /// behaviours the base never had, docs/results.md). Without a base (`--no-base`), 100
