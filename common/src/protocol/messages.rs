@@ -19,7 +19,7 @@ pub fn episode_digest(ep: &Episode) -> [u8; 32] {
     sha256(&content_bytes(&Wire(ep)))
 }
 
-pub(super) fn validate_episode(ep: &Episode) -> Result<(), String> {
+fn validate_episode(ep: &Episode) -> Result<(), String> {
     if ep.schema_version != EPISODE_SCHEMA_VERSION {
         return Err(format!(
             "episode `{}` has episode schema version {}, this build reads {}; run the same \
@@ -188,7 +188,7 @@ pub struct LabeledEpisode {
 
 /// Schema 2 of [`LabeledEpisode`] (before signatures), still read from replay stores.
 #[derive(Deserialize)]
-pub(super) struct LabeledEpisodeV2 {
+struct LabeledEpisodeV2 {
     actor_id: String,
     #[serde(with = "episode_wire")]
     episode: Episode,
@@ -210,12 +210,7 @@ impl LabeledEpisode {
             finished_unix_ms: old.finished_unix_ms,
             signature: Sig::default(),
         };
-        msg.validate().map_err(|detail| DecodeError {
-            key: key.to_string(),
-            kind: Self::KIND,
-            problem: DecodeProblem::Invalid { detail },
-        })?;
-        Ok(msg)
+        msg.validated(key)
     }
 }
 

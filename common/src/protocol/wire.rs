@@ -14,7 +14,7 @@ pub const WIRE_MAGIC: u32 = u32::from_le_bytes(*b"FSF\x01");
 /// are refused before any allocation.
 pub const MAX_MESSAGE_BYTES: usize = 512 << 20;
 
-pub(super) fn bincode_config() -> impl bincode::config::Config {
+fn bincode_config() -> impl bincode::config::Config {
     bincode::config::standard().with_limit::<MAX_MESSAGE_BYTES>()
 }
 
@@ -192,12 +192,19 @@ pub trait WireMessage: Serialize + DeserializeOwned {
             });
         }
         let msg: Self = decode_body(key, Self::KIND, body)?;
-        msg.validate().map_err(|detail| DecodeError {
-            key: key.to_string(),
-            kind: Self::KIND,
-            problem: DecodeProblem::Invalid { detail },
-        })?;
-        Ok(msg)
+        msg.validated(key)
+    }
+
+    /// `self` when its content checks pass, else the error that names `key` and the problem.
+    fn validated(self, key: &str) -> Result<Self, DecodeError> {
+        match self.validate() {
+            Ok(()) => Ok(self),
+            Err(detail) => Err(DecodeError {
+                key: key.to_string(),
+                kind: Self::KIND,
+                problem: DecodeProblem::Invalid { detail },
+            }),
+        }
     }
 }
 
@@ -234,7 +241,7 @@ pub(super) fn decode_header<'a>(
 /// may not make the decoder allocate more than this multiple of what was received (a 12-byte
 /// message claiming a 16 MiB string is refused before the allocation). In-memory episodes are
 /// at most ~24x their encoding (a step with empty vectors: 3 bytes on the wire, 72 in memory).
-pub(super) const CLAIM_PER_BYTE: usize = 64;
+const CLAIM_PER_BYTE: usize = 64;
 
 /// `bincode::serde::decode_from_slice` (standard config) with a size limit of
 /// [`CLAIM_PER_BYTE`] times the input (at least 64 KiB, at most [`MAX_MESSAGE_BYTES`]): for

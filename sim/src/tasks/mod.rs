@@ -1,5 +1,6 @@
-//! The five tasks, one file each, and the registry that lists them: scene construction with per-trial randomization, stage predicates with the
-//! paper's 0 / 0.5 / 1 scoring (appendix D.2), observation slots, and the expert plan.
+//! The five tasks, one file each, and the registry that lists them: scene construction with
+//! per-trial randomization, stage predicates with the paper's 0 / 0.5 / 1 scoring (appendix
+//! D.2), observation slots, and the expert plan.
 
 use crate::script::{Block, Skill, tgt};
 use crate::world::{GripEvent, LEFT, Lid, RIGHT, World, cuboid, open_box};
