@@ -204,6 +204,15 @@ impl AnyPolicy {
 }
 
 impl AnyPolicy {
+    /// The acting flow's config, to change its inference settings (noise scale, guidance).
+    pub fn config_mut(&mut self) -> &mut PolicyConfig {
+        match self {
+            AnyPolicy::ForesightFlow(p) => &mut p.config,
+            AnyPolicy::Idql(p) => &mut p.flow.config,
+            AnyPolicy::Fql(p) => &mut p.config,
+        }
+    }
+
     /// The ForesightFlow policy, for the analyses that read its potential.
     pub fn as_foresight(&self) -> Option<&Policy> {
         match self {

@@ -49,6 +49,9 @@ pub enum DatasetCommand {
         /// Best-of-K candidates per decision.
         #[arg(long, default_value_t = 1)]
         k: usize,
+        /// The sampler's noise scale (temperature) while collecting; default: the checkpoint's.
+        #[arg(long)]
+        noise_scale: Option<f64>,
         /// Tasks (default: all five).
         #[arg(long, num_args = 1.., value_delimiter = ',')]
         tasks: Vec<String>,
@@ -151,7 +154,8 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
             k,
             tasks,
             threads,
-        } => rollouts(&checkpoint, &out, episodes, k, tasks, threads),
+            noise_scale,
+        } => rollouts(&checkpoint, &out, episodes, k, noise_scale, tasks, threads),
         DatasetCommand::Inspect { path, events } => inspect(&path, events),
         DatasetCommand::Import {
             from: DatasetFormat::Lerobot,
@@ -359,7 +363,7 @@ pub fn generate_default(out: &Path, base: Option<&Path>) -> anyhow::Result<()> {
         ..DatasetConfig::default()
     };
     generate(out, &experts)?;
-    rollouts(base, out, DEFAULT_ROLLOUTS, 1, Vec::new(), 0)
+    rollouts(base, out, DEFAULT_ROLLOUTS, 1, None, Vec::new(), 0)
 }
 
 /// Seeds of `dataset rollouts` start here.
@@ -370,12 +374,17 @@ fn rollouts(
     out: &Path,
     episodes: usize,
     k: usize,
+    noise_scale: Option<f64>,
     tasks: Vec<String>,
     threads: usize,
 ) -> anyhow::Result<()> {
     anyhow::ensure!(episodes >= 1 && k >= 1, "--episodes and --k must be >= 1");
-    let policy = foresight_policy::load_any_policy(checkpoint)
+    let mut policy = foresight_policy::load_any_policy(checkpoint)
         .with_context(|| format!("loading the policy checkpoint {}", checkpoint.display()))?;
+    if let Some(scale) = noise_scale {
+        policy.config_mut().noise_scale = scale;
+        policy.config_mut().validate()?;
+    }
     let tasks = if tasks.is_empty() {
         super::eval::all_tasks()
     } else {

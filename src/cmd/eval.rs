@@ -19,6 +19,18 @@ pub struct EvalArgs {
     /// Best-of-K candidates per decision.
     #[arg(long, default_value_t = 5)]
     pub k: usize,
+    /// How a ForesightFlow policy uses its potential: `best_of_k` (the paper's self-guided
+    /// inference) or `success` (actions drawn conditioned on s = 1, K ignored). Default: the
+    /// checkpoint's own.
+    #[arg(long)]
+    pub guidance: Option<foresight_policy::Guidance>,
+    /// With `--guidance success`: the push away from the failure-conditioned velocity, w in
+    /// v_1 + w (v_1 - v_0). Default: the checkpoint's own.
+    #[arg(long)]
+    pub guidance_weight: Option<f64>,
+    /// The sampler's noise scale (temperature); default: the checkpoint's.
+    #[arg(long)]
+    pub noise_scale: Option<f64>,
     /// Steps of each chunk executed before deciding again.
     #[arg(long, default_value_t = foresight_actor::rollout::DEFAULT_EXECUTE_STEPS)]
     pub execute_steps: usize,
@@ -104,7 +116,7 @@ pub fn all_tasks() -> Vec<String> {
 
 pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     // ForesightFlow, IDQL or FQL: a method checkpoint says which.
-    let policy = foresight_policy::load_any_policy(&args.checkpoint).map_err(|e| {
+    let mut policy = foresight_policy::load_any_policy(&args.checkpoint).map_err(|e| {
         anyhow::anyhow!(
             "cannot load checkpoint {}: {e:#}\npass a checkpoint directory written by the learner \
              (runs/<run>/learner/checkpoints/latest) or by `foresight reproduce` \
@@ -112,9 +124,36 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             args.checkpoint.display()
         )
     })?;
+    if let Some(scale) = args.noise_scale {
+        policy.config_mut().noise_scale = scale;
+        policy.config_mut().validate()?;
+    }
+    if let Some(g) = args.guidance {
+        match &mut policy {
+            foresight_policy::AnyPolicy::ForesightFlow(p) => {
+                p.config.guidance = g;
+                if let Some(w) = args.guidance_weight {
+                    p.config.guidance_weight = w;
+                }
+                p.config.validate()?;
+            }
+            _ => anyhow::bail!(
+                "--guidance applies to ForesightFlow checkpoints; {} ranks its candidates with                  its critic",
+                policy.method()
+            ),
+        }
+    }
     let settings = RolloutSettings {
         k: args.k,
         execute_steps: args.execute_steps,
+    };
+    let sampling = match &policy {
+        foresight_policy::AnyPolicy::ForesightFlow(p)
+            if p.config.guidance == foresight_policy::Guidance::Success =>
+        {
+            format!("success-guided, w = {}", p.config.guidance_weight)
+        }
+        _ => format!("K = {}", args.k),
     };
     let (results, env_line) = if args.env == "sim" {
         let tasks = if args.tasks.is_empty() {
@@ -141,9 +180,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         );
     };
     println!(
-        "\n{} (K = {}, {} trials per task{env_line})\n",
+        "\n{} ({sampling}, {} trials per task{env_line})\n",
         args.checkpoint.display(),
-        args.k,
         args.trials
     );
     let table = markdown(&results);
@@ -152,9 +190,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         std::fs::write(
             &path,
             format!(
-                "{} (K = {}, {} trials per task{env_line})\n\n{table}",
+                "{} ({sampling}, {} trials per task{env_line})\n\n{table}",
                 args.checkpoint.display(),
-                args.k,
                 args.trials
             ),
         )?;
