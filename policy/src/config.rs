@@ -109,40 +109,6 @@ pub enum NormalizationMode {
     Quantile,
 }
 
-/// How a ForesightFlow policy uses its potential when it acts (inference only; the BC-style
-/// flows have no potential and ignore it).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Guidance {
-    /// The paper's self-guided inference: K candidates with their generated potential, the
-    /// best by its mean executed (Eq. 9, 17).
-    #[default]
-    BestOfK,
-    /// Success-conditioned sampling: the potential coordinate is held on the flow path to
-    /// s1 = 1, so the actions are drawn from the flow's model of chunks that complete their
-    /// stage (the joint flow on [a; s] learned both outcomes); candidates are not ranked.
-    Success,
-}
-
-impl Guidance {
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Guidance::BestOfK => "best_of_k",
-            Guidance::Success => "success",
-        }
-    }
-}
-
-impl std::str::FromStr for Guidance {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
-        [Guidance::BestOfK, Guidance::Success]
-            .into_iter()
-            .find(|g| g.as_str() == s)
-            .ok_or_else(|| anyhow::anyhow!("unknown guidance `{s}`; expected best_of_k or success"))
-    }
-}
-
 #[derive(Config, Debug, PartialEq)]
 pub struct PolicyConfig {
     /// Length of one primitive action, from the environment.
@@ -225,14 +191,6 @@ pub struct PolicyConfig {
     /// 0 = the deterministic flow from x0 = 0). Inference only.
     #[config(default = 1.0)]
     pub noise_scale: f64,
-    /// What acting does with the potential ([`Guidance`]). Inference only.
-    #[config(default = "Guidance::BestOfK")]
-    pub guidance: Guidance,
-    /// Under [`Guidance::Success`]: how far the action velocity is pushed away from the
-    /// failure-conditioned one, v_1 + w (v_1 - v_0) (0: the potential held on its path alone;
-    /// on suite v6, w = 2 cost 22 pp against w = 0, docs/results.md).
-    #[config(default = 0.0)]
-    pub guidance_weight: f64,
     #[config(default = 0)]
     pub seed: u64,
 }
@@ -298,13 +256,6 @@ impl PolicyConfig {
                 "policy config: Beta time sampling needs alpha, beta > 0".into(),
             )?;
         }
-        check(
-            self.guidance_weight.is_finite() && self.guidance_weight >= 0.0,
-            format!(
-                "policy config: `guidance_weight` must be a finite number >= 0, got {}",
-                self.guidance_weight
-            ),
-        )?;
         check(
             self.noise_scale.is_finite() && self.noise_scale >= 0.0,
             format!(

@@ -10,7 +10,7 @@
 
 use crate::config::PolicyConfig;
 use crate::critic::{CriticConfig, TwinQ, mse, scalar, soft_update, td_target};
-use crate::flow::{PotentialSlot, integrate, zero_potential};
+use crate::flow::{integrate, zero_potential};
 use crate::idql::{check_batch, critic_optimizer, host, mean};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
@@ -84,7 +84,7 @@ pub fn teacher_actions(
 ) -> Tensor<3> {
     let t = z.dims()[2];
     let cond = teacher.encode(context);
-    integrate(teacher, z, cond, nfe, PotentialSlot::Zero).narrow(2, 0, t - 1)
+    integrate(teacher, z, cond, nfe, false).narrow(2, 0, t - 1)
 }
 
 /// A copy of `model` on `device` as a fresh trainable network (through its record).

@@ -1,8 +1,8 @@
 //! Self-guided inference (section 3.5): K candidates integrated in ONE batched pass per Euler
 //! step, each scored by the mean of its generated potential, the best one executed.
 
-use crate::config::{Guidance, PolicyConfig};
-use crate::flow::{PotentialSlot, integrate};
+use crate::config::PolicyConfig;
+use crate::flow::integrate;
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use burn::prelude::*;
@@ -166,8 +166,7 @@ impl Policy {
     /// Integrates the K endpoints from the given noise ([K, H, d_a + 1] flat); returns them
     /// normalized as the network sees them (actions normalized and, for anchored dimensions,
     /// relative to `obs`; potential raw). A BC-style flow has no potential: its slot is held
-    /// at 0 (so the potential part of the noise is ignored) and comes back 0. With
-    /// [`Guidance::Success`] the slot is held on the path to 1 and comes back 1.
+    /// at 0 (so the potential part of the noise is ignored) and comes back 0.
     pub fn sample_endpoints(
         &self,
         obs: &[f32],
@@ -189,18 +188,13 @@ impl Policy {
             ),
             &self.device,
         );
-        let slot = if !self.config.loss_mode.has_potential() {
-            PotentialSlot::Zero
-        } else {
-            match self.config.guidance {
-                Guidance::BestOfK => PotentialSlot::Generated,
-                Guidance::Success => PotentialSlot::Conditioned {
-                    target: 1.0,
-                    weight: self.config.guidance_weight as f32,
-                },
-            }
-        };
-        Ok(integrate(&self.model, x0, cond, self.config.nfe, slot))
+        Ok(integrate(
+            &self.model,
+            x0,
+            cond,
+            self.config.nfe,
+            self.config.loss_mode.has_potential(),
+        ))
     }
 
     /// Best-of-K from the given noise (K = noise.len() / (H (d_a + 1))).
@@ -236,8 +230,7 @@ impl Policy {
         })
     }
 
-    /// Best-of-K with fresh noise from `rng`. Under [`Guidance::Success`] the candidates are
-    /// not ranked (every one carries the same potential), so one is drawn whatever `k` is.
+    /// Best-of-K with fresh noise from `rng`.
     pub fn decide(
         &self,
         obs: &[f32],
@@ -246,9 +239,7 @@ impl Policy {
         rng: &mut impl Rng,
     ) -> anyhow::Result<Decision> {
         anyhow::ensure!(k >= 1, "best-of-K needs K >= 1, got {k}");
-        let conditioned =
-            self.config.guidance == Guidance::Success && self.config.loss_mode.has_potential();
-        let noise = self.draw_noise(rng, if conditioned { 1 } else { k });
+        let noise = self.draw_noise(rng, k);
         self.decide_with_noise(obs, task, &noise)
     }
 }

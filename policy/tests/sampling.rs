@@ -268,102 +268,29 @@ fn parameter_counts_are_reported() {
     }
 }
 
-/// One observation, two outcomes: the chunks that complete their stage (y = 1) move +0.8, those
-/// that fail (y = 0) move -0.8, half each. The joint flow on [a; s] learns both, so plain draws
-/// mix them, while actions drawn with the potential held on the path to 1 (or to 0) take the
-/// outcome asked for.
+/// `AnyPolicy::config_mut` is what `eval --noise-scale` and `dataset rollouts --noise-scale`
+/// change: at noise scale 0 every draw is the same chunk, at the trained 1 they differ.
 #[test]
-fn success_guidance_draws_the_actions_of_the_outcome_it_is_conditioned_on() {
-    use foresight_policy::flow::{PotentialSlot, integrate};
-    use foresight_policy::{Backbone, Guidance, LossMode};
-    let config = PolicyConfig::new(2, 3, vec!["a".into()])
-        .with_backbone(Backbone::Mlp)
-        .with_horizon(4)
-        .with_d_model(64)
-        .with_depth(2)
-        .with_nfe(10)
-        .with_loss_mode(LossMode::Cfm)
-        .with_learning_rate(2e-3)
-        .with_ema_decay(0.0);
-    let mut t = Trainer::new(config.clone(), Normalizer::identity(3, 2)).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let b = 64;
-    for _ in 0..800 {
-        let y: Vec<f32> = (0..b).map(|_| rng.random_bool(0.5) as i32 as f32).collect();
-        let actions = y
-            .iter()
-            .flat_map(|&y| {
-                std::iter::repeat_n(if y > 0.5 { 0.8 } else { -0.8 }, config.horizon * 2)
-            })
-            .collect();
-        let batch = foresight_policy::Batch {
-            size: b,
-            obs: vec![0.3; b * 3],
-            task: vec![0; b],
-            actions,
-            y: y.clone(),
-            success: y,
-        };
-        t.train_step(&batch).unwrap();
-    }
-    let mut policy = t.policy();
-    let obs = [0.3f32; 3];
-    let draws = 200;
-    let positive_share = |policy: &foresight_policy::Policy, rng: &mut ChaCha8Rng| {
-        (0..draws)
-            .filter(|_| policy.decide(&obs, 0, 1, rng).unwrap().chunk[0] > 0.0)
-            .count() as f64
-            / draws as f64
+fn the_noise_scale_set_through_any_policy_is_the_one_that_acts() {
+    use foresight_policy::{AnyPolicy, ChunkPolicy};
+    let config = small_transformer();
+    let mut policy = AnyPolicy::ForesightFlow(trained(&config, 5).policy());
+    let obs = [0.1, 0.5, -0.3, 0.9, 0.0, 0.2];
+    let draw = |p: &AnyPolicy, seed: u64| {
+        p.decide_chunk(&obs, 0, 1, &mut ChaCha8Rng::seed_from_u64(seed))
+            .unwrap()
+            .chunk
     };
-    let plain = positive_share(&policy, &mut rng);
-    policy.config.guidance = Guidance::Success;
-    policy.config.guidance_weight = 2.0;
-    let success = positive_share(&policy, &mut rng);
-    let d = policy.decide(&obs, 0, 5, &mut rng).unwrap();
-    assert_eq!(d.scores.len(), 1, "success guidance draws one candidate");
-    assert!(d.potential.iter().all(|&s| (s - 1.0).abs() < 1e-6));
-    // Conditioned on failure, through the integrator the sampler uses.
-    let noise = policy.draw_noise(&mut rng, draws);
-    let x0 = burn::prelude::Tensor::<3>::from_data(
-        burn::prelude::TensorData::new(noise, [draws, config.horizon, 3]),
-        &policy.device,
+    assert_ne!(
+        draw(&policy, 1),
+        draw(&policy, 2),
+        "noise scale 1 draws differ"
     );
-    let cond = policy
-        .model
-        .encode(&foresight_policy::model::Context::from_host(
-            obs.repeat(draws),
-            vec![0; draws],
-            &policy.device,
-        ));
-    let failed = integrate(
-        &policy.model,
-        x0,
-        cond,
-        10,
-        PotentialSlot::Conditioned {
-            target: 0.0,
-            weight: 2.0,
-        },
-    )
-    .into_data()
-    .try_into_vec::<f32>()
-    .unwrap();
-    let failure_positive = failed
-        .chunks(config.horizon * 3)
-        .filter(|c| c[0] > 0.0)
-        .count() as f64
-        / draws as f64;
-    eprintln!("positive share: plain {plain}, success {success}, failure {failure_positive}");
-    assert!(
-        (0.2..0.8).contains(&plain),
-        "plain draws mix the outcomes: {plain}"
-    );
-    assert!(
-        success > 0.8 && success > plain + 0.2,
-        "conditioned on success: {success} positive"
-    );
-    assert!(
-        failure_positive < plain - 0.2,
-        "conditioned on failure: {failure_positive} positive"
+    policy.config_mut().noise_scale = 0.0;
+    assert_eq!(policy.config().noise_scale, 0.0);
+    assert_eq!(
+        draw(&policy, 1),
+        draw(&policy, 2),
+        "noise scale 0 is deterministic"
     );
 }

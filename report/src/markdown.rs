@@ -360,11 +360,7 @@ pub fn render(r: &Results, written: &[&str]) -> String {
             s,
             "| FF-decoupled | avg score | avg SR [95% CI] | per-task SR [95% CI] | paper avg (score / SR) |\n|---|---|---|---|---|"
         );
-        let guided = r.eval_guided(Method::Decoupled);
-        let rows = [("K = 1".to_string(), k1), (format!("K = {}", c.k), kk)]
-            .into_iter()
-            .chain(guided.map(|g| ("success-guided, 1 candidate".to_string(), g)));
-        for (label, e) in rows {
+        for (k, e) in [(1, k1), (c.k, kk)] {
             let per: Vec<String> = e
                 .results
                 .iter()
@@ -381,11 +377,11 @@ pub fn render(r: &Results, written: &[&str]) -> String {
                 .collect();
             let paper = PAPER_TABLE7
                 .iter()
-                .find(|p| p.0 == e.k && e.guidance == foresight_policy::Guidance::BestOfK)
+                .find(|p| p.0 == k)
                 .map_or("-".into(), |p| format!("{:.2} / {:.1}", p.1, p.2));
             let _ = writeln!(
                 s,
-                "| {label} | {} | {} | {} | {paper} |",
+                "| K = {k} | {} | {} | {} | {paper} |",
                 average_score(e),
                 sr_cell(average_success(e)),
                 per.join(", ")
@@ -405,19 +401,6 @@ pub fn render(r: &Results, written: &[&str]) -> String {
                 "overlap"
             }
         );
-        if let Some(g) = guided {
-            let _ = writeln!(
-                s,
-                "\nSuccess-guided: the same weights drawing one chunk with the potential held on \
-                 its flow path to 1 and the action velocity pushed away from the \
-                 failure-conditioned one (v_1 + w (v_1 - v_0), w = {}); SR {:+.1} pp against \
-                 K = 1, {:+.1} pp against K = {}.",
-                g.guidance_weight,
-                (g.mean_success() - k1.mean_success()) * 100.0,
-                (g.mean_success() - kk.mean_success()) * 100.0,
-                c.k
-            );
-        }
         image(&mut s, written, figures::K_ABLATION, "K = 1 vs K = 5");
     }
 

@@ -183,9 +183,6 @@ pub struct ReproduceConfig {
     pub k: usize,
     /// Steps of each chunk executed before deciding again.
     pub execute_steps: usize,
-    /// Also evaluate FF-decoupled success-guided (`Guidance::Success`, one candidate).
-    #[serde(default)]
-    pub success_guidance: bool,
     /// The task of the stage-wise ablation (Table 5).
     pub stage_task: String,
     /// Every n-th episode of each task (by id) is held out of training for the analyses.
@@ -251,7 +248,6 @@ impl ReproduceConfig {
             trials: 100,
             k: 5,
             execute_steps: foresight_actor::rollout::DEFAULT_EXECUTE_STEPS,
-            success_guidance: true,
             stage_task: foresight_sim::TASKS[0].to_string(),
             holdout_every: 10,
             calibration_frames: 8000,
@@ -379,12 +375,6 @@ pub struct TrainRun {
 pub struct EvalRun {
     pub method: Method,
     pub k: usize,
-    /// How the policy used its potential (ForesightFlow): best-of-K or success-guided.
-    #[serde(default)]
-    pub guidance: foresight_policy::Guidance,
-    /// Its weight w under success guidance (the policy config's `guidance_weight`).
-    #[serde(default)]
-    pub guidance_weight: f64,
     /// Wall time of all seeds' evaluations.
     pub wall_s: f64,
     /// Pooled over the training seeds: per task, trials x seeds trials (SR the mean over seeds,
@@ -414,8 +404,6 @@ impl EvalRun {
         Ok(EvalRun {
             method,
             k,
-            guidance: foresight_policy::Guidance::BestOfK,
-            guidance_weight: 0.0,
             wall_s,
             results,
             per_seed,
@@ -590,18 +578,10 @@ pub struct Efficiency {
 }
 
 impl Results {
-    /// The best-of-K evaluation of `method` at `k`.
     pub fn eval(&self, method: Method, k: usize) -> Option<&EvalRun> {
-        self.evaluation.iter().find(|e| {
-            e.method == method && e.k == k && e.guidance == foresight_policy::Guidance::BestOfK
-        })
-    }
-
-    /// The success-guided evaluation of `method`, when one ran.
-    pub fn eval_guided(&self, method: Method) -> Option<&EvalRun> {
         self.evaluation
             .iter()
-            .find(|e| e.method == method && e.guidance == foresight_policy::Guidance::Success)
+            .find(|e| e.method == method && e.k == k)
     }
 
     pub fn stage_names(&self, task: &str) -> Vec<String> {
@@ -1372,45 +1352,31 @@ pub fn run(
 
     // 3. Evaluation: each method at its deployed K (Table 1/2), ForesightFlow also at K = 1
     //    (Table 7); every training seed on the same trial seeds, pooled over seeds.
-    let best_of = foresight_policy::Guidance::BestOfK;
-    let mut plan: Vec<(Method, usize, foresight_policy::Guidance)> = cfg
+    let mut plan: Vec<(Method, usize)> = cfg
         .methods
         .iter()
-        .map(|m| (*m, m.deployed_k(cfg.k), best_of))
+        .map(|m| (*m, m.deployed_k(cfg.k)))
         .collect();
     if cfg.methods.contains(&Method::Decoupled) && cfg.k != 1 {
-        plan.push((Method::Decoupled, 1, best_of));
-    }
-    // The same FF-decoupled weights success-guided (`Guidance::Success`, one candidate).
-    if cfg.methods.contains(&Method::Decoupled) && cfg.success_guidance {
-        plan.push((Method::Decoupled, 1, foresight_policy::Guidance::Success));
+        plan.push((Method::Decoupled, 1));
     }
     // IDQL at K as well (Table 7's IDQL rows).
     if cfg.methods.contains(&Method::Idql) && cfg.k != 1 {
-        plan.push((Method::Idql, cfg.k, best_of));
+        plan.push((Method::Idql, cfg.k));
     }
     let mut evaluation = Vec::new();
-    for (m, k, guidance) in plan {
-        let label = match guidance {
-            foresight_policy::Guidance::BestOfK => format!("eval {} K={k}", m.slug()),
-            foresight_policy::Guidance::Success => format!("eval {} guided", m.slug()),
-        };
+    for (m, k) in plan {
+        let label = format!("eval {} K={k}", m.slug());
         let t0 = Instant::now();
         let per_seed_trials = (cfg.trials * cfg.eval_tasks.len()) as u64;
         let total = per_seed_trials * cfg.seeds as u64;
         let mut per_seed = Vec::new();
-        let mut guidance_weight = 0.0;
         for seed in 0..cfg.seeds {
             let (policy, _) = run_of(m, seed).expect("trained");
-            let mut policy = policy.clone();
-            if let AnyPolicy::ForesightFlow(p) = &mut policy {
-                p.config.guidance = guidance;
-                guidance_weight = p.config.guidance_weight;
-            }
             let offset = per_seed_trials * seed as u64;
             per_seed.push(
                 evaluate(
-                    &policy,
+                    policy,
                     &cfg.eval_tasks,
                     cfg.trials,
                     RolloutSettings {
@@ -1424,12 +1390,12 @@ pub fn run(
                 .with_context(|| format!("evaluating {} (seed {seed}) at K = {k}", m.name()))?,
             );
         }
-        let mut run = EvalRun::from_seeds(m, k, t0.elapsed().as_secs_f64(), per_seed)?;
-        run.guidance = guidance;
-        if guidance == foresight_policy::Guidance::Success {
-            run.guidance_weight = guidance_weight;
-        }
-        evaluation.push(run);
+        evaluation.push(EvalRun::from_seeds(
+            m,
+            k,
+            t0.elapsed().as_secs_f64(),
+            per_seed,
+        )?);
     }
     mark("evaluate", &mut phases);
 

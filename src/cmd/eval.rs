@@ -19,15 +19,6 @@ pub struct EvalArgs {
     /// Best-of-K candidates per decision.
     #[arg(long, default_value_t = 5)]
     pub k: usize,
-    /// How a ForesightFlow policy uses its potential: `best_of_k` (the paper's self-guided
-    /// inference) or `success` (actions drawn conditioned on s = 1, K ignored). Default: the
-    /// checkpoint's own.
-    #[arg(long)]
-    pub guidance: Option<foresight_policy::Guidance>,
-    /// With `--guidance success`: the push away from the failure-conditioned velocity, w in
-    /// v_1 + w (v_1 - v_0). Default: the checkpoint's own.
-    #[arg(long)]
-    pub guidance_weight: Option<f64>,
     /// The sampler's noise scale (temperature); default: the checkpoint's.
     #[arg(long)]
     pub noise_scale: Option<f64>,
@@ -128,32 +119,13 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         policy.config_mut().noise_scale = scale;
         policy.config_mut().validate()?;
     }
-    if let Some(g) = args.guidance {
-        match &mut policy {
-            foresight_policy::AnyPolicy::ForesightFlow(p) => {
-                p.config.guidance = g;
-                if let Some(w) = args.guidance_weight {
-                    p.config.guidance_weight = w;
-                }
-                p.config.validate()?;
-            }
-            _ => anyhow::bail!(
-                "--guidance applies to ForesightFlow checkpoints; {} ranks its candidates with                  its critic",
-                policy.method()
-            ),
-        }
-    }
     let settings = RolloutSettings {
         k: args.k,
         execute_steps: args.execute_steps,
     };
-    let sampling = match &policy {
-        foresight_policy::AnyPolicy::ForesightFlow(p)
-            if p.config.guidance == foresight_policy::Guidance::Success =>
-        {
-            format!("success-guided, w = {}", p.config.guidance_weight)
-        }
-        _ => format!("K = {}", args.k),
+    let sampling = match args.noise_scale {
+        Some(scale) => format!("K = {}, noise scale {scale}", args.k),
+        None => format!("K = {}", args.k),
     };
     let (results, env_line) = if args.env == "sim" {
         let tasks = if args.tasks.is_empty() {
