@@ -204,13 +204,18 @@ impl AnyPolicy {
 }
 
 impl AnyPolicy {
-    /// The acting flow's config, to change its inference settings (noise scale, guidance).
-    pub fn config_mut(&mut self) -> &mut PolicyConfig {
-        match self {
+    /// Sets the acting flow's noise scale (the sampling temperature) after loading, as
+    /// `eval --noise-scale` and `dataset rollouts --noise-scale` do; a scale the config refuses
+    /// (negative, non-finite) is an error and leaves the policy as it was.
+    pub fn set_noise_scale(&mut self, scale: f64) -> anyhow::Result<()> {
+        let config = match self {
             AnyPolicy::ForesightFlow(p) => &mut p.config,
             AnyPolicy::Idql(p) => &mut p.flow.config,
             AnyPolicy::Fql(p) => &mut p.config,
-        }
+        };
+        config.clone().with_noise_scale(scale).validate()?;
+        config.noise_scale = scale;
+        Ok(())
     }
 
     /// The ForesightFlow policy, for the analyses that read its potential.

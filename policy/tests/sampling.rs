@@ -268,8 +268,9 @@ fn parameter_counts_are_reported() {
     }
 }
 
-/// `AnyPolicy::config_mut` is what `eval --noise-scale` and `dataset rollouts --noise-scale`
-/// change: at noise scale 0 every draw is the same chunk, at the trained 1 they differ.
+/// `AnyPolicy::set_noise_scale` is what `eval --noise-scale` and `dataset rollouts
+/// --noise-scale` call: at noise scale 0 every draw is the same chunk, at the trained 1 they
+/// differ, and a scale the config refuses changes nothing.
 #[test]
 fn the_noise_scale_set_through_any_policy_is_the_one_that_acts() {
     use foresight_policy::{AnyPolicy, ChunkPolicy};
@@ -286,7 +287,10 @@ fn the_noise_scale_set_through_any_policy_is_the_one_that_acts() {
         draw(&policy, 2),
         "noise scale 1 draws differ"
     );
-    policy.config_mut().noise_scale = 0.0;
+    let err = policy.set_noise_scale(-1.0).unwrap_err().to_string();
+    assert!(err.contains("noise_scale"), "{err}");
+    assert_eq!(policy.config().noise_scale, 1.0);
+    policy.set_noise_scale(0.0).unwrap();
     assert_eq!(policy.config().noise_scale, 0.0);
     assert_eq!(
         draw(&policy, 1),

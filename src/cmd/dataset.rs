@@ -382,8 +382,7 @@ fn rollouts(
     let mut policy = foresight_policy::load_any_policy(checkpoint)
         .with_context(|| format!("loading the policy checkpoint {}", checkpoint.display()))?;
     if let Some(scale) = noise_scale {
-        policy.config_mut().noise_scale = scale;
-        policy.config_mut().validate()?;
+        policy.set_noise_scale(scale)?;
     }
     let tasks = if tasks.is_empty() {
         super::eval::all_tasks()

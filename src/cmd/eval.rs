@@ -116,8 +116,7 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         )
     })?;
     if let Some(scale) = args.noise_scale {
-        policy.config_mut().noise_scale = scale;
-        policy.config_mut().validate()?;
+        policy.set_noise_scale(scale)?;
     }
     let settings = RolloutSettings {
         k: args.k,

@@ -75,6 +75,17 @@ mod tests {
         }
     }
 
+    /// [`episode`] labelled by sim events: stages 0, 0, 1 with targets `y`.
+    fn labeled_episode(id: &str, y: [f32; 3]) -> Episode {
+        let mut ep = episode(id);
+        ep.labels = Some(StageLabels {
+            stage_of_step: vec![0, 0, 1],
+            y: y.to_vec(),
+            source: "sim_events".into(),
+        });
+        ep
+    }
+
     #[test]
     fn roundtrip_every_message() {
         let raw = RawEpisode {
@@ -85,12 +96,7 @@ mod tests {
         let key = "foresight/episodes/raw/actor-0";
         assert_eq!(RawEpisode::decode(key, &raw.encode()).unwrap(), raw);
 
-        let mut ep = episode("e2");
-        ep.labels = Some(StageLabels {
-            stage_of_step: vec![0, 0, 1],
-            y: vec![1.0, 1.0, 0.0],
-            source: "sim_events".into(),
-        });
+        let ep = labeled_episode("e2", [1.0, 1.0, 0.0]);
         let labeled = LabeledEpisode {
             actor_id: "actor-0".into(),
             episode: ep,
@@ -287,12 +293,7 @@ mod tests {
         other.episode_ids.push("e2".into());
         assert_eq!(other.verify_with(&v), Err(SigError::BadSignature));
 
-        let mut ep = episode("e9");
-        ep.labels = Some(StageLabels {
-            stage_of_step: vec![0, 0, 1],
-            y: vec![0.0, 0.0, 0.0],
-            source: "sim_events".into(),
-        });
+        let ep = labeled_episode("e9", [0.0; 3]);
         let labeler = Signer::from_seed([4; 32]);
         let l = LabeledEpisode {
             actor_id: "a0".into(),
@@ -330,12 +331,7 @@ mod tests {
             episode: Episode,
             finished_unix_ms: u64,
         }
-        let mut ep = episode("old");
-        ep.labels = Some(StageLabels {
-            stage_of_step: vec![0, 0, 1],
-            y: vec![1.0, 1.0, 0.0],
-            source: "sim_events".into(),
-        });
+        let ep = labeled_episode("old", [1.0, 1.0, 0.0]);
         let header = Header {
             magic: WIRE_MAGIC,
             kind: MessageKind::LabeledEpisode as u8,
