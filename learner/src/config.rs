@@ -20,6 +20,11 @@ pub struct ModelSettings {
     /// Feed-forward width of a block over `d_model` (residual MLP and transformer).
     pub mlp_ratio: usize,
     pub loss_mode: LossMode,
+    /// Factor in [0, 1] on the action term of rollouts' chunks (1: every chunk trains the
+    /// actions, the paper; 0: the demonstrations alone do, every chunk trains the potential).
+    pub rollout_action_weight: f64,
+    /// Whether the potential's loss trains the shared trunk (true, the paper) or its head only.
+    pub potential_trains_trunk: bool,
     pub learning_rate: f64,
     /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the
     /// base of `reproduce` and `up`); `learning_rate` is then the base's own.
@@ -53,6 +58,8 @@ impl Default for ModelSettings {
             heads: p.heads,
             mlp_ratio: 1,
             loss_mode: p.loss_mode,
+            rollout_action_weight: p.rollout_action_weight,
+            potential_trains_trunk: p.potential_trains_trunk,
             learning_rate: 1e-3,
             fine_tune_learning_rate: 1e-3,
             tau: p.tau,
@@ -188,6 +195,13 @@ impl ServiceConfig for LearnerConfig {
                     "{key} is {lr}; it must be a positive number (the default is 1e-3)"
                 ));
             }
+        }
+        let w = self.model.rollout_action_weight;
+        if !(0.0..=1.0).contains(&w) {
+            return Err(format!(
+                "model.rollout_action_weight is {w}; it must be in [0, 1] (1, the default, \
+                 trains the actions on every chunk)"
+            ));
         }
         if self.replay_max_bytes == 0 {
             return Err(format!(

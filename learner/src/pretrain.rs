@@ -121,13 +121,17 @@ pub struct BaseInfo {
 
 impl BaseInfo {
     /// Whether this base is the one `settings` asks for. The sampler's noise scale is
-    /// inference only, the fine-tuning rate is its users', and the AWR temperature weights
-    /// nothing in BC, so none of them counts (`reproduce --tau` reuses the base).
+    /// inference only, the fine-tuning rate is its users', the AWR temperature weights nothing
+    /// in BC, and the base has neither rollouts nor a trained potential for
+    /// `rollout_action_weight` and `potential_trains_trunk` to act on, so none of them counts
+    /// (`reproduce --tau` reuses the base).
     pub fn matches(&self, settings: &PretrainSettings) -> bool {
         let mut model = settings.base_model();
         model.noise_scale = self.settings.model.noise_scale;
         model.fine_tune_learning_rate = self.settings.model.fine_tune_learning_rate;
         model.tau = self.settings.model.tau;
+        model.rollout_action_weight = self.settings.model.rollout_action_weight;
+        model.potential_trains_trunk = self.settings.model.potential_trains_trunk;
         let wanted = PretrainSettings {
             model,
             threads: self.settings.threads,
@@ -399,9 +403,11 @@ mod tests {
         asked.model.tau = 0.1;
         asked.model.noise_scale = 0.0;
         asked.model.fine_tune_learning_rate = 3e-4;
+        asked.model.rollout_action_weight = 0.0;
+        asked.model.potential_trains_trunk = false;
         assert!(
             base.matches(&asked),
-            "tau, noise scale and fine-tuning rate"
+            "tau, noise scale, fine-tuning rate, rollouts' action weight, potential gradient"
         );
         let mut asked = PretrainSettings::default();
         asked.model.learning_rate *= 2.0;

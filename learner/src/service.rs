@@ -211,6 +211,8 @@ pub fn policy_config(
         .with_heads(m.heads)
         .with_mlp_ratio(m.mlp_ratio)
         .with_loss_mode(m.loss_mode)
+        .with_rollout_action_weight(m.rollout_action_weight)
+        .with_potential_trains_trunk(m.potential_trains_trunk)
         .with_learning_rate(if cfg.init_checkpoint.is_some() {
             m.fine_tune_learning_rate
         } else {

@@ -34,6 +34,7 @@ fn transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Tran
         actions: uniform(size * h * config.action_dim),
         y: (0..size).map(|i| (i % 2) as f32).collect(),
         success: (0..size).map(|i| (i % 2) as f32).collect(),
+        demonstration: (0..size).map(|i| (i % 2) as f32).collect(),
     };
     TransitionBatch {
         next_obs: uniform(size * config.obs_dim),

@@ -4,7 +4,7 @@
 
 use crate::config::PolicyConfig;
 use crate::normalize::Normalizer;
-use foresight_common::{Episode, StageLabels};
+use foresight_common::{Episode, EpisodeSource, StageLabels};
 use rand::Rng;
 
 /// One batch on the host, flat and row-major.
@@ -21,6 +21,9 @@ pub struct Batch {
     pub y: Vec<f32>,
     /// [B] 1 when the chunk's episode succeeded (for filtered BC).
     pub success: Vec<f32>,
+    /// [B] 1 when the chunk's episode is an expert demonstration (for
+    /// `rollout_action_weight`).
+    pub demonstration: Vec<f32>,
 }
 
 /// A labeled episode as the datasets keep it: flat, row-major.
@@ -35,6 +38,7 @@ pub(crate) struct PreparedEpisode {
     pub anchor_obs: Vec<f32>,
     pub y: Vec<f32>,
     pub success: bool,
+    pub demonstration: bool,
 }
 
 impl PreparedEpisode {
@@ -97,6 +101,7 @@ impl ChunkLayout {
             anchor_obs,
             y: labels.y.clone(),
             success: episode.is_success(),
+            demonstration: matches!(episode.source, EpisodeSource::Expert),
         };
         Ok((labels, prepared))
     }
@@ -110,6 +115,7 @@ impl ChunkLayout {
             actions: Vec::with_capacity(n * self.horizon * self.action_dim),
             y: Vec::with_capacity(n),
             success: Vec::with_capacity(n),
+            demonstration: Vec::with_capacity(n),
         }
     }
 
@@ -138,6 +144,8 @@ impl ChunkLayout {
         self.normalizer.normalize_actions(chunk);
         b.y.push(ep.y[t]);
         b.success.push(if ep.success { 1.0 } else { 0.0 });
+        b.demonstration
+            .push(if ep.demonstration { 1.0 } else { 0.0 });
     }
 }
 
@@ -258,6 +266,7 @@ impl Batch {
             actions: vec![],
             y: vec![],
             success: vec![],
+            demonstration: vec![],
         };
         for p in parts {
             out.size += p.size;
@@ -266,6 +275,7 @@ impl Batch {
             out.actions.extend(p.actions);
             out.y.extend(p.y);
             out.success.extend(p.success);
+            out.demonstration.extend(p.demonstration);
         }
         out
     }

@@ -148,6 +148,16 @@ pub struct PolicyConfig {
     pub clip_m: f64,
     #[config(default = "LossMode::Decoupled")]
     pub loss_mode: LossMode,
+    /// Factor on the action term of chunks that are not expert demonstrations (autonomous and
+    /// policy rollouts), in [0, 1]: 1 is the paper (every chunk trains the actions under its
+    /// weight), 0 keeps the actions on the demonstrations while every chunk still trains the
+    /// potential. The potential term is never scaled.
+    #[config(default = 1.0)]
+    pub rollout_action_weight: f64,
+    /// Whether the potential's loss trains the shared trunk (the paper) or only its own head,
+    /// which then reads the trunk's features as the action term shaped them.
+    #[config(default = true)]
+    pub potential_trains_trunk: bool,
     #[config(default = "BaselineSource::Current")]
     pub baseline: BaselineSource,
     /// Euler steps of the baseline pass: 1 is the paper's one-step foresight; more is the
@@ -249,6 +259,13 @@ impl PolicyConfig {
         check(
             self.clip_m >= 1.0,
             format!("policy config: `clip_m` must be >= 1, got {}", self.clip_m),
+        )?;
+        check(
+            (0.0..=1.0).contains(&self.rollout_action_weight),
+            format!(
+                "policy config: `rollout_action_weight` must be in [0, 1], got {}",
+                self.rollout_action_weight
+            ),
         )?;
         if let TimeSampling::Beta { alpha, beta } = self.time_sampling {
             check(

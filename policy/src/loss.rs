@@ -21,6 +21,24 @@ pub fn clip_fraction(weights: &[f32], clip_m: f64) -> f32 {
         / weights.len() as f32
 }
 
+/// Per-sample factor on the action term: 1 for a demonstration's chunk, `rollout_weight` for a
+/// rollout's (`PolicyConfig::rollout_action_weight`). `demonstration` is the batch's [B] flags.
+pub fn rollout_action_share(
+    demonstration: &[f32],
+    size: usize,
+    rollout_weight: f64,
+) -> anyhow::Result<Vec<f32>> {
+    anyhow::ensure!(
+        demonstration.len() == size,
+        "batch: {} demonstration flags for {size} chunks; every chunk needs one",
+        demonstration.len()
+    );
+    Ok(demonstration
+        .iter()
+        .map(|&d| if d >= 0.5 { 1.0 } else { rollout_weight as f32 })
+        .collect())
+}
+
 /// Per-sample squared errors of the action and potential velocities: (||v^(a) - u^(a)||^2,
 /// ||v^(s) - u^(s)||^2), each [B], both divided by the endpoint size H (d_a + 1): a constant
 /// that keeps the paper's relative weighting of the two terms. `v`, `u`: [B, H, d_a + 1].

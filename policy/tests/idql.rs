@@ -322,6 +322,7 @@ fn random_transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) 
             .collect(),
         y: vec![0.0; size],
         success: vec![0.0; size],
+        demonstration: vec![0.0; size],
     };
     // Reward: the chunk's mean first action coordinate, so Q depends on the action.
     let reward = (0..size)

@@ -281,3 +281,99 @@ fn awr_weight_is_clipped_exponential_of_advantage() {
     assert_eq!(clip_fraction(&w, m), 3.0 / 8.0);
     assert_eq!(clip_fraction(&[1.0, 2.0], m), 0.0);
 }
+
+/// The first step's loss terms of a fresh trainer with `rollout_action_weight` = `weight` on a
+/// batch whose chunks are all rollouts (`demonstration` = 0) or all demonstrations.
+fn first_step_terms(weight: f64, demonstrations: bool) -> (f32, f32) {
+    let config = tiny_config(LossMode::Decoupled).with_rollout_action_weight(weight);
+    let mut trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut batch = mixture_batch(&mut rng, 64, config.horizon, |c| c);
+    batch.demonstration = vec![if demonstrations { 1.0 } else { 0.0 }; batch.size];
+    let stats = trainer.train_step(&batch).unwrap();
+    (stats.action_loss, stats.potential_loss)
+}
+
+#[test]
+fn the_rollout_action_weight_scales_the_rollouts_action_term_and_nothing_else() {
+    let (full, potential_full) = first_step_terms(1.0, false);
+    let (half, potential_half) = first_step_terms(0.5, false);
+    let (none, potential_none) = first_step_terms(0.0, false);
+    assert!(
+        full > 1e-3,
+        "the unscaled action term should be positive: {full}"
+    );
+    assert!(
+        (half - 0.5 * full).abs() < 1e-4 * full,
+        "weight 0.5 should halve the rollouts' action term: {half} vs {full}"
+    );
+    assert_eq!(none, 0.0, "weight 0 leaves the rollouts no action term");
+    assert_eq!(
+        potential_full, potential_half,
+        "the potential term is never scaled"
+    );
+    assert_eq!(
+        potential_full, potential_none,
+        "the potential term is never scaled"
+    );
+    let (demos, _) = first_step_terms(0.0, true);
+    assert_eq!(demos, full, "demonstrations keep their whole action term");
+    let config = tiny_config(LossMode::Decoupled).with_rollout_action_weight(1.5);
+    let err = config.validate().unwrap_err().to_string();
+    assert!(err.contains("rollout_action_weight"), "{err}");
+}
+
+/// Largest change of the action velocity on fixed inputs over 20 steps with the actions
+/// untrained (rollouts only, weight 0), so only the potential's loss can move the network.
+fn action_drift_from_potential_loss(potential_trains_trunk: bool) -> f32 {
+    let config = tiny_config(LossMode::Decoupled)
+        .with_rollout_action_weight(0.0)
+        .with_potential_trains_trunk(potential_trains_trunk)
+        .with_ema_decay(0.0);
+    let mut trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
+    let action_velocity = |trainer: &Trainer| -> Vec<f32> {
+        let policy = trainer.policy();
+        let dev = policy.device.clone();
+        let n = 8;
+        let ctx = Context {
+            obs: Tensor::from_data(TensorData::new(vec![0.4f32; n], [n, 1]), &dev),
+            task: Tensor::from_data(TensorData::new(vec![0i64; n], [n]), &dev),
+        };
+        let x: Vec<f32> = (0..n * 2 * 2).map(|i| (i as f32 * 0.37).sin()).collect();
+        let x = Tensor::<3>::from_data(TensorData::new(x, [n, 2, 2]), &dev);
+        let sigma = Tensor::<1>::from_data(TensorData::new(vec![0.3f32; n], [n]), &dev);
+        let v = policy.model.forward(x, sigma, &ctx);
+        v.narrow(2, 0, 1).into_data().try_into_vec::<f32>().unwrap()
+    };
+    let before = action_velocity(&trainer);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    for _ in 0..20 {
+        let mut batch = mixture_batch(&mut rng, 64, config.horizon, |c| c);
+        batch.demonstration = vec![0.0; batch.size];
+        let stats = trainer.train_step(&batch).unwrap();
+        assert!(stats.potential_loss > 0.0);
+    }
+    let after = action_velocity(&trainer);
+    before
+        .iter()
+        .zip(&after)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn a_potential_that_trains_its_head_only_leaves_the_action_model_unchanged() {
+    let shared = action_drift_from_potential_loss(true);
+    let head_only = action_drift_from_potential_loss(false);
+    eprintln!(
+        "action-velocity drift from the potential's loss: shared {shared:.2e}, head only {head_only:.2e}"
+    );
+    assert!(
+        shared > 1e-3,
+        "with a shared trunk the potential's loss should move the actions: {shared}"
+    );
+    assert!(
+        head_only < 1e-5,
+        "with the potential on its own head the actions should not move: {head_only}"
+    );
+}

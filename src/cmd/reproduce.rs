@@ -55,6 +55,13 @@ pub struct ReproduceArgs {
     /// AWR temperature of the ForesightFlow methods (Eq. 15; default: the learner's `model.tau`).
     #[arg(long)]
     pub tau: Option<f64>,
+    /// Factor in [0, 1] on the action term of the rollouts' chunks (default: the learner's
+    /// `model.rollout_action_weight`, 1; 0 trains the actions on the demonstrations alone).
+    #[arg(long)]
+    pub rollout_action_weight: Option<f64>,
+    /// Keep the potential's loss off the shared trunk (it trains the potential head only).
+    #[arg(long)]
+    pub potential_head_only: bool,
     /// Transformer blocks of the backbone (default: the learner's).
     #[arg(long)]
     pub depth: Option<usize>,
@@ -144,6 +151,12 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     if let Some(v) = args.fine_tune_lr {
         cfg.model.fine_tune_learning_rate = v;
+    }
+    if let Some(v) = args.rollout_action_weight {
+        cfg.model.rollout_action_weight = v;
+    }
+    if args.potential_head_only {
+        cfg.model.potential_trains_trunk = false;
     }
     if let Some(v) = args.depth {
         cfg.model.depth = v;

@@ -49,6 +49,9 @@ pub struct VelocityField {
     pub action_head: Linear,
     /// token features -> 1, applied to every chunk token (the paper's ~1K-parameter head).
     pub potential_head: Linear,
+    /// `PolicyConfig::potential_trains_trunk`: when false the potential head reads detached
+    /// features, so its loss reaches only the head.
+    pub potential_trains_trunk: bool,
 }
 
 impl VelocityField {
@@ -64,6 +67,7 @@ impl VelocityField {
             mlp,
             action_head: LinearConfig::new(features, config.action_dim).init(device),
             potential_head: LinearConfig::new(features, 1).init(device),
+            potential_trains_trunk: config.potential_trains_trunk,
         }
     }
 
@@ -83,7 +87,11 @@ impl VelocityField {
             (None, None) => unreachable!("VelocityField always holds one backbone"),
         };
         let action = self.action_head.forward(features.clone());
-        let potential = self.potential_head.forward(features);
+        let potential = if self.potential_trains_trunk {
+            self.potential_head.forward(features)
+        } else {
+            self.potential_head.forward(features.detach())
+        };
         Tensor::cat(vec![action, potential], 2)
     }
 

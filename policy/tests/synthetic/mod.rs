@@ -38,6 +38,7 @@ fn batch_of(
         actions: vec![],
         y: vec![],
         success: vec![],
+        demonstration: vec![],
     };
     for _ in 0..size {
         let c: f32 = rng.random();
@@ -49,6 +50,7 @@ fn batch_of(
         b.task.push(0);
         b.y.push(y);
         b.success.push(y);
+        b.demonstration.push(0.0);
     }
     b
 }
