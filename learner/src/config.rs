@@ -3,7 +3,7 @@
 use crate::baselines::BaselineSettings;
 use foresight_common::config::{MetricsConfig, ServiceConfig, ZenohConfig};
 use foresight_common::protocol::validate_key_chunk;
-use foresight_policy::{Backbone, LossMode, Method};
+use foresight_policy::{Backbone, LossMode, Method, PotentialCoupling};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -25,6 +25,9 @@ pub struct ModelSettings {
     pub rollout_action_weight: f64,
     /// Whether the potential's loss trains the shared trunk (true, the paper) or its head only.
     pub potential_trains_trunk: bool,
+    /// `joint` (the paper: the trunk reads the potential coordinate) or `readout` (the
+    /// actions are a BC flow's, the potential is read out along their path).
+    pub potential_coupling: PotentialCoupling,
     pub learning_rate: f64,
     /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the
     /// base of `reproduce` and `up`); `learning_rate` is then the base's own.
@@ -60,6 +63,7 @@ impl Default for ModelSettings {
             loss_mode: p.loss_mode,
             rollout_action_weight: p.rollout_action_weight,
             potential_trains_trunk: p.potential_trains_trunk,
+            potential_coupling: p.potential_coupling,
             learning_rate: 1e-3,
             fine_tune_learning_rate: 1e-3,
             tau: p.tau,

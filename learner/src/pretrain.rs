@@ -123,7 +123,8 @@ impl BaseInfo {
     /// Whether this base is the one `settings` asks for. The sampler's noise scale is
     /// inference only, the fine-tuning rate is its users', the AWR temperature weights nothing
     /// in BC, and the base has neither rollouts nor a trained potential for
-    /// `rollout_action_weight` and `potential_trains_trunk` to act on, so none of them counts
+    /// `rollout_action_weight`, `potential_trains_trunk` and `potential_coupling` to act on,
+    /// so none of them counts
     /// (`reproduce --tau` reuses the base).
     pub fn matches(&self, settings: &PretrainSettings) -> bool {
         let mut model = settings.base_model();
@@ -132,6 +133,7 @@ impl BaseInfo {
         model.tau = self.settings.model.tau;
         model.rollout_action_weight = self.settings.model.rollout_action_weight;
         model.potential_trains_trunk = self.settings.model.potential_trains_trunk;
+        model.potential_coupling = self.settings.model.potential_coupling;
         let wanted = PretrainSettings {
             model,
             threads: self.settings.threads,
@@ -405,6 +407,7 @@ mod tests {
         asked.model.fine_tune_learning_rate = 3e-4;
         asked.model.rollout_action_weight = 0.0;
         asked.model.potential_trains_trunk = false;
+        asked.model.potential_coupling = foresight_policy::PotentialCoupling::Readout;
         assert!(
             base.matches(&asked),
             "tau, noise scale, fine-tuning rate, rollouts' action weight, potential gradient"

@@ -213,6 +213,7 @@ pub fn policy_config(
         .with_loss_mode(m.loss_mode)
         .with_rollout_action_weight(m.rollout_action_weight)
         .with_potential_trains_trunk(m.potential_trains_trunk)
+        .with_potential_coupling(m.potential_coupling)
         .with_learning_rate(if cfg.init_checkpoint.is_some() {
             m.fine_tune_learning_rate
         } else {

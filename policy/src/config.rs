@@ -99,6 +99,20 @@ pub enum BaselineSource {
     Ema { decay: f64 },
 }
 
+/// How the potential coordinate enters the velocity field.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PotentialCoupling {
+    /// The paper's joint flow: the trunk reads x_sigma's potential coordinate with the actions,
+    /// so actions and potential are generated together.
+    Joint,
+    /// The trunk never reads the potential (its input slot is 0) and the coordinate starts at 0
+    /// instead of noise: the actions are generated as a BC flow's, and the potential is read out
+    /// along their path, s_1 = int v^(s)(a_sigma, sigma, c) dsigma, with the noise-free
+    /// one-step estimate V_hat = v^(s)(x0, 0, c) = E[y | c] (Eq. 12 with s_0 = 0).
+    Readout,
+}
+
 /// How observations and actions are normalized; the potential is never normalized.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -158,6 +172,8 @@ pub struct PolicyConfig {
     /// which then reads the trunk's features as the action term shaped them.
     #[config(default = true)]
     pub potential_trains_trunk: bool,
+    #[config(default = "PotentialCoupling::Joint")]
+    pub potential_coupling: PotentialCoupling,
     #[config(default = "BaselineSource::Current")]
     pub baseline: BaselineSource,
     /// Euler steps of the baseline pass: 1 is the paper's one-step foresight; more is the
@@ -209,6 +225,12 @@ impl PolicyConfig {
     /// Width of one endpoint token: d_a action coordinates plus one potential coordinate.
     pub fn token_dim(&self) -> usize {
         self.action_dim + 1
+    }
+
+    /// Whether the flow's noise carries a potential coordinate: the joint flow of a mode with
+    /// a potential does; the BC-style modes and the read-out potential start it at 0.
+    pub fn potential_noise(&self) -> bool {
+        self.loss_mode.has_potential() && self.potential_coupling == PotentialCoupling::Joint
     }
 
     /// Checks the invariants the network relies on, with errors that name the key to fix.

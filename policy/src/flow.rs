@@ -40,13 +40,24 @@ pub fn integrate(
     let device = x0.device();
     let dt = 1.0 / nfe as f32;
     let keep = |x: Tensor<3>| if with_potential { x } else { zero_potential(x) };
-    let mut x = keep(x0);
+    let mut x = flow_start(model, x0, with_potential);
     for i in 0..nfe {
         let sigma = Tensor::<1>::full([b], i as f32 * dt, &device);
         let v = model.forward_encoded(x.clone(), sigma, cond.clone());
         x = keep(x + v * dt);
     }
     x
+}
+
+/// Where the integration starts from the noise `x0`: as is for the joint flow, with the
+/// potential coordinate at 0 for a flow without a potential (held there) and for a read-out
+/// potential (which then accumulates `v^(s)` along the action path).
+pub fn flow_start(model: &VelocityField, x0: Tensor<3>, with_potential: bool) -> Tensor<3> {
+    if with_potential && !model.potential_readout {
+        x0
+    } else {
+        zero_potential(x0)
+    }
 }
 
 /// `x` ([B, H, d_a + 1]) with its potential coordinate (the last of every token) set to 0.

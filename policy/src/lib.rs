@@ -37,7 +37,8 @@ pub mod wire;
 pub use batch::{Batch, ChunkDataset};
 pub use checkpoint::{WeightsBlob, fine_tune_trainer, load_policy, load_trainer, save_checkpoint};
 pub use config::{
-    Backbone, BaselineSource, LossMode, NormalizationMode, PolicyConfig, TimeSampling,
+    Backbone, BaselineSource, LossMode, NormalizationMode, PolicyConfig, PotentialCoupling,
+    TimeSampling,
 };
 pub use method::{AnyPolicy, ChunkPolicy, Method, ParamCounts, load_any_policy};
 pub use normalize::Normalizer;

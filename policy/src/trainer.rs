@@ -187,7 +187,8 @@ impl Trainer {
 
         // Endpoint x1 = [a ; s] with the broadcast stage target s1 = y 1_H (Eq. 8, 10). The
         // BC-style modes have no potential: their slot is 0 in x1 and in the noise, so x_sigma
-        // carries nothing of y into the trunk (and inference holds it at 0 too).
+        // carries nothing of y into the trunk (and inference holds it at 0 too). A read-out
+        // potential starts at 0 too (no noise), and the trunk never reads its slot.
         let mut x1 = Vec::with_capacity(b * h * t);
         for i in 0..b {
             for k in 0..h {
@@ -199,7 +200,7 @@ impl Trainer {
         let mut x0: Vec<f32> = (0..b * h * t)
             .map(|_| self.rng.sample::<f32, _>(StandardNormal))
             .collect();
-        if !with_potential {
+        if !cfg.potential_noise() {
             zero_potential_host(&mut x0, t);
         }
         let sigma = self.draw_sigma(b);

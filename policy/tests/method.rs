@@ -11,7 +11,7 @@ use foresight_policy::loss::{
 };
 use foresight_policy::model::{Context, VelocityField};
 use foresight_policy::trainer::cpu_device;
-use foresight_policy::{LossMode, Trainer};
+use foresight_policy::{LossMode, PolicyConfig, PotentialCoupling, Trainer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use synthetic::*;
@@ -54,12 +54,11 @@ fn std(v: &[f32]) -> f32 {
     (v.iter().map(|x| (x - m).powi(2)).sum::<f32>() / v.len() as f32).sqrt()
 }
 
-#[test]
-fn boundary_identity_recovers_conditional_mean_and_success_probability() {
-    // Thm A.1: at the optimum, x0 + v(x0, 0, c) = E[x1 | c] for every x0, and its potential
-    // part is P(Y = 1 | c). Here E[a | c] = 2c - 1 and P(Y = 1 | c) = 0.2 + 0.6 c.
+/// Worst errors over five contexts of the one-step estimate x0 + v(x0, 0, c) of a model of
+/// `config` trained on the mixture with P(Y = 1 | c) = 0.2 + 0.6 c: (action vs E[a | c],
+/// potential vs P(Y = 1 | c), spread over x0).
+fn boundary_errors(config: PolicyConfig) -> (f32, f32, f32) {
     let p = |c: f32| 0.2 + 0.6 * c;
-    let config = tiny_config(LossMode::Cfm);
     let mut trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     for step in 0..5000 {
@@ -87,6 +86,10 @@ fn boundary_identity_recovers_conditional_mean_and_success_probability() {
             worst.2.max(spread),
         );
     }
+    worst
+}
+
+fn assert_boundary_identity(worst: (f32, f32, f32)) {
     assert!(
         worst.0 < 0.12,
         "one-step action estimate misses E[a|c] by {:.3}",
@@ -103,6 +106,43 @@ fn boundary_identity_recovers_conditional_mean_and_success_probability() {
         "one-step estimate depends on x0: std {:.3}",
         worst.2
     );
+}
+
+#[test]
+fn boundary_identity_recovers_conditional_mean_and_success_probability() {
+    // Thm A.1: at the optimum, x0 + v(x0, 0, c) = E[x1 | c] for every x0, and its potential
+    // part is P(Y = 1 | c). Here E[a | c] = 2c - 1 and P(Y = 1 | c) = 0.2 + 0.6 c.
+    assert_boundary_identity(boundary_errors(tiny_config(LossMode::Cfm)));
+}
+
+#[test]
+fn a_read_out_potential_keeps_the_boundary_identity_and_never_reaches_the_actions() {
+    let config = tiny_config(LossMode::Cfm).with_potential_coupling(PotentialCoupling::Readout);
+    // The actions' velocity does not read the potential coordinate: two inputs that differ
+    // only there give the same output, the potential's velocity included.
+    let dev = cpu_device();
+    let model = VelocityField::new(&config, &dev);
+    let ctx = Context {
+        obs: Tensor::from_data(TensorData::new(vec![0.3f32, 0.8], [2, 1]), &dev),
+        task: Tensor::from_data(TensorData::new(vec![0i64, 0], [2]), &dev),
+    };
+    let sigma = Tensor::<1>::from_data(TensorData::new(vec![0.4f32, 0.7], [2]), &dev);
+    let with_s = |s: f32| {
+        let x = vec![0.2f32, s, -0.5, s, 0.9, s, 0.1, s];
+        let x = Tensor::<3>::from_data(TensorData::new(x, [2, 2, 2]), &dev);
+        model
+            .forward(x, sigma.clone(), &ctx)
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap()
+    };
+    assert_eq!(
+        with_s(0.0),
+        with_s(1.7),
+        "the trunk read the potential coordinate"
+    );
+    // And the one-step estimate of its potential is P(Y = 1 | c), free of the noise.
+    assert_boundary_identity(boundary_errors(config));
 }
 
 /// Mean one-step baseline V_hat on failure-labelled samples of a fresh batch, and the true

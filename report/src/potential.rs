@@ -92,7 +92,8 @@ pub fn potential_paths(
     let device = &policy.device;
     let context = Context::from_host(obs, task, device);
     let cond = policy.model.encode(&context);
-    let mut x = Tensor::<3>::from_data(TensorData::new(noise.to_vec(), [rows, h, t]), device);
+    let x0 = Tensor::<3>::from_data(TensorData::new(noise.to_vec(), [rows, h, t]), device);
+    let mut x = foresight_policy::flow::flow_start(&policy.model, x0, true);
     let mut path: Option<Vec<Vec<Vec<f32>>>> =
         record.then(|| (0..rows).map(|_| Vec::with_capacity(nfe + 1)).collect());
     if let Some(p) = path.as_mut() {

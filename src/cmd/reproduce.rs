@@ -62,6 +62,10 @@ pub struct ReproduceArgs {
     /// Keep the potential's loss off the shared trunk (it trains the potential head only).
     #[arg(long)]
     pub potential_head_only: bool,
+    /// The read-out potential: the trunk never reads the potential coordinate, so the actions
+    /// are generated as a BC flow's and the potential is read out along their path.
+    #[arg(long)]
+    pub potential_readout: bool,
     /// Transformer blocks of the backbone (default: the learner's).
     #[arg(long)]
     pub depth: Option<usize>,
@@ -157,6 +161,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     if args.potential_head_only {
         cfg.model.potential_trains_trunk = false;
+    }
+    if args.potential_readout {
+        cfg.model.potential_coupling = foresight_policy::PotentialCoupling::Readout;
     }
     if let Some(v) = args.depth {
         cfg.model.depth = v;

@@ -9,7 +9,7 @@ pub use context::ContextEncoder;
 pub use mlp::{MlpTrunk, RESIDUAL_TOKEN_WIDTH, token_width};
 pub use transformer::ActionExpert;
 
-use crate::config::{Backbone, PolicyConfig};
+use crate::config::{Backbone, PolicyConfig, PotentialCoupling};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 
@@ -52,6 +52,8 @@ pub struct VelocityField {
     /// `PolicyConfig::potential_trains_trunk`: when false the potential head reads detached
     /// features, so its loss reaches only the head.
     pub potential_trains_trunk: bool,
+    /// `PotentialCoupling::Readout`: the trunk's input has the potential coordinate at 0.
+    pub potential_readout: bool,
 }
 
 impl VelocityField {
@@ -68,6 +70,7 @@ impl VelocityField {
             action_head: LinearConfig::new(features, config.action_dim).init(device),
             potential_head: LinearConfig::new(features, 1).init(device),
             potential_trains_trunk: config.potential_trains_trunk,
+            potential_readout: config.potential_coupling == PotentialCoupling::Readout,
         }
     }
 
@@ -81,6 +84,11 @@ impl VelocityField {
     /// `x`: [B, H, d_a + 1], `sigma`: [B], `cond`: [B, d_model]. Returns [B, H, d_a + 1] with the
     /// action velocity in the first d_a coordinates and the potential velocity last.
     pub fn forward_encoded(&self, x: Tensor<3>, sigma: Tensor<1>, cond: Tensor<2>) -> Tensor<3> {
+        let x = if self.potential_readout {
+            crate::flow::zero_potential(x)
+        } else {
+            x
+        };
         let features = match (&self.expert, &self.mlp) {
             (Some(expert), _) => expert.forward(x, sigma, cond),
             (None, Some(mlp)) => mlp.forward(x, sigma, cond),
