@@ -330,11 +330,11 @@ pub fn load_trainer(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Resu
 /// when it can: the shapes (backbone, dims, horizon, width, depth, heads, tasks), the task names,
 /// the action anchors and the normalization mode must all be the same.
 pub fn fine_tune_mismatch(base: &PolicyConfig, config: &PolicyConfig) -> Option<String> {
-    if base.shape_signature() != config.shape_signature() {
+    if base.action_signature() != config.action_signature() {
         return Some(format!(
             "the base network is {}, the requested one {}",
-            base.shape_signature(),
-            config.shape_signature()
+            base.action_signature(),
+            config.action_signature()
         ));
     }
     if base.tasks != config.tasks {
@@ -371,13 +371,27 @@ pub fn fine_tune_trainer(config: PolicyConfig, base: &Policy) -> anyhow::Result<
     let mut trainer = Trainer::new(config, base.normalizer.clone())?;
     let config = trainer.config.clone();
     let device = trainer.device.clone();
-    trainer.model = load_model(
-        &config,
-        bytes.clone(),
-        &device.clone().autodiff(),
-        "base policy",
-    )?;
-    let plain = load_model(&config, bytes, &device, "base policy")?;
+    // The base's weights go into a network of its own shape; a separate potential trunk the
+    // base lacks starts fresh (as the trainer initialized it).
+    let mut base_shape = config.clone();
+    base_shape.potential_coupling = base.config.potential_coupling;
+    base_shape.potential_width = base.config.potential_width;
+    let take_over = |fresh: VelocityField, device: &Device| -> anyhow::Result<VelocityField> {
+        let loaded = load_model(&base_shape, bytes.clone(), device, "base policy")?;
+        Ok(
+            if base_shape.shape_signature() == config.shape_signature() {
+                VelocityField {
+                    potential_readout: fresh.potential_readout,
+                    potential_trains_trunk: fresh.potential_trains_trunk,
+                    ..loaded
+                }
+            } else {
+                fresh.with_actions_of(loaded)
+            },
+        )
+    };
+    trainer.model = take_over(trainer.model.clone(), &device.clone().autodiff())?;
+    let plain = take_over(trainer.model.valid(), &device)?;
     if trainer.ema.is_some() {
         trainer.ema = Some(plain.clone());
     }
@@ -417,6 +431,7 @@ pub fn validate_for_inference(
         ("tasks", config.tasks.len(), MAX_TASKS),
         ("horizon", config.horizon, MAX_HORIZON),
         ("d_model", config.d_model, MAX_D_MODEL),
+        ("potential_width", config.potential_width, MAX_D_MODEL),
         ("depth", config.depth, MAX_DEPTH),
         ("heads", config.heads, MAX_HEADS),
         ("mlp_ratio", config.mlp_ratio, MAX_MLP_RATIO),

@@ -111,6 +111,10 @@ pub enum PotentialCoupling {
     /// along their path, s_1 = int v^(s)(a_sigma, sigma, c) dsigma, with the noise-free
     /// one-step estimate V_hat = v^(s)(x0, 0, c) = E[y | c] (Eq. 12 with s_0 = 0).
     Readout,
+    /// `Readout` with the potential on its own residual trunk `potential_width` wide (reading
+    /// the chunk path, sigma and the context's features without training them), so the
+    /// potential's regression on every chunk never moves the features the actions use.
+    Separate,
 }
 
 /// How observations and actions are normalized; the potential is never normalized.
@@ -174,6 +178,9 @@ pub struct PolicyConfig {
     pub potential_trains_trunk: bool,
     #[config(default = "PotentialCoupling::Joint")]
     pub potential_coupling: PotentialCoupling,
+    /// Width of the potential's own trunk (`PotentialCoupling::Separate`).
+    #[config(default = 128)]
+    pub potential_width: usize,
     #[config(default = "BaselineSource::Current")]
     pub baseline: BaselineSource,
     /// Euler steps of the baseline pass: 1 is the paper's one-step foresight; more is the
@@ -263,6 +270,10 @@ impl PolicyConfig {
             "policy config: `d_model` and `depth` must be > 0".into(),
         )?;
         check(
+            self.potential_width > 0,
+            "policy config: `potential_width` must be > 0".into(),
+        )?;
+        check(
             self.backbone != Backbone::Transformer || self.d_model.is_multiple_of(self.heads),
             format!(
                 "policy config: `d_model` ({}) must be divisible by `heads` ({})",
@@ -329,6 +340,18 @@ impl PolicyConfig {
     /// A one-line description of everything that fixes parameter shapes; two configs with the
     /// same signature load each other's weights.
     pub fn shape_signature(&self) -> String {
+        let actions = self.action_signature();
+        match self.potential_coupling {
+            PotentialCoupling::Separate => {
+                format!("{actions} potential_trunk={}", self.potential_width)
+            }
+            PotentialCoupling::Joint | PotentialCoupling::Readout => actions,
+        }
+    }
+
+    /// [`PolicyConfig::shape_signature`] without a separate potential trunk: the part of the
+    /// network a fine-tuned policy takes over from its base.
+    pub fn action_signature(&self) -> String {
         format!(
             "backbone={:?} obs_dim={} action_dim={} horizon={} d_model={} depth={} heads={} mlp_ratio={} tasks={}",
             self.backbone,

@@ -45,8 +45,9 @@ pub use normalize::Normalizer;
 pub use sampler::{Decision, Policy};
 pub use trainer::{StepStats, Trainer};
 
-/// Parameter counts of a network: the whole, and the potential head on its own.
+/// Parameter counts of a network: the whole, and the potential's own parts (its head, and its
+/// trunk where it has one).
 pub fn parameter_counts(model: &model::VelocityField) -> (usize, usize) {
     use burn::module::Module;
-    (model.num_params(), model.potential_head.num_params())
+    (model.num_params(), model.potential_params())
 }

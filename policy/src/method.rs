@@ -181,11 +181,11 @@ pub enum AnyPolicy {
 
 impl AnyPolicy {
     pub fn parameter_counts(&self) -> ParamCounts {
-        let flow = |m: &VelocityField| m.num_params() - m.potential_head.num_params();
+        let flow = |m: &VelocityField| m.num_params() - m.potential_params();
         match self {
             AnyPolicy::ForesightFlow(p) => ParamCounts {
                 policy: flow(&p.model),
-                critic: p.model.potential_head.num_params(),
+                critic: p.model.potential_params(),
                 training_only: 0,
             },
             // The BC flow never trains its potential head; it is not counted.

@@ -365,11 +365,12 @@ fn the_rollout_action_weight_scales_the_rollouts_action_term_and_nothing_else() 
 
 /// Largest change of the action velocity on fixed inputs over 20 steps with the actions
 /// untrained (rollouts only, weight 0), so only the potential's loss can move the network.
-fn action_drift_from_potential_loss(potential_trains_trunk: bool) -> f32 {
-    let config = tiny_config(LossMode::Decoupled)
-        .with_rollout_action_weight(0.0)
-        .with_potential_trains_trunk(potential_trains_trunk)
-        .with_ema_decay(0.0);
+fn action_drift_from_potential_loss(shape: impl Fn(PolicyConfig) -> PolicyConfig) -> f32 {
+    let config = shape(
+        tiny_config(LossMode::Decoupled)
+            .with_rollout_action_weight(0.0)
+            .with_ema_decay(0.0),
+    );
     let mut trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
     let action_velocity = |trainer: &Trainer| -> Vec<f32> {
         let policy = trainer.policy();
@@ -403,10 +404,15 @@ fn action_drift_from_potential_loss(potential_trains_trunk: bool) -> f32 {
 
 #[test]
 fn a_potential_that_trains_its_head_only_leaves_the_action_model_unchanged() {
-    let shared = action_drift_from_potential_loss(true);
-    let head_only = action_drift_from_potential_loss(false);
+    let shared = action_drift_from_potential_loss(|c| c);
+    let head_only = action_drift_from_potential_loss(|c| c.with_potential_trains_trunk(false));
+    let own_trunk = action_drift_from_potential_loss(|c| {
+        c.with_potential_coupling(PotentialCoupling::Separate)
+            .with_potential_width(32)
+    });
     eprintln!(
-        "action-velocity drift from the potential's loss: shared {shared:.2e}, head only {head_only:.2e}"
+        "action-velocity drift from the potential's loss: shared {shared:.2e}, head only \
+         {head_only:.2e}, own trunk {own_trunk:.2e}"
     );
     assert!(
         shared > 1e-3,
@@ -415,5 +421,50 @@ fn a_potential_that_trains_its_head_only_leaves_the_action_model_unchanged() {
     assert!(
         head_only < 1e-5,
         "with the potential on its own head the actions should not move: {head_only}"
+    );
+    assert!(
+        own_trunk < 1e-5,
+        "with the potential on its own trunk the actions should not move: {own_trunk}"
+    );
+}
+
+#[test]
+fn a_potential_trunk_fine_tuned_from_a_joint_base_takes_over_the_bases_actions() {
+    let base_config = tiny_config(LossMode::Bc);
+    let mut base = Trainer::new(base_config.clone(), identity(&base_config)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    for _ in 0..50 {
+        let batch = mixture_batch(&mut rng, 64, base_config.horizon, |c| c);
+        base.train_step(&batch).unwrap();
+    }
+    let base = base.policy();
+    let config = tiny_config(LossMode::Decoupled)
+        .with_potential_coupling(PotentialCoupling::Separate)
+        .with_potential_width(32);
+    let tuned = foresight_policy::fine_tune_trainer(config.clone(), &base)
+        .unwrap()
+        .policy();
+    assert!(tuned.model.potential_trunk.is_some());
+    // Same noise, same context: the actions the two generate are the same chunk.
+    let noise: Vec<f32> = (0..3 * tuned.endpoint_len())
+        .map(|i| ((i as f32) * 0.61).sin())
+        .collect();
+    let actions = |p: &foresight_policy::Policy| -> Vec<f32> {
+        let x = p.sample_endpoints(&[0.35], 0, &noise).unwrap();
+        let [_, _, t] = x.dims();
+        x.narrow(2, 0, t - 1)
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap()
+    };
+    let (from_base, from_tuned) = (actions(&base), actions(&tuned));
+    let worst = from_base
+        .iter()
+        .zip(&from_tuned)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        worst < 1e-5,
+        "the fine-tuned actions differ from the base's by {worst}"
     );
 }

@@ -66,6 +66,10 @@ pub struct ReproduceArgs {
     /// are generated as a BC flow's and the potential is read out along their path.
     #[arg(long)]
     pub potential_readout: bool,
+    /// The read-out potential on its own trunk (`PotentialCoupling::Separate`), so its
+    /// regression never moves the features the actions use.
+    #[arg(long, conflicts_with = "potential_readout")]
+    pub potential_trunk: bool,
     /// Transformer blocks of the backbone (default: the learner's).
     #[arg(long)]
     pub depth: Option<usize>,
@@ -164,6 +168,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     if args.potential_readout {
         cfg.model.potential_coupling = foresight_policy::PotentialCoupling::Readout;
+    }
+    if args.potential_trunk {
+        cfg.model.potential_coupling = foresight_policy::PotentialCoupling::Separate;
     }
     if let Some(v) = args.depth {
         cfg.model.depth = v;

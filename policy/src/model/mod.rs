@@ -52,8 +52,13 @@ pub struct VelocityField {
     /// `PolicyConfig::potential_trains_trunk`: when false the potential head reads detached
     /// features, so its loss reaches only the head.
     pub potential_trains_trunk: bool,
-    /// `PotentialCoupling::Readout`: the trunk's input has the potential coordinate at 0.
+    /// `PotentialCoupling::Readout` and `Separate`: the trunk's input has the potential
+    /// coordinate at 0.
     pub potential_readout: bool,
+    /// `PotentialCoupling::Separate`: the potential's own trunk and the projection of the
+    /// (detached) context features into it; the potential head reads this trunk.
+    pub potential_trunk: Option<MlpTrunk>,
+    pub potential_context: Option<Linear>,
 }
 
 impl VelocityField {
@@ -63,15 +68,50 @@ impl VelocityField {
             Backbone::Mlp | Backbone::ResidualMlp => (None, Some(MlpTrunk::new(config, device))),
         };
         let features = token_width(config);
+        let separate = config.potential_coupling == PotentialCoupling::Separate;
+        let potential_config = config
+            .clone()
+            .with_backbone(Backbone::ResidualMlp)
+            .with_d_model(config.potential_width);
+        let potential_features = if separate {
+            token_width(&potential_config)
+        } else {
+            features
+        };
         Self {
             context: ContextEncoder::new(config, device),
             expert,
             mlp,
             action_head: LinearConfig::new(features, config.action_dim).init(device),
-            potential_head: LinearConfig::new(features, 1).init(device),
+            potential_head: LinearConfig::new(potential_features, 1).init(device),
             potential_trains_trunk: config.potential_trains_trunk,
-            potential_readout: config.potential_coupling == PotentialCoupling::Readout,
+            potential_readout: config.potential_coupling != PotentialCoupling::Joint,
+            potential_trunk: separate.then(|| MlpTrunk::new(&potential_config, device)),
+            potential_context: separate
+                .then(|| LinearConfig::new(config.d_model, config.potential_width).init(device)),
         }
+    }
+
+    /// This network with the context encoder, trunk and action head of `actions` (a base of
+    /// another potential shape); the potential's parts stay this network's.
+    pub fn with_actions_of(self, actions: VelocityField) -> Self {
+        VelocityField {
+            context: actions.context,
+            expert: actions.expert,
+            mlp: actions.mlp,
+            action_head: actions.action_head,
+            ..self
+        }
+    }
+
+    /// Parameters of the potential's own parts: its head, and its trunk where it has one.
+    pub fn potential_params(&self) -> usize {
+        self.potential_head.num_params()
+            + self.potential_trunk.as_ref().map_or(0, |t| t.num_params())
+            + self
+                .potential_context
+                .as_ref()
+                .map_or(0, |c| c.num_params())
     }
 
     /// Embeds the context once; a sampler reuses it for every Euler step.
@@ -90,16 +130,17 @@ impl VelocityField {
             x
         };
         let features = match (&self.expert, &self.mlp) {
-            (Some(expert), _) => expert.forward(x, sigma, cond),
-            (None, Some(mlp)) => mlp.forward(x, sigma, cond),
+            (Some(expert), _) => expert.forward(x.clone(), sigma.clone(), cond.clone()),
+            (None, Some(mlp)) => mlp.forward(x.clone(), sigma.clone(), cond.clone()),
             (None, None) => unreachable!("VelocityField always holds one backbone"),
         };
-        let action = self.action_head.forward(features.clone());
-        let potential = if self.potential_trains_trunk {
-            self.potential_head.forward(features)
-        } else {
-            self.potential_head.forward(features.detach())
+        let potential_features = match (&self.potential_trunk, &self.potential_context) {
+            (Some(trunk), Some(context)) => trunk.forward(x, sigma, context.forward(cond.detach())),
+            _ if self.potential_trains_trunk => features.clone(),
+            _ => features.clone().detach(),
         };
+        let action = self.action_head.forward(features);
+        let potential = self.potential_head.forward(potential_features);
         Tensor::cat(vec![action, potential], 2)
     }
 
