@@ -23,6 +23,9 @@ pub struct ModelSettings {
     /// Factor in [0, 1] on the action term of rollouts' chunks (1: every chunk trains the
     /// actions, the paper; 0: the demonstrations alone do, every chunk trains the potential).
     pub rollout_action_weight: f64,
+    /// Factor in [0, 1] on the potential term of demonstrations' chunks (1: the paper; 0: the
+    /// potential learns from the rollouts alone).
+    pub demonstration_potential_weight: f64,
     /// Whether the potential's loss trains the shared trunk (true, the paper) or its head only.
     pub potential_trains_trunk: bool,
     /// `joint` (the paper: the trunk reads the potential coordinate) or `readout` (the
@@ -62,6 +65,7 @@ impl Default for ModelSettings {
             mlp_ratio: 1,
             loss_mode: p.loss_mode,
             rollout_action_weight: p.rollout_action_weight,
+            demonstration_potential_weight: p.demonstration_potential_weight,
             potential_trains_trunk: p.potential_trains_trunk,
             potential_coupling: p.potential_coupling,
             learning_rate: 1e-3,
@@ -200,12 +204,18 @@ impl ServiceConfig for LearnerConfig {
                 ));
             }
         }
-        let w = self.model.rollout_action_weight;
-        if !(0.0..=1.0).contains(&w) {
-            return Err(format!(
-                "model.rollout_action_weight is {w}; it must be in [0, 1] (1, the default, \
-                 trains the actions on every chunk)"
-            ));
+        for (key, w) in [
+            ("rollout_action_weight", self.model.rollout_action_weight),
+            (
+                "demonstration_potential_weight",
+                self.model.demonstration_potential_weight,
+            ),
+        ] {
+            if !(0.0..=1.0).contains(&w) {
+                return Err(format!(
+                    "model.{key} is {w}; it must be in [0, 1] (the default, 1, trains on every chunk)"
+                ));
+            }
         }
         if self.replay_max_bytes == 0 {
             return Err(format!(

@@ -123,7 +123,8 @@ impl BaseInfo {
     /// Whether this base is the one `settings` asks for. The sampler's noise scale is
     /// inference only, the fine-tuning rate is its users', the AWR temperature weights nothing
     /// in BC, and the base has neither rollouts nor a trained potential for
-    /// `rollout_action_weight`, `potential_trains_trunk` and `potential_coupling` to act on,
+    /// `rollout_action_weight`, `demonstration_potential_weight`, `potential_trains_trunk` and
+    /// `potential_coupling` to act on,
     /// so none of them counts
     /// (`reproduce --tau` reuses the base).
     pub fn matches(&self, settings: &PretrainSettings) -> bool {
@@ -132,6 +133,7 @@ impl BaseInfo {
         model.fine_tune_learning_rate = self.settings.model.fine_tune_learning_rate;
         model.tau = self.settings.model.tau;
         model.rollout_action_weight = self.settings.model.rollout_action_weight;
+        model.demonstration_potential_weight = self.settings.model.demonstration_potential_weight;
         model.potential_trains_trunk = self.settings.model.potential_trains_trunk;
         model.potential_coupling = self.settings.model.potential_coupling;
         let wanted = PretrainSettings {
@@ -406,6 +408,7 @@ mod tests {
         asked.model.noise_scale = 0.0;
         asked.model.fine_tune_learning_rate = 3e-4;
         asked.model.rollout_action_weight = 0.0;
+        asked.model.demonstration_potential_weight = 0.0;
         asked.model.potential_trains_trunk = false;
         asked.model.potential_coupling = foresight_policy::PotentialCoupling::Readout;
         assert!(

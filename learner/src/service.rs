@@ -212,6 +212,7 @@ pub fn policy_config(
         .with_mlp_ratio(m.mlp_ratio)
         .with_loss_mode(m.loss_mode)
         .with_rollout_action_weight(m.rollout_action_weight)
+        .with_demonstration_potential_weight(m.demonstration_potential_weight)
         .with_potential_trains_trunk(m.potential_trains_trunk)
         .with_potential_coupling(m.potential_coupling)
         .with_learning_rate(if cfg.init_checkpoint.is_some() {

@@ -172,6 +172,10 @@ pub struct PolicyConfig {
     /// potential. The potential term is never scaled.
     #[config(default = 1.0)]
     pub rollout_action_weight: f64,
+    /// Factor in [0, 1] on the potential term of expert demonstrations' chunks: 1 is the paper;
+    /// 0 trains the potential on the rollouts alone, the distribution of the chunks it ranks.
+    #[config(default = 1.0)]
+    pub demonstration_potential_weight: f64,
     /// Whether the potential's loss trains the shared trunk (the paper) or only its own head,
     /// which then reads the trunk's features as the action term shaped them.
     #[config(default = true)]
@@ -293,13 +297,18 @@ impl PolicyConfig {
             self.clip_m >= 1.0,
             format!("policy config: `clip_m` must be >= 1, got {}", self.clip_m),
         )?;
-        check(
-            (0.0..=1.0).contains(&self.rollout_action_weight),
-            format!(
-                "policy config: `rollout_action_weight` must be in [0, 1], got {}",
-                self.rollout_action_weight
+        for (key, value) in [
+            ("rollout_action_weight", self.rollout_action_weight),
+            (
+                "demonstration_potential_weight",
+                self.demonstration_potential_weight,
             ),
-        )?;
+        ] {
+            check(
+                (0.0..=1.0).contains(&value),
+                format!("policy config: `{key}` must be in [0, 1], got {value}"),
+            )?;
+        }
         if let TimeSampling::Beta { alpha, beta } = self.time_sampling {
             check(
                 alpha > 0.0 && beta > 0.0,

@@ -21,11 +21,14 @@ pub fn clip_fraction(weights: &[f32], clip_m: f64) -> f32 {
         / weights.len() as f32
 }
 
-/// Per-sample factor on the action term: 1 for a demonstration's chunk, `rollout_weight` for a
-/// rollout's (`PolicyConfig::rollout_action_weight`). `demonstration` is the batch's [B] flags.
-pub fn rollout_action_share(
+/// Per-sample factor by the chunk's source: `demonstration_weight` for an expert
+/// demonstration's chunk, `rollout_weight` for a rollout's (`PolicyConfig::
+/// rollout_action_weight` on the action term, `demonstration_potential_weight` on the
+/// potential's). `demonstration` is the batch's [B] flags.
+pub fn source_weights(
     demonstration: &[f32],
     size: usize,
+    demonstration_weight: f64,
     rollout_weight: f64,
 ) -> anyhow::Result<Vec<f32>> {
     anyhow::ensure!(
@@ -35,7 +38,13 @@ pub fn rollout_action_share(
     );
     Ok(demonstration
         .iter()
-        .map(|&d| if d >= 0.5 { 1.0 } else { rollout_weight as f32 })
+        .map(|&d| {
+            if d >= 0.5 {
+                demonstration_weight as f32
+            } else {
+                rollout_weight as f32
+            }
+        })
         .collect())
 }
 

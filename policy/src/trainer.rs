@@ -6,9 +6,7 @@ use crate::baseline::{advantage, baseline_value, boundary_estimate};
 use crate::batch::Batch;
 use crate::config::{BaselineSource, PolicyConfig, TimeSampling};
 use crate::flow::{cfm_target, interpolate, zero_potential_host};
-use crate::loss::{
-    awr_weight, clip_fraction, loss_for_mode, rollout_action_share, velocity_errors,
-};
+use crate::loss::{awr_weight, clip_fraction, loss_for_mode, source_weights, velocity_errors};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use crate::sampler::Policy;
@@ -236,14 +234,19 @@ impl Trainer {
         let x_sigma = interpolate(x0.clone(), x1.clone(), sigma.clone());
         let u = cfm_target(x0, x1);
         let v = self.model.forward(x_sigma, sigma, &ctx);
-        let (mut err_a, err_s) = velocity_errors(v, u);
+        let (mut err_a, mut err_s) = velocity_errors(v, u);
         if let Some(sw) = sample_weights {
             err_a = err_a * Tensor::<1>::from_data(TensorData::new(sw.to_vec(), [b]), &dev);
         }
         let rollout_weight = self.config.rollout_action_weight;
         if rollout_weight < 1.0 {
-            let share = rollout_action_share(&batch.demonstration, b, rollout_weight)?;
+            let share = source_weights(&batch.demonstration, b, 1.0, rollout_weight)?;
             err_a = err_a * Tensor::<1>::from_data(TensorData::new(share, [b]), &dev);
+        }
+        let demonstration_weight = self.config.demonstration_potential_weight;
+        if demonstration_weight < 1.0 {
+            let share = source_weights(&batch.demonstration, b, demonstration_weight, 1.0)?;
+            err_s = err_s * Tensor::<1>::from_data(TensorData::new(share, [b]), &dev);
         }
         let w = weights
             .as_ref()

@@ -322,10 +322,13 @@ fn awr_weight_is_clipped_exponential_of_advantage() {
     assert_eq!(clip_fraction(&[1.0, 2.0], m), 0.0);
 }
 
-/// The first step's loss terms of a fresh trainer with `rollout_action_weight` = `weight` on a
-/// batch whose chunks are all rollouts (`demonstration` = 0) or all demonstrations.
-fn first_step_terms(weight: f64, demonstrations: bool) -> (f32, f32) {
-    let config = tiny_config(LossMode::Decoupled).with_rollout_action_weight(weight);
+/// The first step's loss terms of a fresh trainer with `rollout_action_weight` = `rollout` and
+/// `demonstration_potential_weight` = `demo` on a batch whose chunks are all rollouts
+/// (`demonstration` = 0) or all demonstrations.
+fn first_step_terms(rollout: f64, demo: f64, demonstrations: bool) -> (f32, f32) {
+    let config = tiny_config(LossMode::Decoupled)
+        .with_rollout_action_weight(rollout)
+        .with_demonstration_potential_weight(demo);
     let mut trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut batch = mixture_batch(&mut rng, 64, config.horizon, |c| c);
@@ -335,10 +338,10 @@ fn first_step_terms(weight: f64, demonstrations: bool) -> (f32, f32) {
 }
 
 #[test]
-fn the_rollout_action_weight_scales_the_rollouts_action_term_and_nothing_else() {
-    let (full, potential_full) = first_step_terms(1.0, false);
-    let (half, potential_half) = first_step_terms(0.5, false);
-    let (none, potential_none) = first_step_terms(0.0, false);
+fn the_source_weights_scale_their_own_term_of_their_own_chunks_and_nothing_else() {
+    let (full, potential_full) = first_step_terms(1.0, 1.0, false);
+    let (half, potential_half) = first_step_terms(0.5, 1.0, false);
+    let (none, potential_none) = first_step_terms(0.0, 1.0, false);
     assert!(
         full > 1e-3,
         "the unscaled action term should be positive: {full}"
@@ -350,17 +353,34 @@ fn the_rollout_action_weight_scales_the_rollouts_action_term_and_nothing_else() 
     assert_eq!(none, 0.0, "weight 0 leaves the rollouts no action term");
     assert_eq!(
         potential_full, potential_half,
-        "the potential term is never scaled"
+        "the potential term is not scaled"
     );
     assert_eq!(
         potential_full, potential_none,
-        "the potential term is never scaled"
+        "the potential term is not scaled"
     );
-    let (demos, _) = first_step_terms(0.0, true);
+    let (demos, demo_potential) = first_step_terms(0.0, 1.0, true);
     assert_eq!(demos, full, "demonstrations keep their whole action term");
-    let config = tiny_config(LossMode::Decoupled).with_rollout_action_weight(1.5);
-    let err = config.validate().unwrap_err().to_string();
-    assert!(err.contains("rollout_action_weight"), "{err}");
+    // The demonstrations' potential weight: their potential term only, never a rollout's.
+    let (demos_half, demo_potential_half) = first_step_terms(1.0, 0.5, true);
+    assert_eq!(demos_half, full, "the action term is not scaled");
+    assert!(
+        (demo_potential_half - 0.5 * demo_potential).abs() < 1e-4 * demo_potential,
+        "weight 0.5 should halve the demonstrations' potential term: {demo_potential_half} vs \
+         {demo_potential}"
+    );
+    let (_, rollout_potential) = first_step_terms(1.0, 0.0, false);
+    assert_eq!(
+        rollout_potential, potential_full,
+        "rollouts keep their potential term"
+    );
+    for bad in [
+        tiny_config(LossMode::Decoupled).with_rollout_action_weight(1.5),
+        tiny_config(LossMode::Decoupled).with_demonstration_potential_weight(-0.1),
+    ] {
+        let err = bad.validate().unwrap_err().to_string();
+        assert!(err.contains("_weight` must be in [0, 1]"), "{err}");
+    }
 }
 
 /// Largest change of the action velocity on fixed inputs over 20 steps with the actions

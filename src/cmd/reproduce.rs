@@ -59,6 +59,11 @@ pub struct ReproduceArgs {
     /// `model.rollout_action_weight`, 1; 0 trains the actions on the demonstrations alone).
     #[arg(long)]
     pub rollout_action_weight: Option<f64>,
+    /// Factor in [0, 1] on the potential term of the demonstrations' chunks (default: the
+    /// learner's `model.demonstration_potential_weight`, 1; 0 trains the potential on the
+    /// rollouts alone).
+    #[arg(long)]
+    pub demonstration_potential_weight: Option<f64>,
     /// Keep the potential's loss off the shared trunk (it trains the potential head only).
     #[arg(long)]
     pub potential_head_only: bool,
@@ -162,6 +167,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     if let Some(v) = args.rollout_action_weight {
         cfg.model.rollout_action_weight = v;
+    }
+    if let Some(v) = args.demonstration_potential_weight {
+        cfg.model.demonstration_potential_weight = v;
     }
     if args.potential_head_only {
         cfg.model.potential_trains_trunk = false;
