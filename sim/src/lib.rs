@@ -7,9 +7,9 @@
 //! observations with the active object and its destination, experts with one fixed style (v3);
 //! an episode ends at a stall (v4); tolerances calibrated on the base policy's measured
 //! closed-loop errors (v5: larger cubes, a wider paper roll, the eraser grasped anywhere along
-//! its length, 12 of 15 marks; docs/results.md, "Suite v5"), then tightened where the residual
+//! its length, 12 of 15 marks; docs/results.md, "Suite changelog"), then tightened where the residual
 //! base succeeded above 70 % (v6: cubes back to 20 mm, a smaller trash bin and large bowl;
-//! docs/results.md, "Suite v6").
+//! docs/results.md, "What v6 is").
 //!
 //! # Action (10 floats)
 //! `[left: x, y, z, wrist, grip, right: x, y, z, wrist, grip]`
@@ -100,7 +100,7 @@ pub const PRIVILEGED_DIM: usize = MAX_OBJS * 10 + 12 + 3 + 4 + 4;
 pub const SETTLE_STEPS: u32 = 5;
 /// An episode ends once no stage has been completed for this many steps (suite v4): half the
 /// task's horizon. A policy stuck at a stage has failed it, and the steps it would hover on to
-/// the horizon only add failure frames (docs/results.md, "Suite v4"). The slowest expert stage
+/// the horizon only add failure frames (docs/results.md, "Suite changelog"). The slowest expert stage
 /// of every task takes at most about half of this ([`longest_stall`], `sim/tests/experts.rs`).
 pub fn stall_limit(max_steps: usize) -> usize {
     max_steps / 2

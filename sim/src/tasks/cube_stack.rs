@@ -12,7 +12,7 @@ pub const INFO: TaskInfo = TaskInfo {
 };
 
 /// Half the cube's edge. Suite v6 calibration: 20 mm (v5: 25 mm, v1-v4: 20 mm), about twice the
-/// residual base's p75 release error of 10 mm on the third cube (docs/results.md, "Suite v6").
+/// residual base's p75 release error of 10 mm on the third cube (docs/results.md, "What v6 is").
 pub const CUBE_H: f32 = 0.020;
 /// A cube is released within this distance (m) of its goal, horizontally and vertically: well
 /// inside the 2 cm it may sit off the cube below.

@@ -12,7 +12,7 @@ pub const INFO: TaskInfo = TaskInfo {
 };
 
 /// Inner half-widths of the trash bin. Suite v6 calibration: 50 mm (v1-v5: 70 mm), about five
-/// times the residual base's p90 release error of 9 mm (docs/results.md, "Suite v6").
+/// times the residual base's p90 release error of 9 mm (docs/results.md, "What v6 is").
 const BIN_IN: [f32; 2] = [0.05, 0.05];
 const BIN_WALL: f32 = 0.10;
 const BIN_T: f32 = 0.008;

@@ -11,11 +11,8 @@ pub const INFO: TaskInfo = TaskInfo {
     build: |w, rng| Box::new(SetPaperRoll::build(w, rng)),
 };
 
-/// Inner half width of the paper roll. Suite v2 calibration: 0.03 (v1: 0.02), so the roll clears
-/// the 7 mm post within 23 mm instead of 13 mm, about twice the measured chunk error
-/// (docs/results.md).
 /// Inner half-width of the roll. Suite v5 calibration: 45 mm (v1-v4: 30 mm), a 38 mm clearance
-/// around the post instead of 23 mm (docs/results.md, "Suite v5").
+/// around the post instead of 23 mm (docs/results.md, "Suite changelog").
 const ROLL_IN: f32 = 0.045;
 const ROLL_T: f32 = 0.008;
 const ROLL_HH: f32 = 0.045;

@@ -18,7 +18,7 @@ pub const INFO: TaskInfo = TaskInfo {
 const SB_IN: [f32; 2] = [0.045, 0.045];
 const SB_WALL: f32 = 0.035;
 /// Inner half-widths of the large bowl. Suite v6 calibration: 60 mm (v1-v5: 85 mm), about five
-/// times the residual base's release errors of 7-12 mm (docs/results.md, "Suite v6").
+/// times the residual base's release errors of 7-12 mm (docs/results.md, "What v6 is").
 const LB_IN: [f32; 2] = [0.06, 0.06];
 const LB_WALL: f32 = 0.045;
 const BOWL_T: f32 = 0.006;

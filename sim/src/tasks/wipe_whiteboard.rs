@@ -16,14 +16,14 @@ const ERASER_H: [f32; 3] = [0.03, 0.015, 0.015];
 /// A centred eraser grasp: TCP within this horizontal distance (m) of the eraser's centre.
 /// Suite v2 calibration: 0.02 (v1: 0.012), about twice the measured chunk error.
 /// How far (horizontally) from the eraser's centre a grasp may close. Suite v5 calibration:
-/// 30 mm, the eraser's half-length (v1-v4: 20 mm; docs/results.md, "Suite v5").
+/// 30 mm, the eraser's half-length (v1-v4: 20 mm; docs/results.md, "Suite changelog").
 const ERASER_GRASP_TOL: f32 = 0.03;
 /// The eraser wipes while its lowest point is below this height (m). Suite v2: 0.008 (v1: 0.004).
 const WIPE_HEIGHT: f32 = 0.008;
 pub const MARK_ROWS: usize = 3;
 pub const MARK_COLS: usize = 5;
 /// Marks that must be wiped for the wiping stage. Suite v5 calibration: 12 of the 15 (v1-v4:
-/// all 15; docs/results.md, "Suite v5").
+/// all 15; docs/results.md, "Suite changelog").
 pub const WIPED_FOR_DONE: usize = 12;
 
 pub struct WipeWhiteboard {
