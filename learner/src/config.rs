@@ -28,8 +28,9 @@ pub struct ModelSettings {
     pub demonstration_potential_weight: f64,
     /// Whether the potential's loss trains the shared trunk (true, the paper) or its head only.
     pub potential_trains_trunk: bool,
-    /// `joint` (the paper: the trunk reads the potential coordinate) or `readout` (the
-    /// actions are a BC flow's, the potential is read out along their path).
+    /// `joint` (the paper: the trunk reads the potential coordinate), `readout` (the actions
+    /// are a BC flow's, the potential is read out along their path) or `separate` (readout on
+    /// the potential's own trunk, `PolicyConfig::potential_width` wide).
     pub potential_coupling: PotentialCoupling,
     pub learning_rate: f64,
     /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the

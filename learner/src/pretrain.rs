@@ -122,11 +122,9 @@ pub struct BaseInfo {
 impl BaseInfo {
     /// Whether this base is the one `settings` asks for. The sampler's noise scale is
     /// inference only, the fine-tuning rate is its users', the AWR temperature weights nothing
-    /// in BC, and the base has neither rollouts nor a trained potential for
-    /// `rollout_action_weight`, `demonstration_potential_weight`, `potential_trains_trunk` and
-    /// `potential_coupling` to act on,
-    /// so none of them counts
-    /// (`reproduce --tau` reuses the base).
+    /// in BC, and a base of demonstrations alone has neither rollouts nor a trained potential
+    /// for the source weights, `potential_trains_trunk` and `potential_coupling` to act on, so
+    /// none of them counts (`reproduce --tau` reuses the base).
     pub fn matches(&self, settings: &PretrainSettings) -> bool {
         let mut model = settings.base_model();
         model.noise_scale = self.settings.model.noise_scale;
@@ -413,7 +411,7 @@ mod tests {
         asked.model.potential_coupling = foresight_policy::PotentialCoupling::Readout;
         assert!(
             base.matches(&asked),
-            "tau, noise scale, fine-tuning rate, rollouts' action weight, potential gradient"
+            "tau, noise scale, fine-tuning rate, source weights, potential gradient and coupling"
         );
         let mut asked = PretrainSettings::default();
         asked.model.learning_rate *= 2.0;

@@ -22,7 +22,7 @@ pub struct Batch {
     /// [B] 1 when the chunk's episode succeeded (for filtered BC).
     pub success: Vec<f32>,
     /// [B] 1 when the chunk's episode is an expert demonstration (for
-    /// `rollout_action_weight`).
+    /// `rollout_action_weight` and `demonstration_potential_weight`).
     pub demonstration: Vec<f32>,
 }
 

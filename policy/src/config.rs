@@ -238,12 +238,6 @@ impl PolicyConfig {
         self.action_dim + 1
     }
 
-    /// Whether the flow's noise carries a potential coordinate: the joint flow of a mode with
-    /// a potential does; the BC-style modes and the read-out potential start it at 0.
-    pub fn potential_noise(&self) -> bool {
-        self.loss_mode.has_potential() && self.potential_coupling == PotentialCoupling::Joint
-    }
-
     /// Checks the invariants the network relies on, with errors that name the key to fix.
     pub fn validate(&self) -> anyhow::Result<()> {
         let check = |ok: bool, msg: String| {

@@ -5,7 +5,7 @@
 use crate::baseline::{advantage, baseline_value, boundary_estimate};
 use crate::batch::Batch;
 use crate::config::{BaselineSource, PolicyConfig, TimeSampling};
-use crate::flow::{cfm_target, interpolate, zero_potential_host};
+use crate::flow::{cfm_target, flow_start, interpolate};
 use crate::loss::{awr_weight, clip_fraction, loss_for_mode, source_weights, velocity_errors};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
@@ -195,12 +195,11 @@ impl Trainer {
                 x1.push(if with_potential { batch.y[i] } else { 0.0 });
             }
         }
-        let mut x0: Vec<f32> = (0..b * h * t)
+        // Where the potential starts (noise, or 0 without one or when read out) is
+        // `flow_start`'s rule, applied to this noise below and inside the baseline pass.
+        let x0: Vec<f32> = (0..b * h * t)
             .map(|_| self.rng.sample::<f32, _>(StandardNormal))
             .collect();
-        if !cfg.potential_noise() {
-            zero_potential_host(&mut x0, t);
-        }
         let sigma = self.draw_sigma(b);
 
         // One-step baseline V_hat from x0 (Eq. 13, 14), advantage (Eq. 11), weight (Eq. 15):
@@ -228,7 +227,11 @@ impl Trainer {
         // The random-time CFM regression (Eq. 4, 16) on the autodiff device.
         let dev = self.autodiff_device();
         let ctx = context_tensors(batch, &dev);
-        let x0 = Tensor::<3>::from_data(TensorData::new(x0, [b, h, t]), &dev);
+        let x0 = flow_start(
+            &self.model,
+            Tensor::<3>::from_data(TensorData::new(x0, [b, h, t]), &dev),
+            with_potential,
+        );
         let x1 = Tensor::<3>::from_data(TensorData::new(x1, [b, h, t]), &dev);
         let sigma = Tensor::<1>::from_data(TensorData::new(sigma, [b]), &dev);
         let x_sigma = interpolate(x0.clone(), x1.clone(), sigma.clone());

@@ -55,10 +55,24 @@ pub struct VelocityField {
     /// `PotentialCoupling::Readout` and `Separate`: the trunk's input has the potential
     /// coordinate at 0.
     pub potential_readout: bool,
-    /// `PotentialCoupling::Separate`: the potential's own trunk and the projection of the
-    /// (detached) context features into it; the potential head reads this trunk.
-    pub potential_trunk: Option<MlpTrunk>,
-    pub potential_context: Option<Linear>,
+    /// `PotentialCoupling::Separate`: the potential's own trunk; the potential head reads it.
+    pub potential_trunk: Option<PotentialTrunk>,
+}
+
+/// The potential's own residual trunk over the chunk path, sigma and the action network's
+/// context features (detached, so the potential's loss never reaches them).
+#[derive(Module, Debug)]
+pub struct PotentialTrunk {
+    /// d_model -> potential_width.
+    pub context: Linear,
+    pub trunk: MlpTrunk,
+}
+
+impl PotentialTrunk {
+    fn forward(&self, x: Tensor<3>, sigma: Tensor<1>, cond: Tensor<2>) -> Tensor<3> {
+        self.trunk
+            .forward(x, sigma, self.context.forward(cond.detach()))
+    }
 }
 
 impl VelocityField {
@@ -86,9 +100,10 @@ impl VelocityField {
             potential_head: LinearConfig::new(potential_features, 1).init(device),
             potential_trains_trunk: config.potential_trains_trunk,
             potential_readout: config.potential_coupling != PotentialCoupling::Joint,
-            potential_trunk: separate.then(|| MlpTrunk::new(&potential_config, device)),
-            potential_context: separate
-                .then(|| LinearConfig::new(config.d_model, config.potential_width).init(device)),
+            potential_trunk: separate.then(|| PotentialTrunk {
+                context: LinearConfig::new(config.d_model, config.potential_width).init(device),
+                trunk: MlpTrunk::new(&potential_config, device),
+            }),
         }
     }
 
@@ -108,10 +123,6 @@ impl VelocityField {
     pub fn potential_params(&self) -> usize {
         self.potential_head.num_params()
             + self.potential_trunk.as_ref().map_or(0, |t| t.num_params())
-            + self
-                .potential_context
-                .as_ref()
-                .map_or(0, |c| c.num_params())
     }
 
     /// Embeds the context once; a sampler reuses it for every Euler step.
@@ -129,15 +140,20 @@ impl VelocityField {
         } else {
             x
         };
+        // The inputs are kept only for a potential trunk of its own.
+        let own_potential = self
+            .potential_trunk
+            .as_ref()
+            .map(|p| (p, x.clone(), sigma.clone(), cond.clone()));
         let features = match (&self.expert, &self.mlp) {
-            (Some(expert), _) => expert.forward(x.clone(), sigma.clone(), cond.clone()),
-            (None, Some(mlp)) => mlp.forward(x.clone(), sigma.clone(), cond.clone()),
+            (Some(expert), _) => expert.forward(x, sigma, cond),
+            (None, Some(mlp)) => mlp.forward(x, sigma, cond),
             (None, None) => unreachable!("VelocityField always holds one backbone"),
         };
-        let potential_features = match (&self.potential_trunk, &self.potential_context) {
-            (Some(trunk), Some(context)) => trunk.forward(x, sigma, context.forward(cond.detach())),
-            _ if self.potential_trains_trunk => features.clone(),
-            _ => features.clone().detach(),
+        let potential_features = match own_potential {
+            Some((trunk, x, sigma, cond)) => trunk.forward(x, sigma, cond),
+            None if self.potential_trains_trunk => features.clone(),
+            None => features.clone().detach(),
         };
         let action = self.action_head.forward(features);
         let potential = self.potential_head.forward(potential_features);
