@@ -77,6 +77,13 @@ fn rollouts_of_a_checkpoint_join_a_dataset() {
             .iter()
             .all(|s| s.obs.len() == OBS_DIM && s.action.len() == ACTION_DIM)
     );
+    // the grip commands as executed: an untrained policy's continuous outputs are stored as
+    // the close (+1) or open (-1) they were, as in the experts' demonstrations
+    for s in &first.steps {
+        for d in foresight_sim::GRIP_ACTIONS {
+            assert!(s.action[d] == 1.0 || s.action[d] == -1.0, "{:?}", s.action);
+        }
+    }
 
     // the same checkpoint and seeds give the same episodes
     let again = tmp.path().join("again");

@@ -1,6 +1,7 @@
 //! No episode lost, none stored twice: an actor's spool killed with SIGKILL re-delivers after a
 //! restart, through a real router and labeler process, into a replay store that acks; and a
-//! replay store killed mid-write recovers its torn tail and stays exactly-once.
+//! replay store killed mid-write recovers its torn tail and stays exactly-once; and a peer
+//! started before the peer it connects to reaches it once that one listens.
 
 mod support;
 
@@ -14,6 +15,7 @@ use std::io::Write;
 use std::path::Path;
 use std::time::Duration;
 use support::*;
+use zenoh::Wait;
 
 const SPOOL_CHILD: &str = "FORESIGHT_TEST_SPOOL_CHILD";
 const REPLAY_CHILD: &str = "FORESIGHT_TEST_REPLAY_CHILD";
@@ -260,4 +262,32 @@ fn replay_store_killed_mid_write_recovers_and_stays_exactly_once() {
         let last = store.len() - 1;
         assert_eq!(store.get(last).unwrap().episode.steps.len(), 4000);
     }
+}
+
+/// A peer started before the peer it connects to (the actors of `foresight up` open before the
+/// labeler and learner listen) keeps retrying in the background and reaches it once it listens;
+/// a single try at open would leave it talking to nobody for the whole run.
+#[test]
+fn a_peer_started_before_its_peer_reaches_it_once_it_listens() {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let ns = namespace("peer-retry");
+    let mut early = ZenohConfig::peer(&[], &[&endpoint]);
+    early.namespace = ns.clone();
+    early.retry_period_ms = 100;
+    early.retry_period_max_ms = 400;
+    let early = early.open().unwrap();
+    std::thread::sleep(Duration::from_secs(1)); // its first tries are refused
+    let mut late = ZenohConfig::peer(&[&endpoint], &[]);
+    late.namespace = ns.clone();
+    let late = late.open().unwrap();
+    let key = format!("{ns}/hello");
+    let sub = late.declare_subscriber(&key).wait().unwrap();
+    let got = wait_for(Duration::from_secs(15), || {
+        early.put(&key, "from the early peer").wait().unwrap();
+        sub.recv_timeout(Duration::from_millis(200)).ok().flatten()
+    });
+    assert!(
+        got.is_some(),
+        "the peer that opened first never reached the one that listened later"
+    );
 }

@@ -27,6 +27,28 @@ pub trait PolicySource {
     fn current(&mut self) -> anyhow::Result<(Arc<Policy>, u64)>;
 }
 
+/// How the actor executes (and records) one action dimension.
+#[derive(Clone, Copy, PartialEq, Debug)]
+enum ActionKind {
+    /// A normalized command, clamped to [-1, 1].
+    Bounded,
+    /// An absolute target of an observed quantity (`EnvSpec::action_anchors`), as it is.
+    Target,
+    /// Read by its sign (`EnvSpec::binary_actions`): +1 when > 0, otherwise (NaN too) -1.
+    Binary,
+}
+
+impl ActionKind {
+    fn executed(self, a: f32) -> f32 {
+        match self {
+            ActionKind::Bounded => a.clamp(-1.0, 1.0),
+            ActionKind::Target => a,
+            ActionKind::Binary if a > 0.0 => 1.0,
+            ActionKind::Binary => -1.0,
+        }
+    }
+}
+
 /// A fixed policy (evaluation).
 pub struct Fixed(pub Arc<Policy>, pub u64);
 
@@ -97,9 +119,16 @@ pub fn run_episode_with<P: ChunkPolicy>(
     );
     // Unanchored dimensions are commands in [-1, 1]; anchored ones are absolute targets in the
     // environment's units (a TCP position, a wrist angle), which the environment bounds itself.
-    let mut bounded = vec![true; da];
+    let mut kind = vec![ActionKind::Bounded; da];
     for &[d, _] in &spec.action_anchors {
-        bounded[d] = false;
+        kind[d] = ActionKind::Target;
+    }
+    for &d in &spec.binary_actions {
+        anyhow::ensure!(
+            d < da,
+            "the environment's task `{task}` names binary action {d}, past its action_dim {da}"
+        );
+        kind[d] = ActionKind::Binary;
     }
     let execute = settings.execute_steps.clamp(1, policy.config().horizon);
     let mut steps = Vec::new();
@@ -125,8 +154,8 @@ pub fn run_episode_with<P: ChunkPolicy>(
         }
         let action: Vec<f32> = chunk[cursor * da..(cursor + 1) * da]
             .iter()
-            .zip(&bounded)
-            .map(|(a, &b)| if b { a.clamp(-1.0, 1.0) } else { *a })
+            .zip(&kind)
+            .map(|(&a, k)| k.executed(a))
             .collect();
         cursor += 1;
         let result = env.step(&action)?;

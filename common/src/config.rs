@@ -331,15 +331,12 @@ impl ZenohConfig {
             "scouting/multicast/enabled",
             json(&self.multicast_scouting),
         )?;
-        // Never give up on a router that is down or restarting. A peer opens at once and keeps
-        // trying in the background; a client can't run without its router, so opening waits
+        // Never give up on a router or peer that is down or restarting. With no timeout and no
+        // exit on failure a peer opens at once and keeps trying in the background (a zero
+        // timeout would make one try only, so a peer started before the one it connects to
+        // would never reach it); a client can't run without its router, so opening waits
         // (retrying) until the router answers. Metrics are served before the session opens.
-        let timeout = if self.mode == ZenohMode::Client {
-            "-1"
-        } else {
-            "0"
-        };
-        set(&mut c, "connect/timeout_ms", timeout.into())?;
+        set(&mut c, "connect/timeout_ms", "-1".into())?;
         set(&mut c, "connect/exit_on_failure", "false".into())?;
         set(
             &mut c,

@@ -29,6 +29,11 @@ pub struct EnvSpec {
     /// Empty: every action dimension is learned as it is.
     #[serde(default)]
     pub action_anchors: Vec<[usize; 2]>,
+    /// Action dimensions the environment reads by their sign alone (a gripper: > 0 closes,
+    /// otherwise opens). The actor executes and records them as +1 / -1, the command as it
+    /// acts, so a policy's hedged 0.3 is stored as the close it was, as a demonstration's is.
+    #[serde(default)]
+    pub binary_actions: Vec<usize>,
 }
 
 /// What the policy sees, plus the privileged state that only the labeler may use.

@@ -215,11 +215,14 @@ pub fn policy_config(
         .with_demonstration_potential_weight(m.demonstration_potential_weight)
         .with_potential_trains_trunk(m.potential_trains_trunk)
         .with_potential_coupling(m.potential_coupling)
-        .with_learning_rate(if cfg.init_checkpoint.is_some() {
-            m.fine_tune_learning_rate
-        } else {
-            m.learning_rate
-        })
+        .with_learning_rate(online_start_rate(
+            cfg,
+            if cfg.init_checkpoint.is_some() {
+                m.fine_tune_learning_rate
+            } else {
+                m.learning_rate
+            },
+        ))
         .with_tau(m.tau)
         .with_nfe(m.nfe)
         .with_seed(m.seed)
@@ -233,6 +236,18 @@ pub fn policy_config(
         .with_min_lr_ratio(m.min_lr_ratio)
         .with_noise_scale(m.noise_scale)
         .with_normalization(NormalizationMode::Quantile)
+}
+
+/// The schedule's peak rate: `peak`, unless there is no offline phase to decay over (and no
+/// `decay_steps` of its own), when training starts online at the online rate,
+/// `min_lr_ratio * peak`, where an offline phase would have left it, instead of at the peak
+/// for good.
+fn online_start_rate(cfg: &LearnerConfig, peak: f64) -> f64 {
+    if cfg.offline_steps == 0 && cfg.model.decay_steps == 0 {
+        peak * cfg.model.min_lr_ratio
+    } else {
+        peak
+    }
 }
 
 /// Builds (or restores) the trainer and the offline chunks.

@@ -249,3 +249,37 @@ fn the_learner_fine_tunes_from_an_init_checkpoint() {
     let (resumed, _) = prepare(&cfg, &env, None, &mut |_| panic!("no steps left")).unwrap();
     assert_eq!(resumed.step, 3);
 }
+
+#[test]
+fn with_no_offline_phase_a_fine_tune_trains_at_the_online_rate() {
+    let learner = |offline_steps: u64, decay_steps: u64| LearnerConfig {
+        init_checkpoint: Some("base".into()),
+        offline_steps,
+        model: ModelSettings {
+            fine_tune_learning_rate: 1e-3,
+            min_lr_ratio: 0.1,
+            decay_steps,
+            ..tiny_model()
+        },
+        ..LearnerConfig::default()
+    };
+    let rate_at = |cfg: &LearnerConfig, step: u64| {
+        policy_config(
+            cfg,
+            foresight_sim::OBS_DIM,
+            foresight_sim::ACTION_DIM,
+            &env(),
+        )
+        .learning_rate_at(step)
+    };
+    // an offline phase decays from the peak to the online rate, where online training stays
+    let with_offline = learner(1000, 0);
+    assert!((rate_at(&with_offline, 10) - 1e-3).abs() < 1e-9);
+    assert!((rate_at(&with_offline, 5000) - 1e-4).abs() < 1e-9);
+    // without one, training starts online at that rate (after the warm-up), not at the peak
+    let online_only = learner(0, 0);
+    assert!((rate_at(&online_only, 10) - 1e-4).abs() < 1e-9);
+    assert!((rate_at(&online_only, 5000) - 1e-4).abs() < 1e-9);
+    // a decay of its own is the user's schedule, from the peak
+    assert!((rate_at(&learner(0, 100), 2) - 1e-3).abs() < 1e-9);
+}

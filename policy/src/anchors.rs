@@ -119,6 +119,7 @@ mod tests {
             max_steps: 10,
             stage_names: vec![],
             action_anchors: anchors,
+            binary_actions: vec![],
         };
         let a = spec("a", vec![[0, 1]]);
         let b = spec("b", vec![[0, 1]]);

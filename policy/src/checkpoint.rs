@@ -39,6 +39,9 @@ struct TrainerState {
     rng_word_pos: u128,
     #[serde(default)]
     extra: serde_json::Value,
+    /// `Trainer::ema_age`; absent in checkpoints from before it: the step.
+    #[serde(default)]
+    ema_age: Option<u64>,
 }
 
 /// sha256 of every file, and the content hash of the policy (config + normalizer + weights).
@@ -174,6 +177,7 @@ pub fn save_checkpoint(trainer: &Trainer, dir: &Path) -> anyhow::Result<Manifest
         rng_stream: trainer.rng.get_stream(),
         rng_word_pos: trainer.rng.get_word_pos(),
         extra: trainer.extra.clone(),
+        ema_age: Some(trainer.ema_age),
     })?;
     let mut files: Vec<(&str, Vec<u8>)> = vec![
         (CONFIG, config),
@@ -322,6 +326,7 @@ pub fn load_trainer(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Resu
     rng.set_word_pos(state.rng_word_pos);
     trainer.rng = rng;
     trainer.step = state.step;
+    trainer.ema_age = state.ema_age.unwrap_or(state.step);
     trainer.extra = state.extra;
     Ok(trainer)
 }
@@ -361,7 +366,10 @@ pub fn fine_tune_mismatch(base: &PolicyConfig, config: &PolicyConfig) -> Option<
 /// A fresh trainer of `config` (its own loss mode, seed, learning-rate schedule and optimizer,
 /// at step 0) whose weights start as `base`'s acting weights and which keeps `base`'s normalizer
 /// (the weights are tied to it). The EMA copies (the weights' EMA and an EMA baseline) start at
-/// the same weights, so the trainer's policy acts exactly as `base` before any step. Shapes,
+/// the same weights, so the trainer's policy acts exactly as `base` before any step, and the
+/// weights' EMA starts fully warmed ([`WARM_EMA_AGE`]): it averages from a trained policy, not
+/// from an initialization to forget, so the first fine-tuning steps cannot pull it off the base
+/// (measured: with the warm-up decay, 1,200 steps at lr 1e-4 took pick_trash from 86 % to 40 %). Shapes,
 /// tasks, anchors and normalization mode must match ([`fine_tune_mismatch`]).
 pub fn fine_tune_trainer(config: PolicyConfig, base: &Policy) -> anyhow::Result<Trainer> {
     if let Some(why) = fine_tune_mismatch(&base.config, &config) {
@@ -398,8 +406,13 @@ pub fn fine_tune_trainer(config: PolicyConfig, base: &Policy) -> anyhow::Result<
     if trainer.ema_weights.is_some() {
         trainer.ema_weights = Some(plain);
     }
+    trainer.ema_age = WARM_EMA_AGE;
     Ok(trainer)
 }
+
+/// The EMA age of a fine-tune's start: past the warm-up of `trainer::ema_decay_at` for any
+/// decay up to 0.9999, so the average decays at `ema_decay` from its first step.
+pub const WARM_EMA_AGE: u64 = 100_000;
 
 /// Caps on a policy that arrives over the network ([`validate_for_inference`]): far above
 /// the suite's (obs 40, actions 7, H 16, width 256, depth 3, 5 tasks), far below what would

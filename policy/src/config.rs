@@ -216,7 +216,8 @@ pub struct PolicyConfig {
     /// Decay of the exponential moving average of the weights that evaluation, checkpoints
     /// actors load, and weight broadcasts use (0: the raw weights). Early steps use the
     /// warm-up decay min(ema_decay, (1 + n) / (10 + n)) so the average forgets the
-    /// initialization (see `trainer::ema_decay_at`).
+    /// initialization (see `trainer::ema_decay_at`; n is `Trainer::ema_age`, which starts
+    /// past the warm-up when fine-tuning from a base).
     #[config(default = 0.999)]
     pub ema_decay: f64,
     /// `[action index, observation index]` pairs (the environment's `EnvSpec::action_anchors`):

@@ -51,6 +51,9 @@ pub struct Trainer {
     pub ema_weights: Option<VelocityField>,
     pub rng: ChaCha8Rng,
     pub step: u64,
+    /// Updates the weights' EMA has averaged (its warm-up runs on this, not on `step`): 0 for a
+    /// fresh trainer, [`crate::checkpoint::WARM_EMA_AGE`] for one fine-tuned from a base.
+    pub ema_age: u64,
     pub device: Device,
     /// State of the program driving the trainer (e.g. the learner's replay position), saved
     /// and restored with the checkpoint.
@@ -95,6 +98,7 @@ impl Trainer {
             model,
             ema,
             step: 0,
+            ema_age: 0,
             device,
             extra: serde_json::Value::Null,
             config,
@@ -271,8 +275,9 @@ impl Trainer {
             self.ema = Some(ema_update(ema, &self.model.valid(), decay as f32));
         }
         if let Some(ema) = self.ema_weights.take() {
-            let decay = ema_decay_at(self.config.ema_decay, self.step);
+            let decay = ema_decay_at(self.config.ema_decay, self.ema_age);
             self.ema_weights = Some(ema_update(ema, &self.model.valid(), decay as f32));
+            self.ema_age = self.ema_age.saturating_add(1);
         }
         self.step += 1;
 

@@ -448,16 +448,21 @@ fn a_potential_that_trains_its_head_only_leaves_the_action_model_unchanged() {
     );
 }
 
-#[test]
-fn a_potential_trunk_fine_tuned_from_a_joint_base_takes_over_the_bases_actions() {
-    let base_config = tiny_config(LossMode::Bc);
-    let mut base = Trainer::new(base_config.clone(), identity(&base_config)).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(4);
+/// A tiny BC policy after 50 steps on the mixture, as a base to fine-tune from.
+fn bc_base(seed: u64) -> foresight_policy::Policy {
+    let config = tiny_config(LossMode::Bc);
+    let mut base = Trainer::new(config.clone(), identity(&config)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     for _ in 0..50 {
-        let batch = mixture_batch(&mut rng, 64, base_config.horizon, |c| c);
+        let batch = mixture_batch(&mut rng, 64, config.horizon, |c| c);
         base.train_step(&batch).unwrap();
     }
-    let base = base.policy();
+    base.policy()
+}
+
+#[test]
+fn a_potential_trunk_fine_tuned_from_a_joint_base_takes_over_the_bases_actions() {
+    let base = bc_base(4);
     let config = tiny_config(LossMode::Decoupled)
         .with_potential_coupling(PotentialCoupling::Separate)
         .with_potential_width(32);
@@ -486,5 +491,56 @@ fn a_potential_trunk_fine_tuned_from_a_joint_base_takes_over_the_bases_actions()
     assert!(
         worst < 1e-5,
         "the fine-tuned actions differ from the base's by {worst}"
+    );
+}
+
+#[test]
+fn a_fine_tunes_acting_average_starts_warm_and_stays_near_the_base() {
+    let base = bc_base(5);
+    // The same fine-tune twice, at a rate that moves the raw weights far: one acts with the
+    // weights' EMA (decay 0.999), one with the raw weights.
+    let config = tiny_config(LossMode::Bc).with_learning_rate(1e-2);
+    let tune = |ema_decay: f64| {
+        let mut t =
+            foresight_policy::fine_tune_trainer(config.clone().with_ema_decay(ema_decay), &base)
+                .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        for _ in 0..10 {
+            let batch = mixture_batch(&mut rng, 64, config.horizon, |c| c);
+            t.train_step(&batch).unwrap();
+        }
+        t
+    };
+    let averaged = tune(0.999);
+    assert_eq!(
+        averaged.ema_age,
+        foresight_policy::checkpoint::WARM_EMA_AGE + 10
+    );
+    let (averaged, raw) = (averaged.policy(), tune(0.0).policy());
+    let noise: Vec<f32> = (0..3 * base.endpoint_len())
+        .map(|i| ((i as f32) * 0.37).cos())
+        .collect();
+    let actions = |p: &foresight_policy::Policy| -> Vec<f32> {
+        p.sample_endpoints(&[0.35], 0, &noise)
+            .unwrap()
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap()
+    };
+    let from_base = actions(&base);
+    let off = |p: &foresight_policy::Policy| -> f32 {
+        actions(p)
+            .iter()
+            .zip(&from_base)
+            .map(|(a, b)| (a - b).abs())
+            .sum()
+    };
+    let (off_raw, off_averaged) = (off(&raw), off(&averaged));
+    // 10 updates at rate 1 - 0.999 move the average about 1 % of the way the raw weights
+    // went; the warm-up decay of a fresh average (0.1 .. 0.53 over 10 steps) would follow them.
+    assert!(off_raw > 1e-3, "the raw weights did not move: {off_raw}");
+    assert!(
+        off_averaged < 0.05 * off_raw,
+        "the acting average moved {off_averaged} against the raw weights' {off_raw}"
     );
 }

@@ -92,6 +92,8 @@ pub const ACTION_ANCHORS: [[usize; 2]; 8] = [
     [7, 8],
     [8, 9],
 ];
+/// The grip commands (left, right), read by their sign (`EnvSpec::binary_actions`).
+pub const GRIP_ACTIONS: [usize; 2] = [4, 9];
 /// Privileged objects recorded (pose + velocity each).
 pub const MAX_OBJS: usize = 12;
 /// 12 objects × (pos 3, quat 4, linvel 3) + grippers 2 × 6 + base 3 + stage points 4 + task 4.
@@ -216,6 +218,7 @@ pub fn spec(task: &str) -> anyhow::Result<EnvSpec> {
         max_steps: t.max_steps,
         stage_names: t.stage_names.iter().map(|s| s.to_string()).collect(),
         action_anchors: ACTION_ANCHORS.to_vec(),
+        binary_actions: GRIP_ACTIONS.to_vec(),
     })
 }
 

@@ -16,14 +16,19 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args)]
 pub struct UpArgs {
-    /// Number of actor processes.
-    #[arg(long, default_value_t = 4)]
+    /// Number of actor processes (2 on this 2-core default: with 4 the learner, which shares
+    /// the cores, made 1,170 steps in 8 minutes while the actors stored 918 episodes).
+    #[arg(long, default_value_t = 2)]
     pub actors: usize,
     /// Minutes of online improvement.
     #[arg(long, default_value_t = 8.0)]
     pub minutes: f64,
-    /// Offline pretraining steps.
-    #[arg(long, default_value_t = 3000)]
+    /// Offline fine-tuning steps before going online. 0 (the default): none, so "before" is
+    /// the base policy itself, the one the actors start from, and the learner trains at its
+    /// online rate; only for a policy whose actions do not read the potential
+    /// (`model.potential_coupling` = `readout` or `separate`, as in [`FINE_TUNE_RECIPE`]): the
+    /// paper's joint flow reads it and must learn to first.
+    #[arg(long, default_value_t = 0)]
     pub offline_steps: u64,
     /// Restrict to these tasks (repeatable; default: all five).
     #[arg(long = "task")]
@@ -58,6 +63,24 @@ pub struct UpArgs {
     #[arg(long, default_value_t = foresight_learner::pretrain::DEFAULT_BASE_EXPERTS)]
     pub base_expert: usize,
 }
+
+/// The learner settings `up` fine-tunes the base with, the best measured on suite v6
+/// (docs/results.md, "Fine-tuning from the base"): the potential in its own trunk, so the
+/// base's actions stay as they were and best-of-K ranks them; the actions learn from the
+/// demonstrations only (imitating the policy's own rollouts, even the successful ones,
+/// lowered SR); tau 10; a constant 1e-4. Written to `<run>/learner.toml` and given to the
+/// learner as its config file, so `FORESIGHT_LEARNER__*` variables still override each key;
+/// with `FORESIGHT_CONFIG` set, that file is used instead. The base itself is pretrained with
+/// the learner's defaults either way.
+pub const FINE_TUNE_RECIPE: &str = "\
+# foresight up's fine-tuning recipe (FORESIGHT_LEARNER__MODEL__* variables override it)
+[model]
+potential_coupling = \"separate\"
+rollout_action_weight = 0.0
+tau = 10.0
+fine_tune_learning_rate = 1e-4
+min_lr_ratio = 1.0
+";
 
 fn free_port() -> anyhow::Result<u16> {
     Ok(TcpListener::bind("127.0.0.1:0")?.local_addr()?.port())
@@ -235,6 +258,10 @@ impl Phases {
 }
 
 pub fn run(args: UpArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        !(args.no_base && args.offline_steps == 0),
+        "--no-base trains the first policy from scratch: give it --offline-steps N (say 3000)"
+    );
     let mut phases = Phases::start();
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {
         PathBuf::from(format!(
@@ -255,12 +282,34 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     // the base's own rollouts. The same loader as the learner service's, so FORESIGHT_LEARNER__*
     // variables (say, FORESIGHT_LEARNER__MODEL__BACKBONE=mlp) shape the base, the offline
     // policy and the learner alike.
-    let mut learner_cfg: LearnerConfig =
+    let base_cfg: LearnerConfig =
         foresight_common::config::load(&foresight_common::config::ServiceArgs::default())?;
+    let recipe = if std::env::var_os("FORESIGHT_CONFIG").is_some() {
+        None
+    } else {
+        let path = run_dir.join("learner.toml");
+        std::fs::write(&path, FINE_TUNE_RECIPE)?;
+        Some(path)
+    };
+    let mut learner_cfg: LearnerConfig =
+        foresight_common::config::load(&foresight_common::config::ServiceArgs {
+            config: recipe.clone(),
+            ..Default::default()
+        })?;
     learner_cfg.dataset_dir = args.dataset.clone();
     learner_cfg.run_dir = run_dir.join("learner");
     learner_cfg.offline_steps = args.offline_steps;
     learner_cfg.metrics.listen = String::new();
+    // Measured: the v6 base acted through the joint flow's potential input it never learned
+    // scored 16 / 0 / 2 / 6 / 0 % at K = 5 (56 / 86 / 0 / 82 / 8 % as the base).
+    anyhow::ensure!(
+        args.offline_steps > 0
+            || learner_cfg.model.potential_coupling != foresight_policy::PotentialCoupling::Joint,
+        "--offline-steps 0 (the default) starts the actors from the base itself, but the joint \
+         flow (model.potential_coupling = joint) reads a potential input the base never learned; \
+         give it an offline phase (--offline-steps 3000) or a coupling that leaves the base's \
+         actions as they are (FORESIGHT_LEARNER__MODEL__POTENTIAL_COUPLING=separate, up's recipe)"
+    );
     let base_line = if args.no_base {
         "none (trained from scratch, `--no-base`)".to_string()
     } else {
@@ -268,8 +317,8 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         let settings = foresight_learner::pretrain::PretrainSettings {
             steps: args.base_steps,
             experts_per_task: args.base_expert,
-            batch_size: learner_cfg.batch_size,
-            model: learner_cfg.model.clone(),
+            batch_size: base_cfg.batch_size,
+            model: base_cfg.model.clone(),
             ..Default::default()
         };
         let base = super::pretrain::with_bars(&args.base, &settings, false)?;
@@ -294,16 +343,20 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         .map_or("unknown".to_string(), |v| format!("v{v}"));
     phases.end("dataset (cached or generated)");
 
-    println!(
-        "\n[3/6] offline {} ({} steps, batch {})",
-        if args.no_base {
-            "pretraining"
-        } else {
-            "fine-tuning from the base"
-        },
-        args.offline_steps,
-        learner_cfg.batch_size
-    );
+    if args.offline_steps == 0 {
+        println!("\n[3/6] no offline phase: the actors start from the base");
+    } else {
+        println!(
+            "\n[3/6] offline {} ({} steps, batch {})",
+            if args.no_base {
+                "pretraining"
+            } else {
+                "fine-tuning from the base"
+            },
+            args.offline_steps,
+            learner_cfg.batch_size
+        );
+    }
     let bar = ProgressBar::new(args.offline_steps).with_style(
         ProgressStyle::with_template(
             "{msg:>12} [{bar:40}] {pos}/{len} steps ({per_sec}, eta {eta})",
@@ -333,13 +386,14 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     drop(trainer);
     phases.end("offline fine-tuning");
 
-    // 3. Success rate of the offline policy.
+    // 3. Success rate of the policy the actors start from (the base itself without an offline
+    // phase).
     let settings = RolloutSettings {
         k: args.k,
         execute_steps: args.execute_steps,
     };
     println!(
-        "\n[4/6] evaluating the offline policy ({} trials per task, K = {})",
+        "\n[4/6] evaluating the policy the actors start from ({} trials per task, K = {})",
         args.eval_trials, args.k
     );
     let before = run_eval(
@@ -396,14 +450,18 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             run_dir.join("labeler-hold").display().to_string(),
         ],
     )?;
-    let mut learner_args = vec![
+    let mut learner_args = recipe
+        .iter()
+        .flat_map(|p| [s("--config"), p.display().to_string()])
+        .collect::<Vec<_>>();
+    learner_args.extend([
         s("--dataset-dir"),
         args.dataset.display().to_string(),
         s("--run-dir"),
         learner_cfg.run_dir.display().to_string(),
         s("--offline-steps"),
         args.offline_steps.to_string(),
-    ];
+    ]);
     if let Some(init) = &learner_cfg.init_checkpoint {
         // It resumes from the checkpoint just written; the base only matters without one.
         learner_args.extend([
@@ -516,9 +574,10 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     let table = comparison(&before, &after);
     let report = format!(
         "# foresight up\n\nEmbedded suite v{}, dataset {} suite {dataset_suite}; base policy \
-         {base_line}; offline phase {} steps{}; {} evaluation trials per task before and after, \
-         K = {}, {} steps of each chunk executed, the same trial seeds before and after.\n\n\
-         before (offline policy):\n\n{}\nafter {} min online with {} actors:\n\n{}\nchange:\n\n{}\n\
+         {base_line}; offline phase {} steps{}; learner settings {}; {} evaluation trials per \
+         task before and after, K = {}, {} steps of each chunk executed, the same trial seeds \
+         before and after.\n\n\
+         before (the policy the actors start from):\n\n{}\nafter {} min online with {} actors:\n\n{}\nchange:\n\n{}\n\
          wall time:\n\n{}",
         foresight_sim::SUITE_VERSION,
         args.dataset.display(),
@@ -528,6 +587,12 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         } else {
             " fine-tuned from the base (its weights and normalizer)"
         },
+        recipe
+            .as_ref()
+            .map_or("from FORESIGHT_CONFIG".to_string(), |p| format!(
+                "`{}` (up's fine-tuning recipe)",
+                p.display()
+            )),
         args.eval_trials,
         args.k,
         args.execute_steps,
