@@ -3,9 +3,10 @@
 //!
 //! - [`label`]: the pure labeling functions, also used offline by the learner on a dataset.
 //! - [`annotation`]: the annotation file format for robot data.
-//! - [`service`]: the Zenoh service (`foresight labeler`).
+//! - [`service`]: the Zenoh service (`foresight labeler`), configured by [`config`].
 
 pub mod annotation;
+pub mod config;
 pub mod label;
 pub mod service;
 

@@ -21,8 +21,8 @@
 //!   episode's size is its payload's length, taken once when it arrives.
 
 use crate::annotation::AnnotationDir;
+use crate::config::LabelerConfig;
 use crate::label::{LabelOutcome, label_in_place};
-use foresight_common::config::LabelerConfig;
 use foresight_common::durable::{remove_durable, remove_temp_files, write_atomic};
 use foresight_common::metrics::{ServiceMetrics, latency_buckets};
 use foresight_common::protocol::{

@@ -274,7 +274,7 @@ fn with_no_offline_phase_a_fine_tune_trains_at_the_online_rate() {
     };
     // an offline phase decays from the peak to the online rate, where online training stays
     let with_offline = learner(1000, 0);
-    assert!((rate_at(&with_offline, 10) - 1e-3).abs() < 1e-9);
+    assert!((rate_at(&with_offline, 2) - 1e-3).abs() < 1e-9);
     assert!((rate_at(&with_offline, 5000) - 1e-4).abs() < 1e-9);
     // without one, training starts online at that rate (after the warm-up), not at the peak
     let online_only = learner(0, 0);

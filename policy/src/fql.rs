@@ -15,7 +15,7 @@ use crate::idql::{check_batch, critic_optimizer, host, mean};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use crate::sampler::{Decision, Policy, observation_context, select_best, standard_noise};
-use crate::trainer::{context_tensors, cpu_device, optimizer_for};
+use crate::trainer::{context_tensors, cpu_device, optimizer_for, seeded_init};
 use crate::transitions::TransitionBatch;
 use burn::config::Config;
 use burn::module::Module;
@@ -139,10 +139,11 @@ impl FqlTrainer {
             "fql config: `teacher_nfe` must be >= 1"
         );
         let device = cpu_device();
-        device.seed(policy_config.seed.wrapping_add(0xf91));
         let ad = device.clone().autodiff();
-        let student = copy_model(&policy_config, &teacher.model, &ad)?;
-        let q = TwinQ::new(&policy_config, &config.critic, &ad);
+        let (student, q) = seeded_init(&device, policy_config.seed.wrapping_add(0xf91), || {
+            let student = copy_model(&policy_config, &teacher.model, &ad)?;
+            anyhow::Ok((student, TwinQ::new(&policy_config, &config.critic, &ad)))
+        })?;
         let target = q.valid();
         Ok(Self {
             student_optimizer: optimizer_for(&policy_config),

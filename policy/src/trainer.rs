@@ -67,6 +67,16 @@ pub fn cpu_device() -> Device {
     Device::flex()
 }
 
+/// Seeds `device` and runs `init` (a module's initialization) under one process-wide lock.
+/// burn's device RNG is global: two threads initializing at once (parallel tests, `reproduce`'s
+/// runs side by side) would draw each other's numbers, and a seed would not fix the weights.
+pub fn seeded_init<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
+    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _only_one = INIT.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    device.seed(seed);
+    init()
+}
+
 pub fn optimizer_for(config: &PolicyConfig) -> ModuleOptimizer {
     let mut adam = AdamWConfig::new()
         .with_beta_1(config.beta_1 as f32)
@@ -83,8 +93,9 @@ impl Trainer {
     pub fn new(config: PolicyConfig, normalizer: Normalizer) -> anyhow::Result<Self> {
         config.validate()?;
         let device = cpu_device();
-        device.seed(config.seed);
-        let model = VelocityField::new(&config, &device.clone().autodiff());
+        let model = seeded_init(&device, config.seed, || {
+            VelocityField::new(&config, &device.clone().autodiff())
+        });
         let ema = match config.baseline {
             BaselineSource::Ema { .. } => Some(model.valid()),
             BaselineSource::Current => None,

@@ -214,8 +214,8 @@ fn potential_head_grad(mode: LossMode) -> (f32, f32) {
     let mut config = tiny_config(mode);
     config.tau = 0.05;
     let dev = cpu_device().autodiff();
-    dev.seed(11);
-    let mut model = VelocityField::new(&config, &dev);
+    let mut model =
+        foresight_policy::trainer::seeded_init(&dev, 11, || VelocityField::new(&config, &dev));
     // Make the model over-rate: the potential velocity is biased so V_hat ~ 1.5 for y = 0.
     model.potential_head.bias = Some(burn::module::Param::from_tensor(Tensor::full(
         [1],
@@ -497,26 +497,22 @@ fn a_potential_trunk_fine_tuned_from_a_joint_base_takes_over_the_bases_actions()
 #[test]
 fn a_fine_tunes_acting_average_starts_warm_and_stays_near_the_base() {
     let base = bc_base(5);
-    // The same fine-tune twice, at a rate that moves the raw weights far: one acts with the
-    // weights' EMA (decay 0.999), one with the raw weights.
-    let config = tiny_config(LossMode::Bc).with_learning_rate(1e-2);
-    let tune = |ema_decay: f64| {
-        let mut t =
-            foresight_policy::fine_tune_trainer(config.clone().with_ema_decay(ema_decay), &base)
-                .unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(6);
-        for _ in 0..10 {
-            let batch = mixture_batch(&mut rng, 64, config.horizon, |c| c);
-            t.train_step(&batch).unwrap();
-        }
-        t
-    };
-    let averaged = tune(0.999);
+    // One fine-tune at a rate that moves the raw weights far; it acts with the weights' EMA
+    // (decay 0.999) of that same path, so the comparison does not hang on the batches' noise.
+    let config = tiny_config(LossMode::Bc)
+        .with_learning_rate(1e-2)
+        .with_ema_decay(0.999);
+    let mut tuned = foresight_policy::fine_tune_trainer(config.clone(), &base).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    for _ in 0..10 {
+        let batch = mixture_batch(&mut rng, 64, config.horizon, |c| c);
+        tuned.train_step(&batch).unwrap();
+    }
     assert_eq!(
-        averaged.ema_age,
+        tuned.ema_age,
         foresight_policy::checkpoint::WARM_EMA_AGE + 10
     );
-    let (averaged, raw) = (averaged.policy(), tune(0.0).policy());
+    let (averaged, raw) = (tuned.policy(), tuned.raw_policy());
     let noise: Vec<f32> = (0..3 * base.endpoint_len())
         .map(|i| ((i as f32) * 0.37).cos())
         .collect();

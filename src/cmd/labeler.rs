@@ -1,8 +1,9 @@
 //! `foresight labeler`: labels raw episodes and publishes them for the learner.
 
-use foresight_common::config::{self, LabelerConfig, ServiceArgs};
+use foresight_common::config::{self, ServiceArgs};
 use foresight_common::metrics::ServiceMetrics;
 use foresight_labeler::LabelerMetrics;
+use foresight_labeler::config::LabelerConfig;
 use std::path::PathBuf;
 
 #[derive(clap::Args)]

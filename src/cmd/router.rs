@@ -1,7 +1,10 @@
 //! `foresight router`: a Zenoh router for multi-machine deployments.
 
-use foresight_common::config::{self, RouterConfig, ServiceArgs};
+use foresight_common::config::{
+    self, MetricsConfig, ServiceArgs, ServiceConfig, ZenohConfig, ZenohMode,
+};
 use foresight_common::metrics::ServiceMetrics;
+use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
 #[derive(clap::Args)]
@@ -11,6 +14,69 @@ pub struct RouterArgs {
     /// Print the effective configuration as TOML and exit.
     #[arg(long)]
     pub print_config: bool,
+}
+
+/// `foresight router`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RouterConfig {
+    /// Which certificate common names may publish and subscribe which keys (docs/security.md);
+    /// needs `zenoh.tls`.
+    pub access_control: foresight_common::tls::AccessControlConfig,
+    pub zenoh: ZenohConfig,
+    pub metrics: MetricsConfig,
+}
+
+impl Default for RouterConfig {
+    fn default() -> Self {
+        RouterConfig {
+            access_control: Default::default(),
+            zenoh: ZenohConfig::router(&["tcp/0.0.0.0:7447"]),
+            metrics: MetricsConfig::on_port(9101),
+        }
+    }
+}
+
+impl ServiceConfig for RouterConfig {
+    const SERVICE: &'static str = "router";
+
+    fn validate(&self) -> Result<(), String> {
+        if self.zenoh.mode != ZenohMode::Router {
+            return Err(format!(
+                "zenoh.mode is `{}` but `foresight router` runs a router; remove the key or \
+                 set it to `router`",
+                self.zenoh.mode.as_str()
+            ));
+        }
+        self.access_control.validate()?;
+        if self.access_control.enabled
+            && !self.zenoh.tls.enabled()
+            && self.zenoh.config_file.is_none()
+            && self.zenoh.raw.is_empty()
+        {
+            return Err(
+                "access_control.enabled is true but zenoh.tls is not set; the rules \
+                 name certificate common names, so set zenoh.tls.ca, zenoh.tls.cert and \
+                 zenoh.tls.key (`foresight certs init DIR`) and listen on tls/..."
+                    .into(),
+            );
+        }
+        Ok(())
+    }
+}
+
+impl RouterConfig {
+    /// The router's extra zenoh settings: its access-control rules when enabled.
+    pub fn zenoh_extra(&self) -> Result<Vec<(&'static str, serde_json::Value)>, String> {
+        if !self.access_control.enabled {
+            return Ok(vec![]);
+        }
+        let keys = self.zenoh.keys()?;
+        Ok(vec![(
+            "access_control",
+            self.access_control.zenoh_json(&keys.namespace),
+        )])
+    }
 }
 
 pub fn run(args: RouterArgs) -> anyhow::Result<()> {
@@ -65,5 +131,48 @@ pub fn run(args: RouterArgs) -> anyhow::Result<()> {
     );
     loop {
         std::thread::park();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use foresight_common::config::load_from;
+
+    fn vars(v: &[(&str, &str)]) -> Vec<(String, String)> {
+        v.iter()
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .collect()
+    }
+
+    #[test]
+    fn defaults_load_and_validate() {
+        let r: RouterConfig = load_from(&ServiceArgs::default(), &[]).unwrap();
+        assert_eq!(r.zenoh.listen, vec!["tcp/0.0.0.0:7447"]);
+        r.zenoh.to_zenoh().unwrap();
+        let env = vars(&[("FORESIGHT_METRICS_HOST", "0.0.0.0")]);
+        let r: RouterConfig = load_from(&ServiceArgs::default(), &env).unwrap();
+        assert_eq!(r.metrics.listen, "0.0.0.0:9101");
+    }
+
+    #[test]
+    fn access_control_needs_tls_and_reaches_zenoh() {
+        let dir = tempfile::tempdir().unwrap();
+        foresight_common::tls::init_certs(dir.path(), &Default::default()).unwrap();
+        let env = vars(&[("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true")]);
+        let e = load_from::<RouterConfig>(&ServiceArgs::default(), &env).unwrap_err();
+        assert!(e.to_string().contains("zenoh.tls"), "{e}");
+        let f = |n: &str| dir.path().join(n).display().to_string();
+        let env = vars(&[
+            ("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true"),
+            ("FORESIGHT_LISTEN", "tls/127.0.0.1:0"),
+            ("FORESIGHT_ZENOH__TLS__CA", &f("ca.pem")),
+            ("FORESIGHT_ZENOH__TLS__CERT", &f("router.pem")),
+            ("FORESIGHT_ZENOH__TLS__KEY", &f("router.key")),
+        ]);
+        let r = load_from::<RouterConfig>(&ServiceArgs::default(), &env).unwrap();
+        let extra = r.zenoh_extra().unwrap();
+        let c = r.zenoh.to_zenoh_with(&extra).unwrap();
+        assert_eq!(c.get_json("access_control/enabled").unwrap(), "true");
     }
 }
