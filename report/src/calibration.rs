@@ -2,6 +2,13 @@
 //! y of the same frame. A calibrated potential is low on failure-labelled frames and high on
 //! success-labelled ones; the coupled ablation is expected to overrate failures (appendix A.4).
 
+use crate::config::{Hooks, ReproduceConfig};
+use crate::method::Method;
+use crate::potential::{Frame, frame_scores, label_of};
+use foresight_common::Episode;
+use foresight_policy::Policy;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 /// One bin of a reliability diagram over [0, 1].
@@ -108,4 +115,83 @@ pub fn label_split(pred: &[f64], label: &[f64]) -> LabelSplit {
             fail.iter().filter(|&&p| p > 0.5).count() as f64 / fail.len() as f64
         },
     }
+}
+
+/// Figure 5: one method's potential on held-out frames, at one NFE.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationRun {
+    pub method: Method,
+    pub nfe: usize,
+    pub split: LabelSplit,
+    pub ece: f64,
+    pub curve: Vec<Bin>,
+    /// Histogram of the prediction on failure-labelled frames (same bins as `curve`), as
+    /// fractions of those frames; likewise on success-labelled frames.
+    pub failure_histogram: Vec<f64>,
+    pub success_histogram: Vec<f64>,
+}
+
+/// Fractions of the finite `values` per bin of [0, 1].
+pub fn histogram(values: &[f64], bins: usize) -> Vec<f64> {
+    let mut h = vec![0.0; bins];
+    let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    for v in &finite {
+        let b = ((v.clamp(0.0, 1.0) * bins as f64) as usize).min(bins - 1);
+        h[b] += 1.0 / finite.len() as f64;
+    }
+    h
+}
+
+/// Figure 5 for one method: its potential on `frames` of the held-out episodes, at `nfe`.
+pub(crate) fn calibrate(
+    method: Method,
+    policy: &Policy,
+    held: &[Episode],
+    frames: &[(usize, usize)],
+    nfe: usize,
+    cfg: &ReproduceConfig,
+    hooks: &Hooks,
+) -> anyhow::Result<CalibrationRun> {
+    let fr: Vec<Frame> = frames
+        .iter()
+        .map(|&(e, t)| {
+            Ok(Frame {
+                obs: &held[e].steps[t].obs,
+                task: policy.config.task_index(&held[e].task)?,
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let labels: Vec<f64> = frames.iter().map(|&(e, t)| label_of(&held[e], t)).collect();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xca1b);
+    let label = format!("value {} nfe {nfe}", method.slug());
+    let pred = frame_scores(
+        policy,
+        &fr,
+        cfg.potential_samples,
+        nfe,
+        &mut rng,
+        &mut |d| (hooks.progress)(&label, d as u64, fr.len() as u64),
+    )?;
+    let curve = calibration_curve(&pred, &labels, cfg.calibration_bins);
+    let fail: Vec<f64> = pred
+        .iter()
+        .zip(&labels)
+        .filter(|(_, y)| **y < 0.5)
+        .map(|(p, _)| *p)
+        .collect();
+    let succ: Vec<f64> = pred
+        .iter()
+        .zip(&labels)
+        .filter(|(_, y)| **y >= 0.5)
+        .map(|(p, _)| *p)
+        .collect();
+    Ok(CalibrationRun {
+        method,
+        nfe,
+        split: label_split(&pred, &labels),
+        ece: ece(&curve),
+        failure_histogram: histogram(&fail, cfg.calibration_bins),
+        success_histogram: histogram(&succ, cfg.calibration_bins),
+        curve,
+    })
 }

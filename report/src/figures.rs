@@ -1,7 +1,8 @@
 //! The report's figures, built from [`Results`] with the generic charts of `plots.rs`.
 
+use crate::method::Method;
 use crate::plots::{Bars, Lines, Panel, Series, Style, render};
-use crate::reproduce::{Method, Results};
+use crate::reproduce::Results;
 use std::path::Path;
 
 /// File names of the figures, in report order.
@@ -303,7 +304,7 @@ pub fn write_figures(r: &Results, dir: &Path) -> anyhow::Result<Vec<&'static str
                     .filter(|t| t.1 == want)
                     .map(|t| (t.0 + 1.0) / 2.0)
                     .collect();
-                let h = crate::reproduce::histogram(&v, tau_bins);
+                let h = crate::calibration::histogram(&v, tau_bins);
                 (0..tau_bins)
                     .map(|b| (-1.0 + (b as f64 + 0.5) * 2.0 / tau_bins as f64, h[b]))
                     .collect::<Vec<_>>()
@@ -315,7 +316,7 @@ pub fn write_figures(r: &Results, dir: &Path) -> anyhow::Result<Vec<&'static str
                 .collect();
             let kmax = kappas.iter().copied().fold(0.2f64, f64::max).min(2.0);
             let kb = 20;
-            let kh = crate::reproduce::histogram(
+            let kh = crate::calibration::histogram(
                 &kappas.iter().map(|k| k / kmax).collect::<Vec<_>>(),
                 kb,
             );

@@ -8,22 +8,32 @@
 //! | calibration curve, ECE, potential on failure vs success frames (Figure 5) | `calibration.rs` |
 //! | curvature kappa of the potential path (Table 6, Figure 9a) | `curvature.rs` |
 //! | batched potential read-outs at any NFE (Eq. 9, 12-14) | `potential.rs` |
-//! | the pipeline, the `Method` enum | `reproduce.rs` |
+//! | Figure 5 for one method (`CalibrationRun`) / Table 6 for one method (`Ranking`) | `calibration.rs` / `ranking.rs` |
+//! | the one-step baseline's cost (`Timing`) / appendix E's potential curves (`Curve`) | `timing.rs` / `curves.rs` |
+//! | the methods compared and how each trains and deploys | `method.rs` |
+//! | a run's settings (`ReproduceConfig`), provenance and progress hooks | `config.rs` |
+//! | the pipeline: the list of phases and the results they fill | `reproduce.rs` |
 //! | training seeds pooled: SR with Wilson intervals, score spread | `seeds.rs` |
 //! | PNG charts (plotters, embedded font) / the report's figures | `plots.rs` / `figures.rs` |
 //! | `report.md` | `markdown.rs` |
 
 pub mod calibration;
+pub mod config;
 pub mod curvature;
+pub mod curves;
 pub mod figures;
 pub mod markdown;
+pub mod method;
 pub mod plots;
 pub mod potential;
 pub mod ranking;
 pub mod reproduce;
 pub mod seeds;
+pub mod timing;
 
-pub use reproduce::{Hooks, Method, Provenance, ReproduceConfig, Results, run};
+pub use config::{Hooks, Provenance, ReproduceConfig};
+pub use method::Method;
+pub use reproduce::{Results, run};
 
 use anyhow::Context as _;
 use std::path::{Path, PathBuf};

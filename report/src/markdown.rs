@@ -2,7 +2,8 @@
 //! metric defined where it is used.
 
 use crate::figures;
-use crate::reproduce::{EvalRun, Method, Results};
+use crate::method::Method;
+use crate::reproduce::{EvalRun, Results};
 use foresight_actor::eval::{Proportion, pooled_success};
 use std::fmt::Write as _;
 

@@ -3,9 +3,11 @@
 //! for the curvature, the potential coordinates along the whole path.
 
 use burn::prelude::*;
+use foresight_common::Episode;
 use foresight_policy::Policy;
 use foresight_policy::model::Context;
 use rand::Rng;
+use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
 /// One observation to score: the raw (unnormalized) state and the task index.
@@ -141,4 +143,32 @@ pub fn frame_scores(
         progress(out.len());
     }
     Ok(out)
+}
+
+/// Every (episode, step) of `episodes`.
+pub(crate) fn all_frames(episodes: &[Episode]) -> Vec<(usize, usize)> {
+    episodes
+        .iter()
+        .enumerate()
+        .flat_map(|(e, ep)| (0..ep.steps.len()).map(move |t| (e, t)))
+        .collect()
+}
+
+/// `n` of `frames` drawn without replacement, in their order (all of them when fewer).
+pub(crate) fn sample_frames(
+    frames: &[(usize, usize)],
+    n: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<(usize, usize)> {
+    if frames.len() <= n {
+        return frames.to_vec();
+    }
+    let mut idx = rand::seq::index::sample(rng, frames.len(), n).into_vec();
+    idx.sort_unstable();
+    idx.into_iter().map(|i| frames[i]).collect()
+}
+
+/// The stage target y of step `t` (0 for an unlabeled episode).
+pub(crate) fn label_of(ep: &Episode, t: usize) -> f64 {
+    ep.labels.as_ref().map_or(0.0, |l| l.y[t] as f64)
 }

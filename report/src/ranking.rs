@@ -2,6 +2,14 @@
 //! Table 6, appendix A.6): for one observation, K candidates carry two scores each, `pred`
 //! (NFE = 1) and `reference` (NFE = 100). Every metric here compares the two orderings.
 
+use crate::config::{Hooks, ReproduceConfig};
+use crate::curvature::{curvature, fraction_below};
+use crate::method::Method;
+use crate::potential::{Frame, draw_noise, potential_paths, sample_frames};
+use foresight_common::Episode;
+use foresight_policy::Policy;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 fn sign(x: f64) -> i8 {
@@ -204,4 +212,138 @@ impl TauByOutcome {
             failure_median: median(&f),
         }
     }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskRanking {
+    pub task: String,
+    pub summary: RankingSummary,
+    /// Kendall tau restricted to observations from successful / unsuccessful episodes.
+    pub tau_success: Option<f64>,
+    pub tau_failure: Option<f64>,
+    pub kappa_median: Option<f64>,
+    pub kappa_below_0_1: Option<f64>,
+    /// (NFE = 1 score, reference score) of every candidate, for the scatter.
+    pub points: Vec<(f64, f64)>,
+    /// Per-observation tau and whether the observation's episode succeeded.
+    pub taus: Vec<(f64, bool)>,
+    pub kappas: Vec<f64>,
+    /// Median tau on observations from successful / unsuccessful episodes.
+    #[serde(default)]
+    pub by_outcome: TauByOutcome,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Ranking {
+    pub method: Method,
+    pub k: usize,
+    pub reference_nfe: usize,
+    pub per_task: Vec<TaskRanking>,
+    /// Pooled over every observation of every task.
+    pub overall: RankingSummary,
+    pub kappa_median: Option<f64>,
+    pub kappa_below_0_1: Option<f64>,
+    /// Median tau by episode outcome, pooled over every task.
+    #[serde(default)]
+    pub by_outcome: TauByOutcome,
+}
+
+/// Table 6 for one method: NFE-1 scores of K candidates against the reference NFE's, on
+/// sampled held-out observations of each task, with the potential paths' curvature.
+pub(crate) fn rank(
+    method: Method,
+    policy: &Policy,
+    held: &[Episode],
+    cfg: &ReproduceConfig,
+    hooks: &Hooks,
+) -> anyhow::Result<Ranking> {
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7a6b);
+    let k = cfg.ranking_k;
+    let mut per_task = Vec::new();
+    let mut all_obs: Vec<ObservationRanking> = Vec::new();
+    let mut all_kappa = Vec::new();
+    let total = (cfg.ranking_observations * cfg.eval_tasks.len()) as u64;
+    let mut done = 0u64;
+    for task in &cfg.eval_tasks {
+        let eps: Vec<usize> = (0..held.len()).filter(|&e| held[e].task == *task).collect();
+        let frames: Vec<(usize, usize)> = eps
+            .iter()
+            .flat_map(|&e| (0..held[e].steps.len()).map(move |t| (e, t)))
+            .collect();
+        if frames.is_empty() {
+            continue;
+        }
+        let chosen = sample_frames(&frames, cfg.ranking_observations, &mut rng);
+        let ti = policy.config.task_index(task)?;
+        let (mut obs_r, mut points, mut taus, mut kappas) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for chunk in chosen.chunks(16) {
+            let fr: Vec<Frame> = chunk
+                .iter()
+                .map(|&(e, t)| Frame {
+                    obs: &held[e].steps[t].obs,
+                    task: ti,
+                })
+                .collect();
+            // The same K noise samples go through both scorers: candidate k is x0^(k).
+            let noise = draw_noise(policy, &mut rng, fr.len() * k);
+            let one = potential_paths(policy, &fr, &noise, 1, false)?;
+            let reference = potential_paths(policy, &fr, &noise, cfg.ranking_reference_nfe, true)?;
+            let paths = reference.path.as_ref().expect("recorded");
+            for (b, &(e, _)) in chunk.iter().enumerate() {
+                let s1: Vec<f64> = (0..k).map(|j| one.score(b * k + j)).collect();
+                let sr: Vec<f64> = (0..k).map(|j| reference.score(b * k + j)).collect();
+                let r = rank_observation(&s1, &sr);
+                if let Some(t) = r.tau {
+                    taus.push((t, held[e].is_success()));
+                }
+                obs_r.push(r);
+                points.extend(s1.iter().copied().zip(sr.iter().copied()));
+                for j in 0..k {
+                    let states: Vec<Vec<f64>> = paths[b * k + j]
+                        .iter()
+                        .map(|s| s.iter().map(|&v| v as f64).collect())
+                        .collect();
+                    if let Some(c) = curvature(&states) {
+                        kappas.push(c);
+                    }
+                }
+            }
+            done += chunk.len() as u64;
+            (hooks.progress)("ranking nfe 1 vs ref", done, total);
+        }
+        let by_outcome = TauByOutcome::of(&taus);
+        let strat = |want: bool| {
+            let v: Vec<f64> = taus.iter().filter(|t| t.1 == want).map(|t| t.0).collect();
+            crate::ranking::mean(&v)
+        };
+        all_obs.extend(obs_r.iter().copied());
+        all_kappa.extend(kappas.iter().copied());
+        per_task.push(TaskRanking {
+            task: task.clone(),
+            summary: summarize(&obs_r),
+            tau_success: strat(true),
+            tau_failure: strat(false),
+            kappa_median: median(&kappas),
+            kappa_below_0_1: fraction_below(&kappas, 0.1),
+            points,
+            taus,
+            kappas,
+            by_outcome,
+        });
+    }
+    let all_taus: Vec<(f64, bool)> = per_task
+        .iter()
+        .flat_map(|t| t.taus.iter().copied())
+        .collect();
+    Ok(Ranking {
+        method,
+        k,
+        reference_nfe: cfg.ranking_reference_nfe,
+        overall: summarize(&all_obs),
+        kappa_median: median(&all_kappa),
+        kappa_below_0_1: fraction_below(&all_kappa, 0.1),
+        by_outcome: TauByOutcome::of(&all_taus),
+        per_task,
+    })
 }

@@ -1,0 +1,219 @@
+//! What a reproduction run depends on ([`ReproduceConfig`], recorded in `results.json`), who
+//! ran it, and the hooks it reports progress through.
+
+use crate::method::Method;
+use foresight_learner::config::{LearnerConfig, ModelSettings};
+use foresight_learner::pretrain::PretrainSettings;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// Everything a reproduction run depends on, recorded in `results.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ReproduceConfig {
+    /// Report name: the run writes `reports/<name>/`.
+    pub name: String,
+    pub quick: bool,
+    /// Dataset directory (MCAP episodes).
+    pub dataset: PathBuf,
+    /// Output directory (`reports/<name>`).
+    pub out_dir: PathBuf,
+    pub methods: Vec<Method>,
+    /// Gradient steps per method.
+    pub steps: u64,
+    /// Training seeds per method: run i trains from init and sampling seed `model.seed + i`
+    /// (PolicyConfig.seed) on the same data, and every run is evaluated on the same fixed trial
+    /// seeds. SR is reported as the mean over seeds with a Wilson interval over trials x seeds.
+    #[serde(default = "one_seed")]
+    pub seeds: usize,
+    pub batch_size: usize,
+    /// The backbone and objective settings (the learner's defaults unless overridden).
+    pub model: ModelSettings,
+    /// The base policy every flow method fine-tunes from (`foresight pretrain`; ensured first:
+    /// reused when its `base.json` matches, trained otherwise); `None` trains from scratch.
+    /// With a base, the methods keep its normalizer.
+    #[serde(default)]
+    pub base: Option<PathBuf>,
+    /// Gradient steps and expert demonstrations per task of that base.
+    #[serde(default = "default_base_steps")]
+    pub base_steps: u64,
+    #[serde(default = "default_base_experts")]
+    pub base_experts: usize,
+    /// Tasks evaluated (and analysed).
+    pub eval_tasks: Vec<String>,
+    /// Evaluation trials per task and setting.
+    pub trials: usize,
+    /// K of the self-guided protocol (Table 1 runs ForesightFlow at this K, Table 7 adds K = 1).
+    pub k: usize,
+    /// Steps of each chunk executed before deciding again.
+    pub execute_steps: usize,
+    /// The task of the stage-wise ablation (Table 5).
+    pub stage_task: String,
+    /// Every n-th episode of each task (by id) is held out of training for the analyses.
+    pub holdout_every: usize,
+    /// Held-out frames for the value calibration (Figure 5).
+    pub calibration_frames: usize,
+    pub calibration_bins: usize,
+    /// Noise samples averaged per frame for a potential read-out (calibration, curves).
+    pub potential_samples: usize,
+    /// Held-out observations per task for the ranking fidelity (Table 6).
+    pub ranking_observations: usize,
+    /// Candidates per observation (the paper: 8).
+    pub ranking_k: usize,
+    /// The high-NFE reference (the paper: 100).
+    pub ranking_reference_nfe: usize,
+    /// Steps timed per training variant (compute comparison).
+    pub timing_steps: u64,
+    /// NFE of the multi-step baseline in the compute comparison (the paper: 20).
+    pub timing_baseline_nfe: usize,
+    /// Frame stride of the potential-over-time curves (appendix E).
+    pub curve_stride: usize,
+    /// Worker threads for training (one method per thread) and evaluation (one env per thread).
+    pub threads: usize,
+    pub seed: u64,
+}
+
+fn one_seed() -> usize {
+    1
+}
+
+fn default_base_steps() -> u64 {
+    foresight_learner::pretrain::DEFAULT_BASE_STEPS
+}
+
+fn default_base_experts() -> usize {
+    foresight_learner::pretrain::DEFAULT_BASE_EXPERTS
+}
+
+fn default_threads() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
+impl ReproduceConfig {
+    /// The full run: every task, 100 trials per task and setting, as the paper.
+    pub fn full(dataset: PathBuf) -> Self {
+        let learner = LearnerConfig::default();
+        ReproduceConfig {
+            name: "full".into(),
+            quick: false,
+            dataset,
+            out_dir: PathBuf::from("reports/full"),
+            methods: Method::ALL.to_vec(),
+            steps: 6000,
+            seeds: 3,
+            batch_size: learner.batch_size,
+            model: learner.model,
+            base: Some(PathBuf::from(foresight_learner::pretrain::DEFAULT_BASE_DIR)),
+            base_steps: default_base_steps(),
+            base_experts: default_base_experts(),
+            eval_tasks: foresight_sim::TASKS.iter().map(|t| t.to_string()).collect(),
+            trials: 100,
+            k: 5,
+            execute_steps: foresight_actor::rollout::DEFAULT_EXECUTE_STEPS,
+            stage_task: foresight_sim::TASKS[0].to_string(),
+            holdout_every: 10,
+            calibration_frames: 8000,
+            calibration_bins: 10,
+            potential_samples: 4,
+            ranking_observations: 128,
+            ranking_k: 8,
+            ranking_reference_nfe: 100,
+            timing_steps: 200,
+            timing_baseline_nfe: 20,
+            curve_stride: 2,
+            threads: default_threads(),
+            seed: 0,
+        }
+    }
+
+    /// Under 20 minutes on a 2-core machine: fewer steps and trials, smaller analyses.
+    pub fn quick(dataset: PathBuf) -> Self {
+        ReproduceConfig {
+            name: "quick".into(),
+            quick: true,
+            out_dir: PathBuf::from("reports/quick"),
+            steps: 2000,
+            trials: 10,
+            calibration_frames: 2000,
+            ranking_observations: 32,
+            timing_steps: 60,
+            curve_stride: 4,
+            ..ReproduceConfig::full(dataset)
+        }
+    }
+
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(!self.methods.is_empty(), "no methods to train");
+        anyhow::ensure!(!self.eval_tasks.is_empty(), "no tasks to evaluate");
+        for t in self.eval_tasks.iter().chain([&self.stage_task]) {
+            anyhow::ensure!(
+                foresight_sim::task_index(t).is_some(),
+                "unknown task `{t}`; the suite has {:?}",
+                foresight_sim::TASKS
+            );
+        }
+        anyhow::ensure!(
+            self.eval_tasks.contains(&self.stage_task),
+            "the stage-ablation task `{}` is not among the evaluated tasks {:?}",
+            self.stage_task,
+            self.eval_tasks
+        );
+        anyhow::ensure!(
+            self.steps > 0 && self.batch_size > 0,
+            "steps and batch size must be >= 1"
+        );
+        anyhow::ensure!(self.trials > 0 && self.k > 0, "trials and K must be >= 1");
+        anyhow::ensure!(self.seeds >= 1, "seeds must be >= 1");
+        anyhow::ensure!(
+            self.holdout_every >= 2,
+            "holdout_every must be >= 2 (every n-th episode is held out)"
+        );
+        anyhow::ensure!(
+            self.ranking_k >= 2 && self.ranking_reference_nfe >= 1,
+            "ranking needs K >= 2"
+        );
+        anyhow::ensure!(self.potential_samples >= 1 && self.curve_stride >= 1);
+        anyhow::ensure!(
+            self.base.is_none() || (self.base_steps >= 1 && self.base_experts >= 1),
+            "the base needs steps and experts >= 1 (or no base: --no-base)"
+        );
+        Ok(())
+    }
+
+    /// What the base of this run is trained from: the run's model settings (with BC) and batch,
+    /// `base_steps` steps on `base_experts` demonstrations of every task.
+    pub fn base_settings(&self) -> PretrainSettings {
+        PretrainSettings {
+            steps: self.base_steps,
+            experts_per_task: self.base_experts,
+            batch_size: self.batch_size,
+            model: self.model.clone(),
+            threads: self.threads,
+            ..PretrainSettings::default()
+        }
+    }
+}
+
+/// Who ran it and from what.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Provenance {
+    pub command: String,
+    pub commit: String,
+}
+
+/// Progress and log hooks, so the CLI can draw bars and a test can stay quiet.
+pub struct Hooks<'a> {
+    /// (phase label, done, total).
+    pub progress: &'a (dyn Fn(&str, u64, u64) + Sync),
+    pub log: &'a (dyn Fn(&str) + Sync),
+}
+
+impl Hooks<'_> {
+    pub fn quiet() -> Hooks<'static> {
+        Hooks {
+            progress: &|_, _, _| {},
+            log: &|_| {},
+        }
+    }
+}
