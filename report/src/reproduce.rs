@@ -397,8 +397,6 @@ fn train_separate_critic(
     Ok((trained.policy, run))
 }
 
-/// Every (episode, step) of `episodes`.
-
 /// The whole reproduction. Writes checkpoints under `cfg.out_dir` and returns the numbers;
 /// [`crate::write_report`] renders them.
 pub fn run(
