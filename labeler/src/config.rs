@@ -103,13 +103,7 @@ impl ServiceConfig for LabelerConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use foresight_common::config::{ServiceArgs, ZenohMode, load_from};
-
-    fn vars(v: &[(&str, &str)]) -> Vec<(String, String)> {
-        v.iter()
-            .map(|(a, b)| (a.to_string(), b.to_string()))
-            .collect()
-    }
+    use foresight_common::config::{ServiceArgs, ZenohMode, env_of, load_from};
 
     #[test]
     fn defaults_load_and_validate() {
@@ -136,7 +130,7 @@ mod tests {
         assert_eq!(c.rescan_s, 9.0);
         assert_eq!(c.zenoh.namespace, "filens");
 
-        let env = vars(&[
+        let env = env_of(&[
             ("FORESIGHT_LABELER__INSTANCE", "from-env"),
             ("FORESIGHT_ROUTER", "tcp/10.1.2.3:7447, tcp/10.1.2.4:7447"),
             ("FORESIGHT_ZENOH__RETRY_PERIOD_MS", "50"),
@@ -168,7 +162,7 @@ mod tests {
 
     #[test]
     fn exponent_floats_from_env_and_set() {
-        let env = vars(&[("FORESIGHT_LABELER__RESCAN_S", "2.5e-1")]);
+        let env = env_of(&[("FORESIGHT_LABELER__RESCAN_S", "2.5e-1")]);
         let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
         assert_eq!(c.rescan_s, 0.25);
         let args = ServiceArgs {
@@ -185,7 +179,7 @@ mod tests {
 
     #[test]
     fn peers_from_flag_and_env_make_a_connecting_peer() {
-        let env = vars(&[("FORESIGHT_PEERS", "tcp/127.0.0.1:7450,tcp/127.0.0.1:7451")]);
+        let env = env_of(&[("FORESIGHT_PEERS", "tcp/127.0.0.1:7450,tcp/127.0.0.1:7451")]);
         let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
         assert_eq!(c.zenoh.mode, ZenohMode::Peer);
         assert_eq!(
@@ -193,7 +187,7 @@ mod tests {
             vec!["tcp/127.0.0.1:7450", "tcp/127.0.0.1:7451"]
         );
         // A flag wins over the environment, here over a router from it.
-        let env = vars(&[("FORESIGHT_ROUTER", "tcp/10.1.2.3:7447")]);
+        let env = env_of(&[("FORESIGHT_ROUTER", "tcp/10.1.2.3:7447")]);
         let args = ServiceArgs {
             peers: vec!["tcp/127.0.0.1:7452".into()],
             listen: vec!["tcp/127.0.0.1:7453".into()],
@@ -225,7 +219,7 @@ mod tests {
 
     #[test]
     fn wrong_type_from_env_names_the_variable() {
-        let env = vars(&[("FORESIGHT_LABELER__RESCAN_S", "often")]);
+        let env = env_of(&[("FORESIGHT_LABELER__RESCAN_S", "often")]);
         let e = load_from::<LabelerConfig>(&ServiceArgs::default(), &env).unwrap_err();
         let s = e.to_string();
         assert!(s.contains("rescan_s"), "{s}");
@@ -234,11 +228,11 @@ mod tests {
 
     #[test]
     fn invalid_values_are_named() {
-        let env = vars(&[("FORESIGHT_ROUTER", "nonsense")]);
+        let env = env_of(&[("FORESIGHT_ROUTER", "nonsense")]);
         let e = load_from::<LabelerConfig>(&ServiceArgs::default(), &env).unwrap_err();
         assert!(e.to_string().contains("zenoh.connect"), "{e}");
 
-        let env = vars(&[("FORESIGHT_ZENOH__MODE", "client")]);
+        let env = env_of(&[("FORESIGHT_ZENOH__MODE", "client")]);
         let e = load_from::<LabelerConfig>(&ServiceArgs::default(), &env).unwrap_err();
         assert!(e.to_string().contains("FORESIGHT_ROUTER"), "{e}");
 
@@ -268,17 +262,17 @@ mod tests {
     fn metrics_default_to_loopback_unless_a_host_is_given() {
         let c: LabelerConfig = load_from(&ServiceArgs::default(), &[]).unwrap();
         assert_eq!(c.metrics.listen, "127.0.0.1:9102");
-        let env = vars(&[("FORESIGHT_METRICS_HOST", "0.0.0.0")]);
+        let env = env_of(&[("FORESIGHT_METRICS_HOST", "0.0.0.0")]);
         let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
         assert_eq!(c.metrics.listen, "0.0.0.0:9102");
         // An explicit endpoint still wins.
-        let env = vars(&[
+        let env = env_of(&[
             ("FORESIGHT_METRICS_HOST", "::"),
             ("FORESIGHT_LABELER__METRICS__LISTEN", "127.0.0.1:0"),
         ]);
         let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
         assert_eq!(c.metrics.listen, "127.0.0.1:0");
-        let env = vars(&[("FORESIGHT_METRICS_HOST", "::")]);
+        let env = env_of(&[("FORESIGHT_METRICS_HOST", "::")]);
         let c: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
         assert_eq!(c.metrics.listen, "[::]:9102");
     }
@@ -302,7 +296,7 @@ mod tests {
         assert_eq!(z.get_json("transport/link/tx/lease").unwrap(), "12345");
         assert_eq!(z.get_json("transport/unicast/max_links").unwrap(), "3");
         // The same from variables: `__` nests.
-        let env = vars(&[("FORESIGHT_ZENOH__RAW__TRANSPORT__LINK__TX__LEASE", "23456")]);
+        let env = env_of(&[("FORESIGHT_ZENOH__RAW__TRANSPORT__LINK__TX__LEASE", "23456")]);
         let v: LabelerConfig = load_from(&ServiceArgs::default(), &env).unwrap();
         let zv = v.zenoh.to_zenoh().unwrap();
         assert_eq!(zv.get_json("transport/link/tx/lease").unwrap(), "23456");

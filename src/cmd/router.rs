@@ -137,20 +137,14 @@ pub fn run(args: RouterArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use foresight_common::config::load_from;
-
-    fn vars(v: &[(&str, &str)]) -> Vec<(String, String)> {
-        v.iter()
-            .map(|(a, b)| (a.to_string(), b.to_string()))
-            .collect()
-    }
+    use foresight_common::config::{env_of, load_from};
 
     #[test]
     fn defaults_load_and_validate() {
         let r: RouterConfig = load_from(&ServiceArgs::default(), &[]).unwrap();
         assert_eq!(r.zenoh.listen, vec!["tcp/0.0.0.0:7447"]);
         r.zenoh.to_zenoh().unwrap();
-        let env = vars(&[("FORESIGHT_METRICS_HOST", "0.0.0.0")]);
+        let env = env_of(&[("FORESIGHT_METRICS_HOST", "0.0.0.0")]);
         let r: RouterConfig = load_from(&ServiceArgs::default(), &env).unwrap();
         assert_eq!(r.metrics.listen, "0.0.0.0:9101");
     }
@@ -159,11 +153,11 @@ mod tests {
     fn access_control_needs_tls_and_reaches_zenoh() {
         let dir = tempfile::tempdir().unwrap();
         foresight_common::tls::init_certs(dir.path(), &Default::default()).unwrap();
-        let env = vars(&[("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true")]);
+        let env = env_of(&[("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true")]);
         let e = load_from::<RouterConfig>(&ServiceArgs::default(), &env).unwrap_err();
         assert!(e.to_string().contains("zenoh.tls"), "{e}");
         let f = |n: &str| dir.path().join(n).display().to_string();
-        let env = vars(&[
+        let env = env_of(&[
             ("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true"),
             ("FORESIGHT_LISTEN", "tls/127.0.0.1:0"),
             ("FORESIGHT_ZENOH__TLS__CA", &f("ca.pem")),

@@ -343,6 +343,15 @@ pub fn load<T: ServiceConfig>(args: &ServiceArgs) -> Result<T, ConfigError> {
     load_from::<T>(args, &vars)
 }
 
+/// An environment given by hand, in the form [`load_from`] takes: for tests and for tools that
+/// build a service's variables themselves.
+pub fn env_of(pairs: &[(&str, &str)]) -> Vec<(String, String)> {
+    pairs
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect()
+}
+
 /// [`load`] with an explicit environment, for tests.
 pub fn load_from<T: ServiceConfig>(
     args: &ServiceArgs,
