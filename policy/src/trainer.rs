@@ -67,14 +67,35 @@ pub fn cpu_device() -> Device {
     Device::flex()
 }
 
-/// Seeds `device` and runs `init` (a module's initialization) under one process-wide lock.
-/// burn's device RNG is global: two threads initializing at once (parallel tests, `reproduce`'s
-/// runs side by side) would draw each other's numbers, and a seed would not fix the weights.
-pub fn seeded_init<T>(device: &Device, seed: u64, init: impl FnOnce() -> T) -> T {
+/// Builds a module with `init` while no other thread builds one, and draws its initial values
+/// before letting go. burn's device RNG is global and its parameters initialize lazily, on
+/// first use: a module built or first used on another thread in the middle of a seeded init
+/// would take some of its draws, and a seed would not fix the weights (parallel tests,
+/// `reproduce`'s runs side by side). Loads, whose initial values the record overwrites, go
+/// through here too. Not reentrant: `init` must not build through this again.
+pub fn exclusive_init<M: Module>(init: impl FnOnce() -> M) -> M {
     static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _only_one = INIT.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-    device.seed(seed);
-    init()
+    let module = init();
+    module.visit(&mut Materialize);
+    module
+}
+
+/// Seeds `device` and builds with `init` under [`exclusive_init`].
+pub fn seeded_init<M: Module>(device: &Device, seed: u64, init: impl FnOnce() -> M) -> M {
+    exclusive_init(|| {
+        device.seed(seed);
+        init()
+    })
+}
+
+/// Draws every lazily initialized float parameter of a module.
+struct Materialize;
+
+impl burn::module::ModuleVisitor for Materialize {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        let _ = param.val();
+    }
 }
 
 pub fn optimizer_for(config: &PolicyConfig) -> ModuleOptimizer {

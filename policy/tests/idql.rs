@@ -190,8 +190,8 @@ fn target_ema_moves_by_the_rate() {
         .with_backbone(Backbone::Mlp)
         .with_d_model(8);
     let dev = cpu_device();
-    let target = TwinQ::new(&config, &critic, &dev);
-    let source = TwinQ::new(&config, &critic, &dev);
+    let build = || foresight_policy::trainer::exclusive_init(|| TwinQ::new(&config, &critic, &dev));
+    let (target, source) = (build(), build());
     let (old, new) = (parameters_of(&target), parameters_of(&source));
     let blended = parameters_of(&soft_update(target, &source, 0.25));
     let mut differs = false;

@@ -121,7 +121,7 @@ fn a_read_out_potential_keeps_the_boundary_identity_and_never_reaches_the_action
     // The actions' velocity does not read the potential coordinate: two inputs that differ
     // only there give the same output, the potential's velocity included.
     let dev = cpu_device();
-    let model = VelocityField::new(&config, &dev);
+    let model = foresight_policy::trainer::exclusive_init(|| VelocityField::new(&config, &dev));
     let ctx = Context {
         obs: Tensor::from_data(TensorData::new(vec![0.3f32, 0.8], [2, 1]), &dev),
         task: Tensor::from_data(TensorData::new(vec![0i64, 0], [2]), &dev),
