@@ -3,84 +3,44 @@
 use crate::baselines::BaselineSettings;
 use foresight_common::config::{MetricsConfig, ServiceConfig, ZenohConfig};
 use foresight_common::protocol::validate_key_chunk;
-use foresight_policy::{Backbone, LossMode, Method, PotentialCoupling};
+use foresight_policy::{Backbone, Method, PolicyConfig};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
-/// The network and objective; everything else of `PolicyConfig` keeps its defaults.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ModelSettings {
-    /// `transformer` (the paper's action expert), `mlp` or `residual_mlp`.
-    pub backbone: Backbone,
-    pub horizon: usize,
-    pub d_model: usize,
-    pub depth: usize,
-    pub heads: usize,
-    /// Feed-forward width of a block over `d_model` (residual MLP and transformer).
-    pub mlp_ratio: usize,
-    pub loss_mode: LossMode,
-    /// Factor in [0, 1] on the action term of rollouts' chunks (1: every chunk trains the
-    /// actions, the paper; 0: the demonstrations alone do, every chunk trains the potential).
-    pub rollout_action_weight: f64,
-    /// Factor in [0, 1] on the potential term of demonstrations' chunks (1: the paper; 0: the
-    /// potential learns from the rollouts alone).
-    pub demonstration_potential_weight: f64,
-    /// Whether the potential's loss trains the shared trunk (true, the paper) or its head only.
-    pub potential_trains_trunk: bool,
-    /// `joint` (the paper: the trunk reads the potential coordinate), `readout` (the actions
-    /// are a BC flow's, the potential is read out along their path) or `separate` (readout on
-    /// the potential's own trunk, `PolicyConfig::potential_width` wide).
-    pub potential_coupling: PotentialCoupling,
-    pub learning_rate: f64,
-    /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the
-    /// base of `reproduce` and `up`); `learning_rate` is then the base's own.
-    pub fine_tune_learning_rate: f64,
-    pub tau: f64,
-    pub nfe: usize,
-    pub seed: u64,
-    /// Decay of the weights' EMA that acts (0: the raw weights).
-    pub ema_decay: f64,
-    /// Learning-rate warm-up steps, then cosine decay over `decay_steps` (0: over the rest of
-    /// the offline phase) to `min_lr_ratio * learning_rate`, where online training stays
-    /// (`min_lr_ratio = 1` keeps the rate constant).
-    pub warmup_steps: u64,
-    pub decay_steps: u64,
-    pub min_lr_ratio: f64,
-    /// The sampler's noise scale (temperature) for actors and evaluation.
-    pub noise_scale: f64,
+/// The learner's policy hyperparameters: [`PolicyConfig`] as it is, under `[model]` (every
+/// knob settable by TOML, `--set model.KEY=...` and `FORESIGHT_LEARNER__MODEL__KEY`), with the
+/// recipe chosen on measured learning curves (docs/benchmarks.md) as its defaults: a residual
+/// MLP trunk 512 wide, 3 blocks of ratio 1, at learning rate 1e-3 with a 200-step warm-up and
+/// cosine decay, sampled at noise scale 0.5. Its `obs_dim`, `action_dim`, `tasks` and
+/// `action_anchors` come from the data and the environment, and setting them is an error.
+pub fn default_model() -> PolicyConfig {
+    PolicyConfig::new(0, 0, vec![])
+        .with_backbone(Backbone::ResidualMlp)
+        .with_d_model(512)
+        .with_depth(3)
+        .with_mlp_ratio(1)
+        .with_learning_rate(1e-3)
+        .with_warmup_steps(200)
+        .with_noise_scale(0.5)
 }
 
-impl Default for ModelSettings {
-    /// The policy's own defaults, but for the recipe chosen on measured learning curves
-    /// (docs/benchmarks.md): a residual MLP trunk 512 wide, 3 blocks of ratio 1, at learning
-    /// rate 1e-3 with a 200-step warm-up and cosine decay, sampled at noise scale 0.5.
-    fn default() -> Self {
-        let p = foresight_policy::PolicyConfig::new(1, 1, vec![String::new()]);
-        ModelSettings {
-            backbone: foresight_policy::Backbone::ResidualMlp,
-            horizon: p.horizon,
-            d_model: 512,
-            depth: 3,
-            heads: p.heads,
-            mlp_ratio: 1,
-            loss_mode: p.loss_mode,
-            rollout_action_weight: p.rollout_action_weight,
-            demonstration_potential_weight: p.demonstration_potential_weight,
-            potential_trains_trunk: p.potential_trains_trunk,
-            potential_coupling: p.potential_coupling,
-            learning_rate: 1e-3,
-            fine_tune_learning_rate: 1e-3,
-            tau: p.tau,
-            nfe: p.nfe,
-            seed: p.seed,
-            ema_decay: p.ema_decay,
-            warmup_steps: 200,
-            decay_steps: 0,
-            min_lr_ratio: p.min_lr_ratio,
-            noise_scale: 0.5,
-        }
+/// `[model]` as [`PolicyConfig`] reads it, but an unknown key is an error naming it (burn's
+/// `Config` would ignore a misspelt knob).
+fn strict_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<PolicyConfig, D::Error> {
+    use serde::de::Error as _;
+    let value = serde_json::Value::deserialize(d)?;
+    let known = serde_json::to_value(default_model()).map_err(D::Error::custom)?;
+    if let (Some(given), Some(known)) = (value.as_object(), known.as_object())
+        && let Some(key) = given.keys().find(|k| !known.contains_key(*k))
+    {
+        let mut keys: Vec<&str> = known.keys().map(String::as_str).collect();
+        keys.sort_unstable();
+        return Err(D::Error::custom(format!(
+            "unknown key `model.{key}`; the policy's settings are {}",
+            keys.join(", ")
+        )));
     }
+    serde_json::from_value(value).map_err(D::Error::custom)
 }
 
 /// The default byte bound of the replay log (64 GiB).
@@ -119,7 +79,12 @@ pub struct LearnerConfig {
     pub keep_versions: usize,
     /// Period of the status message, in seconds.
     pub status_period_s: f64,
-    pub model: ModelSettings,
+    /// The policy's hyperparameters ([`default_model`]).
+    #[serde(deserialize_with = "strict_model")]
+    pub model: PolicyConfig,
+    /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the
+    /// base of `reproduce` and `up`); `model.learning_rate` is then the base's own.
+    pub fine_tune_learning_rate: f64,
     /// Which system to train: `foresightflow` (online), or the offline separate-critic
     /// baselines `idql` / `fql` (see `baselines.rs`).
     pub method: Method,
@@ -163,7 +128,8 @@ impl Default for LearnerConfig {
             max_steps: 0,
             keep_versions: 8,
             status_period_s: 2.0,
-            model: ModelSettings::default(),
+            model: default_model(),
+            fine_tune_learning_rate: 1e-3,
             method: Method::ForesightFlow,
             baselines: BaselineSettings::default(),
             signing_key: None,
@@ -192,12 +158,21 @@ impl ServiceConfig for LearnerConfig {
                 self.online_fraction
             ));
         }
+        let m = &self.model;
+        if m.obs_dim != 0
+            || m.action_dim != 0
+            || !m.tasks.is_empty()
+            || !m.action_anchors.is_empty()
+        {
+            return Err(
+                "model.obs_dim, model.action_dim, model.tasks and model.action_anchors come from \
+                 the dataset and the environment's spec; remove them from the config"
+                    .into(),
+            );
+        }
         for (key, lr) in [
             ("model.learning_rate", self.model.learning_rate),
-            (
-                "model.fine_tune_learning_rate",
-                self.model.fine_tune_learning_rate,
-            ),
+            ("fine_tune_learning_rate", self.fine_tune_learning_rate),
         ] {
             if !(lr.is_finite() && lr > 0.0) {
                 return Err(format!(
@@ -250,5 +225,76 @@ impl LearnerConfig {
         self.quarantine_dir
             .clone()
             .unwrap_or_else(|| self.run_dir.join("quarantine"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use foresight_common::config::{ServiceArgs, env_of, load_from};
+
+    /// Variables that set `model.<key>` to a value other than its default.
+    fn other_than_default(key: &str, default: &serde_json::Value) -> Vec<(String, String)> {
+        use serde_json::Value;
+        let var = |sub: &str| format!("FORESIGHT_LEARNER__MODEL__{}{sub}", key.to_uppercase());
+        let one = |text: String| vec![(var(""), text)];
+        match (key, default) {
+            ("backbone", _) => one("mlp".into()),
+            ("loss_mode", _) => one("bc".into()),
+            ("potential_coupling", _) => one("separate".into()),
+            ("normalization", _) => one("mean_std".into()),
+            ("baseline", _) => vec![
+                (var("__KIND"), "ema".into()),
+                (var("__DECAY"), "0.99".into()),
+            ],
+            ("time_sampling", _) => vec![
+                (var("__KIND"), "beta".into()),
+                (var("__ALPHA"), "1.5".into()),
+                (var("__BETA"), "1".into()),
+            ],
+            (_, Value::Bool(b)) => one((!b).to_string()),
+            (_, Value::Number(n)) if n.is_u64() => one((n.as_u64().unwrap() + 1).to_string()),
+            (_, Value::Number(n)) => one((n.as_f64().unwrap() * 0.5 + 0.125).to_string()),
+            _ => panic!("model.{key} = {default}: give the test a value for it"),
+        }
+    }
+
+    #[test]
+    fn every_policy_hyperparameter_is_settable_from_an_environment_variable() {
+        let defaults = serde_json::to_value(default_model()).unwrap();
+        let from_data = ["obs_dim", "action_dim", "tasks", "action_anchors"];
+        let mut checked = 0;
+        for (key, default) in defaults.as_object().unwrap() {
+            if from_data.contains(&key.as_str()) {
+                continue;
+            }
+            let vars = other_than_default(key, default);
+            let pairs: Vec<(&str, &str)> =
+                vars.iter().map(|(k, v)| (k.as_str(), v.as_str())).collect();
+            let c: LearnerConfig = load_from(&ServiceArgs::default(), &env_of(&pairs))
+                .unwrap_or_else(|e| panic!("{vars:?}: {e}"));
+            let got = &serde_json::to_value(&c.model).unwrap()[key];
+            assert_ne!(got, default, "{vars:?} left model.{key} at its default");
+            checked += 1;
+        }
+        assert!(checked >= 30, "only {checked} hyperparameters");
+    }
+
+    #[test]
+    fn a_misspelt_or_data_given_model_key_is_refused_by_name() {
+        let e = load_from::<LearnerConfig>(
+            &ServiceArgs::default(),
+            &env_of(&[("FORESIGHT_LEARNER__MODEL__TUA", "1")]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("model.tua") && e.contains("tau"), "{e}");
+        let e = load_from::<LearnerConfig>(
+            &ServiceArgs::default(),
+            &env_of(&[("FORESIGHT_LEARNER__MODEL__OBS_DIM", "7")]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("model.obs_dim") && e.contains("dataset"), "{e}");
     }
 }

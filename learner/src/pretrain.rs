@@ -9,7 +9,7 @@
 //! when its `base.json` matches the requested suite version, steps, expert set, batch and model
 //! settings, and trains it otherwise. [`fine_tune`] starts a method's trainer from it.
 
-use crate::config::{LearnerConfig, ModelSettings};
+use crate::config::LearnerConfig;
 use crate::offline::{chunk_dataset, fit_normalizer, pretrain};
 use crate::service::{EnvInterface, policy_config};
 use anyhow::Context as _;
@@ -51,8 +51,8 @@ pub struct PretrainSettings {
     /// Trial `i` of each task is expert seed `seed_base + i`.
     pub seed_base: u64,
     pub batch_size: usize,
-    /// The learner's model settings; the base trains with `LossMode::Bc` whatever they say.
-    pub model: ModelSettings,
+    /// The learner's policy settings; the base trains with `LossMode::Bc` whatever they say.
+    pub model: PolicyConfig,
     /// Threads generating the demonstrations (0: one per core).
     #[serde(skip)]
     pub threads: usize,
@@ -75,11 +75,8 @@ impl Default for PretrainSettings {
 
 impl PretrainSettings {
     /// The model settings the base trains with: `model` with the BC objective.
-    pub fn base_model(&self) -> ModelSettings {
-        ModelSettings {
-            loss_mode: LossMode::Bc,
-            ..self.model.clone()
-        }
+    pub fn base_model(&self) -> PolicyConfig {
+        self.model.clone().with_loss_mode(LossMode::Bc)
     }
 
     /// The learner configuration whose `policy_config` is the base's: the model settings with
@@ -121,19 +118,25 @@ pub struct BaseInfo {
 
 impl BaseInfo {
     /// Whether this base is the one `settings` asks for. The sampler's noise scale is
-    /// inference only, the fine-tuning rate is its users', the AWR temperature weights nothing
-    /// in BC, and a base of demonstrations alone has neither rollouts nor a trained potential
-    /// for the source weights, `potential_trains_trunk` and `potential_coupling` to act on, so
-    /// none of them counts (`reproduce --tau` reuses the base).
+    /// inference only, the AWR temperature and clip weight nothing in BC, the baseline serves
+    /// only the potential's advantage, and a base of demonstrations alone has neither rollouts
+    /// nor a trained potential for the source weights, `potential_trains_trunk`, the coupling
+    /// and the potential trunk's width to act on, so none of them counts (`reproduce --tau`
+    /// reuses the base).
     pub fn matches(&self, settings: &PretrainSettings) -> bool {
-        let mut model = settings.base_model();
-        model.noise_scale = self.settings.model.noise_scale;
-        model.fine_tune_learning_rate = self.settings.model.fine_tune_learning_rate;
-        model.tau = self.settings.model.tau;
-        model.rollout_action_weight = self.settings.model.rollout_action_weight;
-        model.demonstration_potential_weight = self.settings.model.demonstration_potential_weight;
-        model.potential_trains_trunk = self.settings.model.potential_trains_trunk;
-        model.potential_coupling = self.settings.model.potential_coupling;
+        let had = &self.settings.model;
+        let model = settings
+            .base_model()
+            .with_noise_scale(had.noise_scale)
+            .with_tau(had.tau)
+            .with_clip_m(had.clip_m)
+            .with_baseline(had.baseline)
+            .with_baseline_nfe(had.baseline_nfe)
+            .with_rollout_action_weight(had.rollout_action_weight)
+            .with_demonstration_potential_weight(had.demonstration_potential_weight)
+            .with_potential_trains_trunk(had.potential_trains_trunk)
+            .with_potential_coupling(had.potential_coupling)
+            .with_potential_width(had.potential_width);
         let wanted = PretrainSettings {
             model,
             threads: self.settings.threads,
@@ -404,14 +407,16 @@ mod tests {
         let mut asked = PretrainSettings::default();
         asked.model.tau = 0.1;
         asked.model.noise_scale = 0.0;
-        asked.model.fine_tune_learning_rate = 3e-4;
+        asked.model.clip_m = 5.0;
+        asked.model.baseline_nfe = 4;
+        asked.model.potential_width = 64;
         asked.model.rollout_action_weight = 0.0;
         asked.model.demonstration_potential_weight = 0.0;
         asked.model.potential_trains_trunk = false;
         asked.model.potential_coupling = foresight_policy::PotentialCoupling::Readout;
         assert!(
             base.matches(&asked),
-            "tau, noise scale, fine-tuning rate, source weights, potential gradient and coupling"
+            "tau, clip, baseline, noise scale, source weights, potential gradient, coupling and width"
         );
         let mut asked = PretrainSettings::default();
         asked.model.learning_rate *= 2.0;

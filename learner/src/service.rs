@@ -20,8 +20,7 @@ use foresight_common::protocol::{SignedMessage, StatusMsg, WeightsMsg, WireMessa
 use foresight_common::validate::{EpisodeShape, check_episode};
 use foresight_policy::wire::{Interface, encode_payload};
 use foresight_policy::{
-    ChunkDataset, NormalizationMode, PolicyConfig, StepStats, Trainer, load_trainer,
-    save_checkpoint,
+    ChunkDataset, PolicyConfig, StepStats, Trainer, load_trainer, save_checkpoint,
 };
 use prometheus::{Gauge, GaugeVec, IntCounter, IntCounterVec, IntGauge};
 use std::path::Path;
@@ -202,40 +201,22 @@ pub fn policy_config(
     env: &EnvInterface,
 ) -> PolicyConfig {
     let m = &cfg.model;
-    PolicyConfig::new(action_dim, obs_dim, env.tasks.clone())
+    let peak = if cfg.init_checkpoint.is_some() {
+        cfg.fine_tune_learning_rate
+    } else {
+        m.learning_rate
+    };
+    let mut p = m
+        .clone()
         .with_action_anchors(env.action_anchors.clone())
-        .with_backbone(m.backbone)
-        .with_horizon(m.horizon)
-        .with_d_model(m.d_model)
-        .with_depth(m.depth)
-        .with_heads(m.heads)
-        .with_mlp_ratio(m.mlp_ratio)
-        .with_loss_mode(m.loss_mode)
-        .with_rollout_action_weight(m.rollout_action_weight)
-        .with_demonstration_potential_weight(m.demonstration_potential_weight)
-        .with_potential_trains_trunk(m.potential_trains_trunk)
-        .with_potential_coupling(m.potential_coupling)
-        .with_learning_rate(online_start_rate(
-            cfg,
-            if cfg.init_checkpoint.is_some() {
-                m.fine_tune_learning_rate
-            } else {
-                m.learning_rate
-            },
-        ))
-        .with_tau(m.tau)
-        .with_nfe(m.nfe)
-        .with_seed(m.seed)
-        .with_ema_decay(m.ema_decay)
-        .with_warmup_steps(m.warmup_steps)
+        .with_learning_rate(online_start_rate(cfg, peak))
         .with_decay_steps(if m.decay_steps > 0 {
             m.decay_steps
         } else {
             cfg.offline_steps.saturating_sub(m.warmup_steps)
-        })
-        .with_min_lr_ratio(m.min_lr_ratio)
-        .with_noise_scale(m.noise_scale)
-        .with_normalization(NormalizationMode::Quantile)
+        });
+    (p.obs_dim, p.action_dim, p.tasks) = (obs_dim, action_dim, env.tasks.clone());
+    p
 }
 
 /// The schedule's peak rate: `peak`, unless there is no offline phase to decay over (and no

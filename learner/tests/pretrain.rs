@@ -3,11 +3,12 @@
 //! a method fine-tuned from it starts from its weights and keeps its normalizer, in
 //! `pretrain::fine_tune` and in the learner's offline phase (`init_checkpoint`).
 
-use foresight_learner::config::{LearnerConfig, ModelSettings};
+use foresight_learner::config::{LearnerConfig, default_model};
 use foresight_learner::pretrain::{
     BASE_FILE, BASE_SEED_BASE, PretrainSettings, ensure_base, fine_tune, read_base_info,
 };
 use foresight_learner::service::{EnvInterface, policy_config, prepare};
+use foresight_policy::PolicyConfig;
 use foresight_policy::{LossMode, WeightsBlob, load_policy};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -24,16 +25,14 @@ fn env() -> EnvInterface {
     EnvInterface::from_specs(&specs).unwrap()
 }
 
-fn tiny_model() -> ModelSettings {
-    ModelSettings {
-        d_model: 16,
-        depth: 1,
-        heads: 2,
-        horizon: 4,
-        nfe: 2,
-        warmup_steps: 2,
-        ..ModelSettings::default()
-    }
+fn tiny_model() -> PolicyConfig {
+    default_model()
+        .with_d_model(16)
+        .with_depth(1)
+        .with_heads(2)
+        .with_horizon(4)
+        .with_nfe(2)
+        .with_warmup_steps(2)
 }
 
 fn tiny_settings() -> PretrainSettings {
@@ -104,10 +103,10 @@ fn pretrain_writes_a_base_and_ensure_base_reuses_it() {
     let mut noisier = settings.clone();
     noisier.model.noise_scale = 0.9;
     assert!(!ensure_base(&dir, &noisier, &env, &|_| {}).unwrap().trained);
-    // Neither does the rate its users fine-tune at.
-    let mut slower = settings.clone();
-    slower.model.fine_tune_learning_rate = 1e-5;
-    assert!(!ensure_base(&dir, &slower, &env, &|_| {}).unwrap().trained);
+    // Nor the AWR temperature, which weights nothing in BC.
+    let mut softer = settings.clone();
+    softer.model.tau = 10.0;
+    assert!(!ensure_base(&dir, &softer, &env, &|_| {}).unwrap().trained);
 
     // Other settings (more steps): trained again, in place.
     let longer = PretrainSettings {
@@ -130,10 +129,8 @@ fn a_method_fine_tuned_from_the_base_starts_from_it() {
     let task = base.config.task_index(TASK).unwrap();
 
     let learner = LearnerConfig {
-        model: ModelSettings {
-            fine_tune_learning_rate: 2e-4,
-            ..tiny_model()
-        },
+        model: tiny_model(),
+        fine_tune_learning_rate: 2e-4,
         offline_steps: 50,
         init_checkpoint: Some(dir.clone()),
         ..LearnerConfig::default()
@@ -181,10 +178,7 @@ fn a_method_fine_tuned_from_the_base_starts_from_it() {
     // A base that does not fit (another network) is refused with the fix named.
     let other = policy_config(
         &LearnerConfig {
-            model: ModelSettings {
-                d_model: 32,
-                ..tiny_model()
-            },
+            model: tiny_model().with_d_model(32),
             ..learner.clone()
         },
         base.config.obs_dim,
@@ -255,12 +249,10 @@ fn with_no_offline_phase_a_fine_tune_trains_at_the_online_rate() {
     let learner = |offline_steps: u64, decay_steps: u64| LearnerConfig {
         init_checkpoint: Some("base".into()),
         offline_steps,
-        model: ModelSettings {
-            fine_tune_learning_rate: 1e-3,
-            min_lr_ratio: 0.1,
-            decay_steps,
-            ..tiny_model()
-        },
+        model: tiny_model()
+            .with_min_lr_ratio(0.1)
+            .with_decay_steps(decay_steps),
+        fine_tune_learning_rate: 1e-3,
         ..LearnerConfig::default()
     };
     let rate_at = |cfg: &LearnerConfig, step: u64| {

@@ -2,8 +2,9 @@
 //! ran it, and the hooks it reports progress through.
 
 use crate::method::Method;
-use foresight_learner::config::{LearnerConfig, ModelSettings};
+use foresight_learner::config::LearnerConfig;
 use foresight_learner::pretrain::PretrainSettings;
+use foresight_policy::PolicyConfig;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -26,8 +27,11 @@ pub struct ReproduceConfig {
     #[serde(default = "one_seed")]
     pub seeds: usize,
     pub batch_size: usize,
-    /// The backbone and objective settings (the learner's defaults unless overridden).
-    pub model: ModelSettings,
+    /// The policy's hyperparameters (the learner's defaults unless overridden).
+    pub model: PolicyConfig,
+    /// The peak learning rate of every method fine-tuning from the base (the learner's
+    /// `fine_tune_learning_rate` unless overridden).
+    pub fine_tune_learning_rate: f64,
     /// The base policy every flow method fine-tunes from (`foresight pretrain`; ensured first:
     /// reused when its `base.json` matches, trained otherwise); `None` trains from scratch.
     /// With a base, the methods keep its normalizer.
@@ -104,6 +108,7 @@ impl ReproduceConfig {
             seeds: 3,
             batch_size: learner.batch_size,
             model: learner.model,
+            fine_tune_learning_rate: learner.fine_tune_learning_rate,
             base: Some(PathBuf::from(foresight_learner::pretrain::DEFAULT_BASE_DIR)),
             base_steps: default_base_steps(),
             base_experts: default_base_experts(),

@@ -495,6 +495,7 @@ pub fn run(
     // there is a base
     let learner = LearnerConfig {
         model: cfg.model.clone(),
+        fine_tune_learning_rate: cfg.fine_tune_learning_rate,
         offline_steps: cfg.steps,
         init_checkpoint: base_run.as_ref().map(|(b, _)| b.dir.clone()),
         ..LearnerConfig::default()

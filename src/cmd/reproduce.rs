@@ -49,7 +49,7 @@ pub struct ReproduceArgs {
     #[arg(long)]
     pub d_model: Option<usize>,
     /// Peak learning rate of every method fine-tuning from the base (default: the learner's
-    /// `model.fine_tune_learning_rate`).
+    /// `fine_tune_learning_rate`).
     #[arg(long)]
     pub fine_tune_lr: Option<f64>,
     /// AWR temperature of the ForesightFlow methods (Eq. 15; default: the learner's `model.tau`).
@@ -163,7 +163,7 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
         cfg.model.d_model = v;
     }
     if let Some(v) = args.fine_tune_lr {
-        cfg.model.fine_tune_learning_rate = v;
+        cfg.fine_tune_learning_rate = v;
     }
     if let Some(v) = args.rollout_action_weight {
         cfg.model.rollout_action_weight = v;

@@ -73,12 +73,13 @@ pub struct UpArgs {
 /// with `FORESIGHT_CONFIG` set, that file is used instead. The base itself is pretrained with
 /// the learner's defaults either way.
 pub const FINE_TUNE_RECIPE: &str = "\
-# foresight up's fine-tuning recipe (FORESIGHT_LEARNER__MODEL__* variables override it)
+# foresight up's fine-tuning recipe (FORESIGHT_LEARNER__* variables override it)
+fine_tune_learning_rate = 1e-4
+
 [model]
 potential_coupling = \"separate\"
 rollout_action_weight = 0.0
 tau = 10.0
-fine_tune_learning_rate = 1e-4
 min_lr_ratio = 1.0
 ";
 
