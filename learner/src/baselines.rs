@@ -9,110 +9,19 @@
 //! what `foresight learner` does when `method` is not `foresightflow`. Online training (actors
 //! streaming episodes back) runs ForesightFlow only: the baselines are offline references.
 
-use crate::config::LearnerConfig;
+use crate::config::{BaselineSettings, LearnerConfig};
 use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset};
 use foresight_common::Episode;
-use foresight_policy::critic::CriticConfig;
-use foresight_policy::fql::{FqlConfig, FqlTrainer};
-use foresight_policy::idql::{IdqlConfig, IdqlPolicy, IqlTrainer, Selection, advantage_weights};
+use foresight_policy::fql::FqlTrainer;
+use foresight_policy::idql::{IdqlPolicy, IqlTrainer, advantage_weights};
 use foresight_policy::method::{save_fql, save_idql};
 use foresight_policy::transitions::TransitionDataset;
 use foresight_policy::{
-    AnyPolicy, Backbone, LossMode, Method, Normalizer, ParamCounts, PolicyConfig, Trainer,
-    save_checkpoint,
+    AnyPolicy, LossMode, Method, Normalizer, ParamCounts, PolicyConfig, Trainer, save_checkpoint,
 };
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use std::time::Instant;
-
-/// Settings of the separate critics, `[baselines]` in the learner config. Defaults: the critic
-/// has the policy's default width and depth; the constants are the paper's (Tables 12, 13).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct BaselineSettings {
-    /// Critic width and depth (0: the policy's).
-    pub critic_d_model: usize,
-    pub critic_depth: usize,
-    /// Gradient steps of the critic (IDQL) or of the student + critic (FQL); 0: `offline_steps`.
-    pub critic_steps: u64,
-    pub critic_learning_rate: f64,
-    pub expectile: f64,
-    pub gamma: f64,
-    pub target_ema: f64,
-    /// IDQL's candidate selection: `{ kind = "max_q" }` or `{ kind = "resample", beta = 1.0 }`.
-    pub selection: Selection,
-    /// beta and clip M of IDQL's actor weight min(M, exp(beta A)) (Table 12: beta = 1; 0 is
-    /// plain BC).
-    pub idql_beta: f64,
-    pub idql_weight_clip: f64,
-    pub alpha_distill: f64,
-    pub alpha_bc: f64,
-    pub alpha_q: f64,
-    pub teacher_nfe: usize,
-    pub student_learning_rate: f64,
-}
-
-impl Default for BaselineSettings {
-    fn default() -> Self {
-        let c = CriticConfig::new();
-        let f = FqlConfig::new(CriticConfig::new());
-        let i = IdqlConfig::new(CriticConfig::new());
-        BaselineSettings {
-            critic_d_model: 0,
-            critic_depth: 0,
-            critic_steps: 0,
-            critic_learning_rate: c.learning_rate,
-            expectile: c.expectile,
-            gamma: c.gamma,
-            target_ema: c.target_ema,
-            selection: Selection::MaxQ,
-            idql_beta: i.actor_beta,
-            idql_weight_clip: i.actor_weight_clip,
-            alpha_distill: f.alpha_distill,
-            alpha_bc: f.alpha_bc,
-            alpha_q: f.alpha_q,
-            teacher_nfe: f.teacher_nfe,
-            student_learning_rate: f.student_learning_rate,
-        }
-    }
-}
-
-impl BaselineSettings {
-    /// The critic for a policy of `policy`'s backbone.
-    pub fn critic_config(&self, policy: &PolicyConfig) -> CriticConfig {
-        let pick = |v: usize, default: usize| if v == 0 { default } else { v };
-        CriticConfig::new()
-            .with_backbone(policy.backbone)
-            .with_d_model(pick(self.critic_d_model, policy.d_model))
-            .with_depth(pick(self.critic_depth, policy.depth))
-            .with_heads(if policy.backbone == Backbone::Transformer {
-                policy.heads
-            } else {
-                1
-            })
-            .with_mlp_ratio(policy.mlp_ratio)
-            .with_learning_rate(self.critic_learning_rate)
-            .with_expectile(self.expectile)
-            .with_gamma(self.gamma)
-            .with_target_ema(self.target_ema)
-    }
-
-    pub fn idql_config(&self, policy: &PolicyConfig) -> IdqlConfig {
-        IdqlConfig::new(self.critic_config(policy))
-            .with_selection(self.selection)
-            .with_actor_beta(self.idql_beta)
-            .with_actor_weight_clip(self.idql_weight_clip)
-    }
-
-    pub fn fql_config(&self, policy: &PolicyConfig) -> FqlConfig {
-        FqlConfig::new(self.critic_config(policy))
-            .with_alpha_distill(self.alpha_distill)
-            .with_alpha_bc(self.alpha_bc)
-            .with_alpha_q(self.alpha_q)
-            .with_teacher_nfe(self.teacher_nfe)
-            .with_student_learning_rate(self.student_learning_rate)
-    }
-}
 
 /// One training stage and its cost.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

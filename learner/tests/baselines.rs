@@ -3,7 +3,8 @@
 //! back as the same kind of policy, and decides at K = 1 and K = 3.
 
 use foresight_common::{Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind};
-use foresight_learner::baselines::{BaselineSettings, train_method};
+use foresight_learner::baselines::train_method;
+use foresight_learner::config::BaselineSettings;
 use foresight_learner::config::LearnerConfig;
 use foresight_learner::offline::fit_normalizer;
 use foresight_policy::{ChunkPolicy, Method, NormalizationMode, PolicyConfig, load_any_policy};

@@ -358,7 +358,7 @@ fn train_separate_critic(
         base,
         normalizer,
         episodes,
-        &foresight_learner::baselines::BaselineSettings::default(),
+        &foresight_learner::config::BaselineSettings::default(),
         cfg.steps,
         cfg.steps,
         cfg.batch_size,
