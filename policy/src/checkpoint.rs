@@ -79,7 +79,7 @@ fn load_model(
 ) -> anyhow::Result<VelocityField> {
     let record = ModuleRecord::from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
         .map_err(|e| anyhow::anyhow!("{what}: not a valid weights record ({e:?})"))?;
-    crate::trainer::exclusive_init(|| VelocityField::new(config, device))
+    VelocityField::new(config, device)
         .try_load_record(record)
         .map_err(|e| {
             anyhow::anyhow!(

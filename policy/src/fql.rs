@@ -15,7 +15,7 @@ use crate::idql::{check_batch, critic_optimizer, host, mean};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use crate::sampler::{Decision, Policy, observation_context, select_best, standard_noise};
-use crate::trainer::{context_tensors, cpu_device, exclusive_init, optimizer_for, seeded_init};
+use crate::trainer::{context_tensors, cpu_device, optimizer_for, seeded_init};
 use crate::transitions::TransitionBatch;
 use burn::config::Config;
 use burn::module::Module;
@@ -100,7 +100,7 @@ pub fn copy_model(
         .map_err(|e| anyhow::anyhow!("serializing the teacher: {e:?}"))?;
     let record = ModuleRecord::from_bytes(bytes)
         .map_err(|e| anyhow::anyhow!("reading the teacher's record: {e:?}"))?;
-    exclusive_init(|| VelocityField::new(config, device))
+    VelocityField::new(config, device)
         .try_load_record(record)
         .map_err(|e| anyhow::anyhow!("copying the teacher: {e:?}"))
 }

@@ -18,7 +18,7 @@ use crate::fql::{FqlConfig, FqlPolicy};
 use crate::idql::{IdqlConfig, IdqlPolicy, IqlCritic};
 use crate::model::VelocityField;
 use crate::sampler::{Decision, Policy};
-use crate::trainer::{Trainer, exclusive_init};
+use crate::trainer::Trainer;
 use anyhow::{Context as _, bail};
 use burn::module::Module;
 use burn::store::ModuleRecord;
@@ -482,7 +482,7 @@ pub fn load_any_policy(dir: &Path) -> anyhow::Result<AnyPolicy> {
                 .idql
                 .clone()
                 .with_context(|| format!("{}: no idql config", path.display()))?;
-            let fresh = exclusive_init(|| IqlCritic::new(&flow.config, &config.critic, &device));
+            let fresh = IqlCritic::new(&flow.config, &config.critic, &device);
             let critic = load_module(fresh, read(CRITIC)?, "IDQL critic")?;
             Ok(AnyPolicy::Idql(IdqlPolicy::new(flow, critic, config)))
         }
@@ -492,12 +492,12 @@ pub fn load_any_policy(dir: &Path) -> anyhow::Result<AnyPolicy> {
                 .clone()
                 .with_context(|| format!("{}: no fql config", path.display()))?;
             let q = load_module(
-                exclusive_init(|| TwinQ::new(&flow.config, &config.critic, &device)),
+                TwinQ::new(&flow.config, &config.critic, &device),
                 read(CRITIC)?,
                 "FQL critic",
             )?;
             let student = load_module(
-                exclusive_init(|| VelocityField::new(&flow.config, &device)),
+                VelocityField::new(&flow.config, &device),
                 read(STUDENT)?,
                 "FQL student",
             )?;

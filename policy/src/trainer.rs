@@ -71,8 +71,9 @@ pub fn cpu_device() -> Device {
 /// before letting go. burn's device RNG is global and its parameters initialize lazily, on
 /// first use: a module built or first used on another thread in the middle of a seeded init
 /// would take some of its draws, and a seed would not fix the weights (parallel tests,
-/// `reproduce`'s runs side by side). Loads, whose initial values the record overwrites, go
-/// through here too. Not reentrant: `init` must not build through this again.
+/// `reproduce`'s runs side by side). A module about to be loaded need not come here: a record
+/// replaces its parameters without drawing them. Not reentrant: `init` must not build through
+/// this again.
 pub fn exclusive_init<M: Module>(init: impl FnOnce() -> M) -> M {
     static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
     let _only_one = INIT.lock().unwrap_or_else(|poisoned| poisoned.into_inner());

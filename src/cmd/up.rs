@@ -65,7 +65,7 @@ pub struct UpArgs {
 }
 
 /// The learner settings `up` fine-tunes the base with, the best measured on suite v6
-/// (docs/results.md, "Fine-tuning from the base"): the potential in its own trunk, so the
+/// offline (docs/results.md, "three design knobs, measured"): the potential in its own trunk, so the
 /// base's actions stay as they were and best-of-K ranks them; the actions learn from the
 /// demonstrations only (imitating the policy's own rollouts, even the successful ones,
 /// lowered SR); tau 10; a constant 1e-4. Written to `<run>/learner.toml` and given to the
