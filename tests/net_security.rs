@@ -344,6 +344,9 @@ fn labeler_quarantines_absurd_episodes_and_bounds_its_metrics() {
     for i in 0..10_000 {
         hostile
             .put(keys.raw_episode(&format!("x{i}")), b"junk".to_vec())
+            // blocking, so the flood itself drops nothing under load and every message reaches
+            // the labeler to be counted
+            .congestion_control(zenoh::qos::CongestionControl::Block)
             .wait()
             .unwrap();
     }
