@@ -52,6 +52,10 @@ x-env: &env
   FORESIGHT_ROUTER: tls/router:7447
   FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
   RUST_LOG: ${RUST_LOG:-info}
+  # A panic or an aborted allocation prints its backtrace (docs/security.md, "Known problems");
+  # errors do not capture one (RUST_LIB_BACKTRACE=0), so refusing a flood stays cheap.
+  RUST_BACKTRACE: "1"
+  RUST_LIB_BACKTRACE: "0"
 
 services:
   # One-shot: the TLS certificates (docs/security.md), made once, kept across `down`/`up`.
@@ -102,6 +106,8 @@ services:
       FORESIGHT_LISTEN: tls/0.0.0.0:7447
       FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
       RUST_LOG: ${RUST_LOG:-info}
+      RUST_BACKTRACE: "1"
+      RUST_LIB_BACKTRACE: "0"
       FORESIGHT_ZENOH__TLS__CA: /certs/router/ca.pem
       FORESIGHT_ZENOH__TLS__CERT: /certs/router/router.pem
       FORESIGHT_ZENOH__TLS__KEY: /certs/router/router.key

@@ -627,7 +627,6 @@ impl Drop for SpoolSender {
 
 fn send_loop(shared: &Shared, session: &zenoh::Session, raw_key: &str) {
     use zenoh::Wait;
-    use zenoh::qos::CongestionControl;
     // The resend window: at most `resend_bytes_per_s` per one-second window.
     let mut window = (Instant::now(), 0u64);
     while !shared.stop.load(Ordering::Relaxed) {
@@ -669,7 +668,7 @@ fn send_loop(shared: &Shared, session: &zenoh::Session, raw_key: &str) {
             window.1 = window.1.saturating_add(bytes.len() as u64);
             if let Err(e) = session
                 .put(raw_key, bytes)
-                .congestion_control(CongestionControl::Block)
+                .congestion_control(foresight_common::config::DATA_CONGESTION)
                 .wait()
             {
                 // It stays pending and is retried on schedule.

@@ -295,7 +295,13 @@ fn query_latest<D: WeightsDecoder>(
     receiver: &WeightsReceiver<D>,
 ) {
     use zenoh::Wait;
-    let replies = match session.get(key).timeout(Duration::from_secs(2)).wait() {
+    // A reply travels with its query's congestion control (zenoh ignores the reply's own).
+    let replies = match session
+        .get(key)
+        .congestion_control(foresight_common::config::DATA_CONGESTION)
+        .timeout(Duration::from_secs(2))
+        .wait()
+    {
         Ok(r) => r,
         Err(e) => {
             tracing::debug!("weights query on {key} failed: {e}");

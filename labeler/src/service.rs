@@ -533,7 +533,6 @@ pub fn run(
 ) -> anyhow::Result<()> {
     use prometheus::core::Collector;
     use zenoh::Wait;
-    use zenoh::qos::CongestionControl;
 
     let signer = foresight_common::signing::load_signer(
         cfg.signing_key.as_deref(),
@@ -566,7 +565,7 @@ pub fn run(
     let publish = |p: &Publish, m: &LabelerMetrics| {
         match session
             .put(&p.key, p.payload.clone())
-            .congestion_control(CongestionControl::Block)
+            .congestion_control(foresight_common::config::DATA_CONGESTION)
             .wait()
         {
             Ok(()) => m.published.inc(),

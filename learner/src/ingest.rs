@@ -234,7 +234,6 @@ impl Ingest {
         guard: IngestGuard,
     ) -> anyhow::Result<Self> {
         use zenoh::Wait;
-        use zenoh::qos::CongestionControl;
         let sub = session
             .declare_subscriber(keys.labeled_episodes_all())
             .wait()
@@ -276,7 +275,7 @@ impl Ingest {
                             let ack = guard.ack(&learner_id, &actor, ids, replay_len);
                             match session
                                 .put(keys.ack(&actor), ack.encode())
-                                .congestion_control(CongestionControl::Block)
+                                .congestion_control(foresight_common::config::DATA_CONGESTION)
                                 .wait()
                             {
                                 Ok(()) => metrics.acks.inc(),

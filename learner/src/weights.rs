@@ -60,7 +60,6 @@ impl WeightsPublisher {
     /// Makes `msg` the latest version and publishes it. Versions must increase.
     pub fn publish(&self, msg: &WeightsMsg) -> anyhow::Result<()> {
         use zenoh::Wait;
-        use zenoh::qos::CongestionControl;
         let bytes = Arc::new(msg.encode());
         {
             let mut v = self.versions.lock().expect("weights lock");
@@ -79,7 +78,7 @@ impl WeightsPublisher {
         }
         self.session
             .put(self.keys.weights_latest(), bytes.as_slice().to_vec())
-            .congestion_control(CongestionControl::Block)
+            .congestion_control(foresight_common::config::DATA_CONGESTION)
             .wait()
             .map_err(|e| anyhow::anyhow!("cannot publish weights version {}: {e}", msg.version))
     }

@@ -23,7 +23,7 @@
 
 mod zenoh_config;
 
-pub use zenoh_config::{TlsConfig, ZenohConfig, ZenohMode};
+pub use zenoh_config::{DATA_CONGESTION, TlsConfig, ZenohConfig, ZenohMode};
 
 use figment::providers::{Format, Serialized, Toml};
 use figment::value::{Dict, Map, Value};

@@ -6,6 +6,16 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+/// How every data-plane put (episodes, labeled episodes, acks, weights) and the weights query
+/// meet a full queue: they wait. Drop is no choice for our messages: zenoh fragments anything
+/// over a 64 KB batch (an episode, a weights version), and with Drop a fragment that waits
+/// longer than `max_wait_before_drop_fragments` (50 ms) loses the whole message, so a 5.6 MB
+/// version can fail to arrive on a loaded link (eclipse-zenoh/zenoh#2258); in our compose
+/// smoke run Drop also made the router, the learner and an actor abort on a multi-terabyte
+/// allocation within minutes (docs/security.md, "Known problems"). Delivery does not rest on
+/// these queues anyway: the spool resends until a learner acks.
+pub const DATA_CONGESTION: zenoh::qos::CongestionControl = zenoh::qos::CongestionControl::Block;
+
 /// The Zenoh role of a session.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
