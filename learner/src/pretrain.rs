@@ -27,7 +27,7 @@ use std::time::Instant;
 /// `1_000_000..`, so the base never sees a dataset episode.
 pub const BASE_SEED_BASE: u64 = 3_000_000;
 /// Where `foresight pretrain`, `reproduce` and `up` keep the base by default.
-pub const DEFAULT_BASE_DIR: &str = "data/base-v6";
+pub const DEFAULT_BASE_DIR: &str = "data/base-v7";
 /// Gradient steps of the default base. Suite v6: 12,000 (v5: 24,000), about 34 passes over its
 /// 44,612 chunks.
 pub const DEFAULT_BASE_STEPS: u64 = 12_000;

@@ -11,9 +11,10 @@ pub const INFO: TaskInfo = TaskInfo {
     build: |w, rng| Box::new(PickTrash::build(w, rng)),
 };
 
-/// Inner half-widths of the trash bin. Suite v6 calibration: 50 mm (v1-v5: 70 mm), about five
-/// times the residual base's p90 release error of 9 mm (docs/results.md, "What v6 is").
-const BIN_IN: [f32; 2] = [0.05, 0.05];
+/// Inner half-widths of the trash bin. Suite v7 calibration: 40 mm (v6: 50 mm, v1-v5: 70 mm),
+/// a ball centre within 18 mm of the bin's, about twice the v6 base's median release error of
+/// 7 mm (p90 14 mm; docs/results.md, "What v7 is").
+const BIN_IN: [f32; 2] = [0.04, 0.04];
 const BIN_WALL: f32 = 0.10;
 const BIN_T: f32 = 0.008;
 const BALL_R: f32 = 0.022;

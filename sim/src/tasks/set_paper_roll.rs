@@ -34,8 +34,11 @@ pub struct SetPaperRoll {
 
 impl SetPaperRoll {
     pub fn build(w: &mut World, rng: &mut ChaCha8Rng) -> Self {
-        let hx = u(rng, -0.04, 0.14);
-        let hy = u(rng, 0.15, 0.3);
+        // Suite v7: the holder within 6 x 6 cm and +-0.25 rad (v1-v6: 18 x 15 cm, +-0.5 rad);
+        // the v6 base let the roll go 96-125 mm (p25-p75) from its seat (docs/results.md,
+        // "What v7 is").
+        let hx = u(rng, 0.02, 0.08);
+        let hy = u(rng, 0.195, 0.255);
         let holder_shape = ColliderBuilder::compound(vec![
             (
                 Pose::from_translation(Vector::new(0.0, 0.0, HOLDER_BASE * 0.5)),
@@ -48,7 +51,7 @@ impl SetPaperRoll {
         ]);
         let holder = w.add(
             "holder",
-            RigidBodyBuilder::fixed().pose(yaw_pose(hx, hy, 0.0, u(rng, -0.5, 0.5))),
+            RigidBodyBuilder::fixed().pose(yaw_pose(hx, hy, 0.0, u(rng, -0.25, 0.25))),
             holder_shape.friction(0.4),
             false,
         );

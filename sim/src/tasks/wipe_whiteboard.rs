@@ -41,7 +41,10 @@ pub struct WipeWhiteboard {
 
 impl WipeWhiteboard {
     pub fn build(w: &mut World, rng: &mut ChaCha8Rng) -> Self {
-        let m = Vector::new(u(rng, 0.0, 0.12), u(rng, -0.08, 0.08), 0.0);
+        // Suite v7: the marks (and the plate over them) within 6 x 6 cm (v1-v6: 12 x 16 cm); the
+        // v6 base put the plate back 36-87 mm (p25-p75) from its place (docs/results.md,
+        // "What v7 is").
+        let m = Vector::new(u(rng, 0.03, 0.09), u(rng, -0.03, 0.03), 0.0);
         let cover_home = yaw_pose(
             m.x + u(rng, -0.01, 0.01),
             m.y + u(rng, -0.01, 0.01),
