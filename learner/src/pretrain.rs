@@ -26,10 +26,11 @@ use std::time::Instant;
 /// `BASE_SEED_BASE + i`): the dataset's experts use `0..` and its autonomous rollouts
 /// `1_000_000..`, so the base never sees a dataset episode.
 pub const BASE_SEED_BASE: u64 = 3_000_000;
-/// Where `foresight pretrain`, `reproduce` and `up` keep the base by default.
+/// Where `foresight pretrain`, `reproduce` and `up` keep the base by default: named after
+/// [`foresight_sim::SUITE_VERSION`] (a test holds the two together; clap's defaults need a literal).
 pub const DEFAULT_BASE_DIR: &str = "data/base-v7";
-/// Gradient steps of the default base. Suite v6: 12,000 (v5: 24,000), about 34 passes over its
-/// 44,612 chunks.
+/// Gradient steps of the default base. Suites v6 and v7: 12,000 (v5: 24,000), about 34 passes over its
+/// 44,612 chunks (v7: 44,438).
 pub const DEFAULT_BASE_STEPS: u64 = 12_000;
 /// Expert demonstrations per task of the default base. Suite v6 calibration: 50 (v1-v5: 200),
 /// so that the base leaves failures to learn from (docs/results.md, "Suite v6").
@@ -399,6 +400,14 @@ mod tests {
             final_loss: 0.0,
             content_hash: String::new(),
         }
+    }
+
+    #[test]
+    fn the_default_base_dir_names_the_current_suite() {
+        assert_eq!(
+            DEFAULT_BASE_DIR,
+            format!("data/base-v{}", foresight_sim::SUITE_VERSION)
+        );
     }
 
     #[test]
