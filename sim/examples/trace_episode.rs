@@ -1,7 +1,8 @@
 //! One episode step by step (a development aid): `trace_episode FILE.mcap [EVERY]`. Per printed
 //! step: each gripper's TCP (mm) and holding flag, the active object's offset from its
+//! the active object's offset from the left TCP (117..120) and from its
 //! destination (observation 123..126, mm), the done flags, and the left and right position
-//! targets of the action (mm).
+//! targets and grip commands of the action (mm), and each gripper's release progress.
 use foresight_common::mcap_episode::read_episode;
 
 fn mm(v: &[f32]) -> String {
@@ -30,15 +31,20 @@ fn main() -> anyhow::Result<()> {
     for (t, s) in ep.steps.iter().enumerate().step_by(every.max(1)) {
         let o = &s.obs;
         println!(
-            "t{t} L {} held {:.0} | R {} held {:.0} | dest-active {} | done {:?} | act L {} R {}",
+            "t{t} L {} held {:.0} | R {} held {:.0} | L-active {} | dest-active {} | done {:?} | act L {} grip {:.2} R {} grip {:.2} | release progress {:.2} {:.2}",
             mm(&o[0..3]),
             o[5],
             mm(&o[6..9]),
             o[11],
+            mm(&o[117..120]),
             mm(&o[123..126]),
             &o[126..130],
             mm(&s.action[0..3]),
-            mm(&s.action[5..8])
+            s.action[4],
+            mm(&s.action[5..8]),
+            s.action[9],
+            o[o.len() - 2],
+            o[o.len() - 1]
         );
     }
     Ok(())

@@ -110,3 +110,40 @@ fn demonstrations_record_the_expert_correction_not_the_executed_noise() {
         }
     }
 }
+
+/// The paper roll's place carries with executed, unrecorded noise (its own DART) while the
+/// roll is high, and comes down without it: the demonstrations show the way back to the seat
+/// from where an imitator overshoots, and a clean last descent and release.
+#[test]
+fn the_paper_roll_demonstrations_correct_overshoots_and_descend_clean() {
+    const DEST: usize = 123;
+    const DONE: usize = 126;
+    let (mut pushed_away, mut grew_low) = (0, 0);
+    for seed in 0..10 {
+        let ep = expert_episode("set_paper_roll", seed);
+        let carrying: Vec<_> = ep
+            .steps
+            .iter()
+            .filter(|s| s.obs[DONE + 1] == 1.0 && s.obs[DONE + 2] == 0.0 && s.obs[5] == 1.0)
+            .collect();
+        for w in carrying.windows(2) {
+            let (a, b) = (&w[0].obs, &w[1].obs);
+            let err = |o: &[f32]| o[DEST].hypot(o[DEST + 1]);
+            let step = [w[0].action[0] - a[0], w[0].action[1] - a[1]];
+            let toward = step[0] * a[DEST] + step[1] * a[DEST + 1] > 0.0;
+            let grew = err(b) > err(a) + 5e-4;
+            if -a[DEST + 2] > 0.09 && toward && grew {
+                pushed_away += 1;
+            }
+            if -a[DEST + 2] < 0.06 && grew {
+                grew_low += 1;
+            }
+        }
+    }
+    assert!(
+        pushed_away >= 3,
+        "the recorded carry should point at the seat while the executed one drifts off it \
+         ({pushed_away} steps in 10 demonstrations)"
+    );
+    assert_eq!(grew_low, 0, "the last descent should run without noise");
+}

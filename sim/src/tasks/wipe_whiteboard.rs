@@ -13,8 +13,6 @@ pub const INFO: TaskInfo = TaskInfo {
 
 const COVER_H: [f32; 3] = [0.055, 0.085, 0.004];
 const ERASER_H: [f32; 3] = [0.03, 0.015, 0.015];
-/// A centred eraser grasp: TCP within this horizontal distance (m) of the eraser's centre.
-/// Suite v2 calibration: 0.02 (v1: 0.012), about twice the measured chunk error.
 /// How far (horizontally) from the eraser's centre a grasp may close. Suite v5 calibration:
 /// 30 mm, the eraser's half-length (v1-v4: 20 mm; docs/results.md, "Suite changelog").
 const ERASER_GRASP_TOL: f32 = 0.03;
@@ -25,6 +23,12 @@ pub const MARK_COLS: usize = 5;
 /// Marks that must be wiped for the wiping stage. Suite v5 calibration: 12 of the 15 (v1-v4:
 /// all 15; docs/results.md, "Suite changelog").
 pub const WIPED_FOR_DONE: usize = 12;
+/// The plate is back when its centre is within this horizontal distance (m) of its place.
+/// Suite v8 calibration: 35 mm (v1-v7: 25 mm), about twice the v7 base's median error when it
+/// lets the plate go (16 mm; docs/results.md, "What v8 is").
+const PLATE_HOME_TOL: f32 = 0.035;
+/// ... and its yaw within this (rad) of its place's.
+const PLATE_HOME_YAW_TOL: f32 = 0.2;
 
 pub struct WipeWhiteboard {
     pub cover: usize,
@@ -94,7 +98,8 @@ impl WipeWhiteboard {
         let p = w.pose(self.cover);
         let d = p.translation - self.cover_home.translation;
         let dyaw = (yaw_of(&p) - yaw_of(&self.cover_home)).abs();
-        (d.x * d.x + d.y * d.y).sqrt() < 0.025 && dyaw.min(std::f32::consts::PI - dyaw) < 0.2
+        (d.x * d.x + d.y * d.y).sqrt() < PLATE_HOME_TOL
+            && dyaw.min(std::f32::consts::PI - dyaw) < PLATE_HOME_YAW_TOL
     }
 }
 
