@@ -83,9 +83,6 @@ pub struct Skill {
     /// Executed, unrecorded noise while this skill runs, in place of the runner's
     /// ([`Runner::dart`]): a demonstration shows the correction where an imitator errs.
     pub dart: Option<Dart>,
-    /// The P-gain of a place's approach, in place of the runner's: lower decelerates over a
-    /// longer stretch before the goal.
-    pub gain: Option<f32>,
 }
 
 impl Skill {
@@ -95,7 +92,6 @@ impl Skill {
             kind,
             compensate: true,
             dart: None,
-            gain: None,
         }
     }
     pub fn pick(arm: usize, obj: usize, grasp: Tgt, approach: f32) -> Self {
@@ -133,12 +129,6 @@ impl Skill {
         if let Kind::Place { funnel, .. } = &mut self.kind {
             *funnel = (floor, width);
         }
-        self
-    }
-
-    /// The approach gain of a place ([`Skill::gain`]).
-    pub fn approach_gain(mut self, gain: f32) -> Self {
-        self.gain = Some(gain);
         self
     }
 
@@ -321,21 +311,9 @@ impl Runner {
     }
 
     fn drive(&self, w: &World, arm: usize, target: Vector, a: &mut [f32; 10]) -> f32 {
-        self.drive_with_gain(w, arm, target, self.gain, a)
-    }
-
-    /// A P-controller step towards `target` covering `gain` of the error, at most full speed.
-    fn drive_with_gain(
-        &self,
-        w: &World,
-        arm: usize,
-        target: Vector,
-        gain: f32,
-        a: &mut [f32; 10],
-    ) -> f32 {
         let err = target - w.grippers[arm].pos;
         let eb = w.vec_to_base(err);
-        let mut v = eb * (gain / (VMAX * CONTROL_DT));
+        let mut v = eb * (self.gain / (VMAX * CONTROL_DT));
         let m = v.x.abs().max(v.y.abs()).max(v.z.abs());
         if m > 1.0 {
             v /= m;
@@ -570,7 +548,6 @@ impl Runner {
                         let goal = tcp_t + Vector::new(0.0, 0.0, *clearance);
                         let z = funnel_height(g.pos, goal, *hover, *funnel);
                         self.skill_dart_on = g.pos.z - goal.z > 0.5 * *hover;
-                        let gain = skill.gain.unwrap_or(self.gain);
                         // a widened floor is a column: inside it the descent goes straight
                         // down, so that the demonstrations release from every offset inside
                         // it, the offsets an imitator arrives with
@@ -581,7 +558,7 @@ impl Runner {
                         } else {
                             Vector::new(goal.x, goal.y, z)
                         };
-                        self.drive_with_gain(w, arm, aim, gain, a);
+                        self.drive(w, arm, aim, a);
                         if let Some(f) = early {
                             let total = (goal - self.start).length().max(1e-3);
                             let done = (g.pos - self.start).length();
