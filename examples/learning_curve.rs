@@ -22,7 +22,7 @@
 use foresight_actor::eval::evaluate;
 use foresight_actor::rollout::RolloutSettings;
 use foresight_common::Episode;
-use foresight_policy::{LossMode, PolicyConfig, Trainer};
+use foresight_policy::{Method, PolicyConfig, Trainer};
 use std::time::Instant;
 
 #[global_allocator]
@@ -85,12 +85,9 @@ fn main() -> anyhow::Result<()> {
     );
     let od = eps[0].steps[0].obs.len();
     let tasks: Vec<String> = foresight_sim::TASKS.iter().map(|s| s.to_string()).collect();
-    let loss_mode = match loss.as_str() {
-        "bc" => LossMode::Bc,
-        "decoupled" => LossMode::Decoupled,
-        "filtered_bc" => LossMode::FilteredBc,
-        "cfm" => LossMode::Cfm,
-        other => anyhow::bail!("LOSS={other}: use bc, decoupled, filtered_bc or cfm"),
+    let objective = match loss.parse::<Method>() {
+        Ok(m @ (Method::Bc | Method::Decoupled | Method::FilteredBc | Method::Cfm)) => m,
+        _ => anyhow::bail!("LOSS={loss}: use bc, decoupled, filtered_bc or cfm"),
     };
     let specs = foresight_sim::TASKS
         .iter()
@@ -107,7 +104,7 @@ fn main() -> anyhow::Result<()> {
         .with_d_model(env("D_MODEL", 64))
         .with_depth(env("DEPTH", 2))
         .with_learning_rate(env("LR", 3e-4))
-        .with_loss_mode(loss_mode)
+        .with_objective(objective)
         .with_mlp_ratio(env("MLP_RATIO", 2))
         .with_backbone(match env("MLP", 0) {
             1 => foresight_policy::Backbone::Mlp,

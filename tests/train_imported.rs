@@ -187,3 +187,56 @@ fn train_logs_the_learners_messages_at_the_verbosity_asked_for() {
     let verbose = run("c", Some("-v"));
     assert!(verbose.contains("offline pretraining"), "{verbose}");
 }
+
+/// `train --method`: a flow method sets the model's objective, a separate-critic baseline trains
+/// offline into a method checkpoint, and an unknown name is refused with the valid ones.
+#[test]
+fn train_takes_the_method_as_its_own_flag() {
+    use foresight_policy::{ChunkPolicy, Method};
+    let tmp = tempfile::tempdir().unwrap();
+    let data = import_success_fixture(tmp.path());
+    let run = tmp.path().join("run");
+    let train = |extra: &[&str]| {
+        let mut args = vec!["train", "--dataset", s(&data), "--out", s(&run)];
+        args.extend_from_slice(extra);
+        foresight(&args)
+    };
+    let (ok, out) = train(&["--method", "sac"]);
+    assert!(!ok, "{out}");
+    for m in Method::EVERY {
+        assert!(out.contains(m.slug()), "{out} lacks {m}");
+    }
+    let (ok, out) = train(&["--method", "filtered_bc", "--print-config"]);
+    assert!(ok, "{out}");
+    assert!(out.contains("objective = \"filtered_bc\""), "{out}");
+    // The learner config has no method of its own any more.
+    let (ok, out) = train(&["--set", "method=\"idql\"", "--print-config"]);
+    assert!(!ok && out.contains("method"), "{out}");
+
+    let (ok, out) = train(&[
+        "--method",
+        "idql",
+        "--steps",
+        "3",
+        "--batch-size",
+        "8",
+        "--set",
+        "model.horizon=4",
+        "--set",
+        "model.d_model=16",
+        "--set",
+        "baselines.critic_d_model=8",
+    ]);
+    assert!(ok, "{out}");
+    assert!(out.contains("foresight train: idql on"), "{out}");
+    let ckpt = run.join("checkpoints/latest");
+    assert!(ckpt.join("method.json").exists());
+    assert!(run.join("method_report.json").exists());
+    let policy = foresight_policy::load_any_policy(&ckpt).unwrap();
+    assert_eq!(policy.method(), Method::Idql);
+    let foresight_policy::AnyPolicy::Idql(idql) = &policy else {
+        panic!("not an IDQL policy");
+    };
+    assert_eq!(idql.config.critic.d_model, 8);
+    assert_eq!(idql.flow.config.objective, Method::Bc);
+}

@@ -243,7 +243,7 @@ impl PolicyServer {
             "k": self.default_k,
             "max_k": self.max_k,
             "max_request_bytes": self.max_request_bytes,
-            "has_potential": c.loss_mode.has_potential(),
+            "has_potential": c.objective.has_potential(),
             "policy_version": self.version,
         })
     }

@@ -1,23 +1,24 @@
 //! The separate-critic baselines in the learner's offline phase (appendix B.4, B.5): the same
 //! dataset, normalizer, backbone and chunking as the ForesightFlow run, then
 //! - IDQL: the IQL critic first (the paper's sequential critic pretraining), then the flow
-//!   (`LossMode::Bc`, no potential) with IQL-style advantage weights exp(beta A) from that
+//!   (objective `bc`, no potential) with IQL-style advantage weights exp(beta A) from that
 //!   critic on its action loss (appendix B.4), for the same steps as every other method's flow;
 //! - FQL: the BC teacher, then the one-step student and twin Q on the frozen teacher.
 //!
 //! [`train_method`] is the entry point for programs (`foresight reproduce`); [`run_offline`] is
-//! what `foresight learner` does when `method` is not `foresightflow`. Online training (actors
-//! streaming episodes back) runs ForesightFlow only: the baselines are offline references.
+//! `foresight train --method idql|fql`. Online training (actors streaming episodes back) runs
+//! the flow methods only: the baselines are offline references.
 
 use crate::config::{BaselineSettings, LearnerConfig};
 use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset};
+use crate::service::{EnvInterface, policy_config};
 use foresight_common::Episode;
 use foresight_policy::fql::FqlTrainer;
 use foresight_policy::idql::{IdqlPolicy, IqlTrainer, advantage_weights};
 use foresight_policy::method::{save_fql, save_idql};
 use foresight_policy::transitions::TransitionDataset;
 use foresight_policy::{
-    AnyPolicy, LossMode, Method, Normalizer, ParamCounts, PolicyConfig, Trainer, save_checkpoint,
+    AnyPolicy, Method, Normalizer, ParamCounts, PolicyConfig, Trainer, save_checkpoint,
 };
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -26,7 +27,8 @@ use std::time::Instant;
 /// One training stage and its cost.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Phase {
-    /// `foresightflow`, `iql_critic`, `idql_actor`, `bc_teacher`, `fql_student_critic`.
+    /// A flow method's slug (`decoupled`, `bc`, ...), or `iql_critic`, `idql_actor`,
+    /// `bc_teacher`, `fql_student_critic`.
     pub name: String,
     pub steps: u64,
     pub seconds: f64,
@@ -53,7 +55,7 @@ impl TrainReport {
 pub struct TrainedMethod {
     pub policy: AnyPolicy,
     pub report: TrainReport,
-    /// The flow's trainer: ForesightFlow itself, IDQL's BC flow, FQL's teacher.
+    /// The flow's trainer: a flow method's own, IDQL's BC flow, FQL's teacher.
     pub flow: Trainer,
 }
 
@@ -94,12 +96,13 @@ fn timed_phase(
     })
 }
 
-/// Trains `method` on `episodes`: `config` is the ForesightFlow policy config of the run (its
-/// loss mode is used for ForesightFlow; the baselines' flows use BC), `steps` the flow's
-/// gradient steps, `critic_steps` the critic's (IDQL) or student + critic's (FQL). The flow
-/// (ForesightFlow itself, IDQL's actor, FQL's BC teacher) starts from scratch, or is
-/// fine-tuned from `base` when given: its weights and its normalizer (then `normalizer` must be
-/// the base's, the chunks are normalized with it). The critics and FQL's student start fresh.
+/// Trains `method` on `episodes`: `config` is the policy config of the run, its objective
+/// replaced by the method's flow objective (the method itself, BC for the baselines' flows),
+/// `steps` the flow's gradient steps, `critic_steps` the critic's (IDQL) or student +
+/// critic's (FQL). The flow (a flow method's own, IDQL's actor, FQL's BC teacher) starts from
+/// scratch, or is fine-tuned from `base` when given: its weights and its normalizer (then
+/// `normalizer` must be the base's, the chunks are normalized with it). The critics and FQL's
+/// student start fresh.
 #[allow(clippy::too_many_arguments)]
 pub fn train_method(
     method: Method,
@@ -114,10 +117,7 @@ pub fn train_method(
     progress: Progress,
 ) -> anyhow::Result<TrainedMethod> {
     anyhow::ensure!(batch_size > 0, "batch_size must be >= 1");
-    let flow_config = match method {
-        Method::ForesightFlow => config.clone(),
-        Method::Idql | Method::Fql => config.clone().with_loss_mode(LossMode::Bc),
-    };
+    let flow_config = config.clone().with_objective(method.flow_objective());
     if let Some(b) = base {
         anyhow::ensure!(
             b.normalizer == *normalizer,
@@ -161,15 +161,6 @@ pub fn train_method(
     };
     let no_weights = |_: &foresight_policy::Batch| Ok::<_, anyhow::Error>(Vec::new());
     let policy = match method {
-        Method::ForesightFlow => {
-            phases.push(flow_phase(
-                "foresightflow",
-                &mut flow,
-                progress,
-                &no_weights,
-            )?);
-            AnyPolicy::ForesightFlow(flow.policy())
-        }
         Method::Idql => {
             let data = transitions()?;
             let idql_config = settings.idql_config(&flow_config);
@@ -209,6 +200,15 @@ pub fn train_method(
             )?);
             AnyPolicy::Fql(fql.policy())
         }
+        flow_method => {
+            phases.push(flow_phase(
+                flow_method.slug(),
+                &mut flow,
+                progress,
+                &no_weights,
+            )?);
+            AnyPolicy::ForesightFlow(flow.policy())
+        }
     };
     Ok(TrainedMethod {
         report: TrainReport {
@@ -222,17 +222,27 @@ pub fn train_method(
     })
 }
 
-/// `foresight learner` with `method = "idql" | "fql"`: trains the baseline offline on the
-/// dataset and writes its checkpoint to the usual place and its report beside it.
+/// `foresight train --method idql|fql`: trains the separate-critic baseline `method` offline
+/// on the learner config's dataset, with its model, schedule and `[baselines]` settings, and
+/// writes its checkpoint where the learner's goes and its report (`method_report.json`) beside
+/// it in the run directory. The flow methods train with the learner's own offline phase
+/// (`service::prepare`).
 pub fn run_offline(
+    method: Method,
     cfg: &LearnerConfig,
-    env: &crate::service::EnvInterface,
+    env: &EnvInterface,
 ) -> anyhow::Result<TrainReport> {
+    anyhow::ensure!(
+        method.has_separate_critic(),
+        "method {method}: a flow method trains with the learner's offline phase \
+         (`service::prepare`); `run_offline` trains {} and {}",
+        Method::Idql,
+        Method::Fql
+    );
     let ckpt = cfg.checkpoint_dir();
     anyhow::ensure!(
         cfg.dataset_dir.exists(),
-        "method {}: no dataset at {}: generate one with `foresight dataset generate`",
-        cfg.method,
+        "method {method}: no dataset at {}: generate one with `foresight dataset generate`",
         cfg.dataset_dir.display()
     );
     let (episodes, unlabeled) = load_labeled_dataset(&cfg.dataset_dir, &|_, _| {})?;
@@ -242,14 +252,13 @@ pub fn run_offline(
         cfg.dataset_dir.display()
     );
     tracing::info!(
-        "method {}: offline dataset {}: {} episodes ({unlabeled} without labels, skipped)",
-        cfg.method,
+        "method {method}: offline dataset {}: {} episodes ({unlabeled} without labels, skipped)",
         cfg.dataset_dir.display(),
         episodes.len()
     );
     let first = &episodes[0].steps[0];
     let env = env.resolve(&episodes, &cfg.dataset_dir)?;
-    let config = crate::service::policy_config(cfg, first.obs.len(), first.action.len(), &env);
+    let config = policy_config(cfg, first.obs.len(), first.action.len(), &env);
     // With an init checkpoint (a base policy) the flow fine-tunes from it, with its normalizer.
     let base = match &cfg.init_checkpoint {
         Some(dir) => {
@@ -258,7 +267,7 @@ pub fn run_offline(
             })?;
             if let Some(why) = foresight_policy::checkpoint::fine_tune_mismatch(
                 &b.config,
-                &config.clone().with_loss_mode(LossMode::Bc),
+                &config.clone().with_objective(method.flow_objective()),
             ) {
                 anyhow::bail!(
                     "the init checkpoint {} does not fit this run: {why}; pretrain a matching base \
@@ -282,7 +291,7 @@ pub fn run_offline(
     };
     let t0 = Instant::now();
     let trained = train_method(
-        cfg.method,
+        method,
         &config,
         &normalizer,
         &episodes,
@@ -306,8 +315,7 @@ pub fn run_offline(
     std::fs::write(&report_path, serde_json::to_vec_pretty(&trained.report)?)?;
     let p = trained.report.params;
     tracing::info!(
-        "method {}: policy {} params, critic {} params ({} training-only); {:.1} s over {:?}; checkpoint {}, report {}",
-        cfg.method,
+        "method {method}: policy {} params, critic {} params ({} training-only); {:.1} s over {:?}; checkpoint {}, report {}",
         p.policy,
         p.critic,
         p.training_only,

@@ -5,7 +5,7 @@ use foresight_common::protocol::validate_key_chunk;
 use foresight_policy::critic::CriticConfig;
 use foresight_policy::fql::FqlConfig;
 use foresight_policy::idql::{IdqlConfig, Selection};
-use foresight_policy::{Backbone, Method, PolicyConfig};
+use foresight_policy::{Backbone, PolicyConfig};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -26,22 +26,36 @@ pub fn default_model() -> PolicyConfig {
         .with_noise_scale(0.5)
 }
 
-/// `[model]` as [`PolicyConfig`] reads it, but an unknown key is an error naming it (burn's
-/// `Config` would ignore a misspelt knob).
-fn strict_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<PolicyConfig, D::Error> {
-    use serde::de::Error as _;
-    let value = serde_json::Value::deserialize(d)?;
-    let known = serde_json::to_value(default_model()).map_err(D::Error::custom)?;
-    if let (Some(given), Some(known)) = (value.as_object(), known.as_object())
+/// The first key of the object `given` that the object `known` (a default's serialization)
+/// lacks, as an error naming it `section.key` and listing the `what` settings.
+fn unknown_key(
+    given: &serde_json::Value,
+    known: &serde_json::Value,
+    section: &str,
+    what: &str,
+) -> Result<(), String> {
+    if let (Some(given), Some(known)) = (given.as_object(), known.as_object())
         && let Some(key) = given.keys().find(|k| !known.contains_key(*k))
     {
         let mut keys: Vec<&str> = known.keys().map(String::as_str).collect();
         keys.sort_unstable();
-        return Err(D::Error::custom(format!(
-            "unknown key `model.{key}`; the policy's settings are {}",
+        return Err(format!(
+            "unknown key `{section}.{key}`; {what} are {}",
             keys.join(", ")
-        )));
+        ));
     }
+    Ok(())
+}
+
+/// `[model]` as [`PolicyConfig`] reads it, but an unknown key is an error naming it (burn's
+/// `Config` would ignore a misspelt knob); the objective's old name `loss_mode` is read as
+/// `objective` ([`foresight_policy::config::rename_legacy_keys`]).
+fn strict_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<PolicyConfig, D::Error> {
+    use serde::de::Error as _;
+    let mut value = serde_json::Value::deserialize(d)?;
+    foresight_policy::config::rename_legacy_keys(&mut value);
+    let known = serde_json::to_value(default_model()).map_err(D::Error::custom)?;
+    unknown_key(&value, &known, "model", "the policy's settings").map_err(D::Error::custom)?;
     serde_json::from_value(value).map_err(D::Error::custom)
 }
 
@@ -176,10 +190,8 @@ pub struct LearnerConfig {
     /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the
     /// base of `reproduce` and `up`); `model.learning_rate` is then the base's own.
     pub fine_tune_learning_rate: f64,
-    /// Which system to train: `foresightflow` (online), or the offline separate-critic
-    /// baselines `idql` / `fql` (see `baselines.rs`).
-    pub method: Method,
-    /// Settings of the IDQL / FQL critics.
+    /// Settings of the IDQL / FQL baselines, which train offline only (`foresight train
+    /// --method idql|fql`, `foresight reproduce --method idql`; `baselines.rs`).
     pub baselines: BaselineSettings,
     /// The learner's ed25519 secret key file (`foresight keys init DIR` makes
     /// `DIR/learner.key`): every weights version and every ack is signed with it, and actors
@@ -221,7 +233,6 @@ impl Default for LearnerConfig {
             status_period_s: 2.0,
             model: default_model(),
             fine_tune_learning_rate: 1e-3,
-            method: Method::ForesightFlow,
             baselines: BaselineSettings::default(),
             signing_key: None,
             labeler_public_key: None,
@@ -250,6 +261,15 @@ impl ServiceConfig for LearnerConfig {
             ));
         }
         let m = &self.model;
+        if m.objective.has_separate_critic() {
+            return Err(format!(
+                "model.objective is {}, a separate-critic baseline: it trains offline, with \
+                 `foresight train --method {}` or `foresight reproduce --method {}`; the \
+                 learner's policy trains one of bc, filtered_bc, coupled, decoupled, cfm \
+                 (default decoupled)",
+                m.objective, m.objective, m.objective
+            ));
+        }
         if m.obs_dim != 0
             || m.action_dim != 0
             || !m.tasks.is_empty()
@@ -331,7 +351,7 @@ mod tests {
         let one = |text: String| vec![(var(""), text)];
         match (key, default) {
             ("backbone", _) => one("mlp".into()),
-            ("loss_mode", _) => one("bc".into()),
+            ("objective", _) => one("bc".into()),
             ("potential_coupling", _) => one("separate".into()),
             ("normalization", _) => one("mean_std".into()),
             ("baseline", _) => vec![
@@ -369,6 +389,36 @@ mod tests {
             checked += 1;
         }
         assert!(checked >= 30, "only {checked} hyperparameters");
+    }
+
+    #[test]
+    fn the_objective_s_old_name_still_sets_it_and_a_baseline_is_refused() {
+        let c: LearnerConfig = load_from(
+            &ServiceArgs::default(),
+            &env_of(&[("FORESIGHT_LEARNER__MODEL__LOSS_MODE", "filtered_bc")]),
+        )
+        .unwrap();
+        assert_eq!(c.model.objective, foresight_policy::Method::FilteredBc);
+        let args = ServiceArgs {
+            set: vec!["model.loss_mode=\"bc\"".into()],
+            ..ServiceArgs::default()
+        };
+        let c: LearnerConfig = load_from(&args, &[]).unwrap();
+        assert_eq!(c.model.objective, foresight_policy::Method::Bc);
+        assert_eq!(
+            LearnerConfig::default().model.objective,
+            foresight_policy::Method::Decoupled
+        );
+        let e = load_from::<LearnerConfig>(
+            &ServiceArgs::default(),
+            &env_of(&[("FORESIGHT_LEARNER__MODEL__OBJECTIVE", "fql")]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("model.objective is fql") && e.contains("foresight train --method fql"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! The base policy every method fine-tunes from (`foresight pretrain`), the analogue of the
-//! paper's pretrained VLA: BC (`LossMode::Bc`, no potential) on a separate set of scripted expert
+//! paper's pretrained VLA: BC (objective `bc`, no potential) on a separate set of scripted expert
 //! demonstrations, generated in memory from seeds no dataset uses ([`BASE_SEED_BASE`]; the
 //! dataset's experts use `0..`, its autonomous rollouts `1_000_000..`), with the learner's model
 //! settings and cosine schedule over the whole budget.
@@ -15,7 +15,7 @@ use crate::service::{EnvInterface, policy_config};
 use anyhow::Context as _;
 use foresight_common::Episode;
 use foresight_labeler::{LabelOutcome, label_in_place};
-use foresight_policy::{LossMode, Policy, PolicyConfig, StepStats, Trainer, save_checkpoint};
+use foresight_policy::{Method, Policy, PolicyConfig, StepStats, Trainer, save_checkpoint};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -52,7 +52,9 @@ pub struct PretrainSettings {
     /// Trial `i` of each task is expert seed `seed_base + i`.
     pub seed_base: u64,
     pub batch_size: usize,
-    /// The learner's policy settings; the base trains with `LossMode::Bc` whatever they say.
+    /// The learner's policy settings; the base trains with objective `bc` whatever they say.
+    /// (A `base.json` of an older build names the objective `loss_mode`.)
+    #[serde(deserialize_with = "foresight_policy::config::deserialize_legacy")]
     pub model: PolicyConfig,
     /// Threads generating the demonstrations (0: one per core).
     #[serde(skip)]
@@ -77,7 +79,7 @@ impl Default for PretrainSettings {
 impl PretrainSettings {
     /// The model settings the base trains with: `model` with the BC objective.
     pub fn base_model(&self) -> PolicyConfig {
-        self.model.clone().with_loss_mode(LossMode::Bc)
+        self.model.clone().with_objective(Method::Bc)
     }
 
     /// The learner configuration whose `policy_config` is the base's: the model settings with
@@ -97,7 +99,7 @@ impl PretrainSettings {
 pub struct BaseInfo {
     /// The embedded suite the demonstrations come from (`foresight_sim::SUITE_VERSION`).
     pub suite_version: u32,
-    /// What it was trained from, with the model settings it trained with (loss mode BC).
+    /// What it was trained from, with the model settings it trained with (objective BC).
     #[serde(flatten)]
     pub settings: PretrainSettings,
     /// The network (`PolicyConfig::shape_signature`).
@@ -362,7 +364,7 @@ pub fn ensure_base(
     pretrain_base(dir, settings, env, progress)
 }
 
-/// A trainer of `config` (the method's loss mode, seed and schedule, from step 0 with a fresh
+/// A trainer of `config` (the method's objective, seed and schedule, from step 0 with a fresh
 /// optimizer) starting from `base`'s acting weights and keeping `base`'s normalizer. The error
 /// names the fix when the base's network does not fit `config`.
 pub fn fine_tune(config: PolicyConfig, base: &Policy, base_dir: &Path) -> anyhow::Result<Trainer> {

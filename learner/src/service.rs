@@ -435,15 +435,6 @@ pub fn run(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
     use zenoh::Wait;
-    if cfg.method != foresight_policy::Method::ForesightFlow {
-        // The separate-critic baselines are offline references: train, save, stop.
-        crate::baselines::run_offline(&cfg, &env)?;
-        tracing::info!(
-            "method {}: offline baseline done; online training runs foresightflow only",
-            cfg.method
-        );
-        return Ok(());
-    }
     let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
     // Keys first: a missing key is a config error, found before any training.
     let signer = Arc::new(

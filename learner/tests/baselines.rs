@@ -1,12 +1,14 @@
-//! The learner's method selector end to end on a tiny labeled dataset: each of ForesightFlow,
-//! IDQL and FQL trains, reports its stages and parameter counts, saves a checkpoint that loads
-//! back as the same kind of policy, and decides at K = 1 and K = 3.
+//! The learner's methods end to end on a tiny labeled dataset: each of ForesightFlow
+//! (decoupled), IDQL and FQL trains, reports its stages and parameter counts, saves a checkpoint
+//! that loads back as the same method, and decides at K = 1 and K = 3; the `[baselines]`
+//! settings load from TOML and the environment.
 
 use foresight_common::{Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind};
 use foresight_learner::baselines::train_method;
 use foresight_learner::config::BaselineSettings;
 use foresight_learner::config::LearnerConfig;
 use foresight_learner::offline::fit_normalizer;
+use foresight_policy::method::checkpoint_method;
 use foresight_policy::{ChunkPolicy, Method, NormalizationMode, PolicyConfig, load_any_policy};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -80,7 +82,7 @@ fn every_method_trains_saves_loads_and_decides() {
     };
     let dir = tempfile::tempdir().unwrap();
     let mut critic_params = vec![];
-    for method in Method::ALL {
+    for method in [Method::Decoupled, Method::Idql, Method::Fql] {
         let mut seen = vec![];
         let trained = train_method(
             method,
@@ -100,9 +102,9 @@ fn every_method_trains_saves_loads_and_decides() {
         .unwrap();
         let report = &trained.report;
         let want: &[&str] = match method {
-            Method::ForesightFlow => &["foresightflow"],
             Method::Idql => &["iql_critic", "idql_actor"],
             Method::Fql => &["bc_teacher", "fql_student_critic"],
+            flow => &[flow.slug()],
         };
         let names: Vec<&str> = report.phases.iter().map(|p| p.name.as_str()).collect();
         assert_eq!(names, want);
@@ -113,10 +115,13 @@ fn every_method_trains_saves_loads_and_decides() {
         assert!(report.phases.iter().all(|p| p.seconds > 0.0));
         critic_params.push(report.params.critic);
 
-        let path = dir.path().join(method.as_str());
+        let path = dir.path().join(method.slug());
         trained.save(&path).unwrap();
         let loaded = load_any_policy(&path).unwrap();
         assert_eq!(loaded.method(), method);
+        assert_eq!(checkpoint_method(&path).unwrap(), method);
+        // The flow trained with the method's objective (BC inside IDQL and FQL).
+        assert_eq!(trained.flow.config.objective, method.flow_objective());
         assert_eq!(loaded.parameter_counts(), report.params);
         let mut rng = StdRng::seed_from_u64(1);
         let obs = [0.2, 0.4, 0.6];
@@ -134,12 +139,10 @@ fn every_method_trains_saves_loads_and_decides() {
 }
 
 #[test]
-fn the_learner_config_selects_the_method() {
-    let cfg: LearnerConfig = serde_json::from_str(
-        r#"{"method": "idql", "baselines": {"selection": {"kind": "resample", "beta": 2.0}}}"#,
-    )
-    .unwrap();
-    assert_eq!(cfg.method, Method::Idql);
+fn the_learner_config_has_no_method_of_its_own() {
+    let cfg: LearnerConfig =
+        serde_json::from_str(r#"{"baselines": {"selection": {"kind": "resample", "beta": 2.0}}}"#)
+            .unwrap();
     let policy = PolicyConfig::new(2, 3, vec!["t".into()]);
     let idql = cfg.baselines.idql_config(&policy);
     assert_eq!(
@@ -148,32 +151,30 @@ fn the_learner_config_selects_the_method() {
     );
     // The critic follows the policy's backbone unless set.
     assert_eq!(idql.critic.d_model, policy.d_model);
-    assert_eq!(LearnerConfig::default().method, Method::ForesightFlow);
-    assert!(serde_json::from_str::<LearnerConfig>(r#"{"method": "sac"}"#).is_err());
+    // The learner trains no baseline itself: `foresight train --method` does.
+    assert!(serde_json::from_str::<LearnerConfig>(r#"{"method": "idql"}"#).is_err());
     assert_eq!("FQL".parse::<Method>().unwrap(), Method::Fql);
 }
 
 #[test]
-fn the_method_loads_from_toml_and_the_environment_and_renders() {
+fn the_baselines_settings_load_from_toml_and_the_environment_and_render() {
     use foresight_common::config::{ServiceArgs, load_from, to_toml};
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("learner.toml");
-    std::fs::write(
-        &file,
-        "method = \"fql\"\n[baselines]\nalpha_bc = 2.5\ncritic_depth = 1\n",
-    )
-    .unwrap();
+    std::fs::write(&file, "[baselines]\nalpha_bc = 2.5\ncritic_depth = 1\n").unwrap();
     let args = ServiceArgs {
         config: Some(file),
         ..ServiceArgs::default()
     };
     let cfg: LearnerConfig = load_from(&args, &[]).unwrap();
-    assert_eq!(cfg.method, Method::Fql);
     assert_eq!(cfg.baselines.alpha_bc, 2.5);
     assert_eq!(cfg.baselines.critic_depth, 1);
-    let env = vec![("FORESIGHT_LEARNER__METHOD".to_string(), "idql".to_string())];
+    let env = vec![(
+        "FORESIGHT_LEARNER__BASELINES__IDQL_BETA".to_string(),
+        "0.5".to_string(),
+    )];
     let cfg: LearnerConfig = load_from(&args, &env).unwrap();
-    assert_eq!(cfg.method, Method::Idql);
+    assert_eq!(cfg.baselines.idql_beta, 0.5);
     // `--print-config` renders it, and the rendering loads back to the same config.
     let text = to_toml(&cfg);
     assert!(!text.starts_with("# cannot render"), "{text}");

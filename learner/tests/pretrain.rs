@@ -9,7 +9,7 @@ use foresight_learner::pretrain::{
 };
 use foresight_learner::service::{EnvInterface, policy_config, prepare};
 use foresight_policy::PolicyConfig;
-use foresight_policy::{LossMode, WeightsBlob, load_policy};
+use foresight_policy::{Method, WeightsBlob, load_policy};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 use std::path::Path;
@@ -80,13 +80,13 @@ fn pretrain_writes_a_base_and_ensure_base_reuses_it() {
     );
     assert_eq!(info.settings.seed_base, BASE_SEED_BASE);
     assert_eq!(info.settings.batch_size, 8);
-    assert_eq!(info.settings.model.loss_mode, LossMode::Bc);
+    assert_eq!(info.settings.model.objective, Method::Bc);
     assert_eq!(info.settings.model.d_model, 16);
     assert!(info.final_loss.is_finite() && info.final_loss > 0.0);
     assert!(info.wall_s > 0.0 && info.chunks > 0);
     // The checkpoint loads: a BC policy that knows every task of the suite.
     let policy = load_policy(&dir, None).unwrap();
-    assert_eq!(policy.config.loss_mode, LossMode::Bc);
+    assert_eq!(policy.config.objective, Method::Bc);
     assert_eq!(policy.config.tasks.len(), foresight_sim::TASKS.len());
     assert_eq!(policy.config.decay_steps, 20 - 2);
     assert!(base.summary().starts_with("pretrained 20 steps in"));
@@ -99,6 +99,14 @@ fn pretrain_writes_a_base_and_ensure_base_reuses_it() {
     assert_eq!(again.info, info);
     assert_eq!((mtime(&json), mtime(&manifest)), before);
     assert!(again.summary().starts_with("cached: 20 steps"));
+    // A base.json of an older build, which named the objective `loss_mode`: the same base.
+    let mut older: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let model = older["model"].as_object_mut().unwrap();
+    let objective = model.remove("objective").unwrap();
+    model.insert("loss_mode".into(), objective);
+    std::fs::write(&json, serde_json::to_vec_pretty(&older).unwrap()).unwrap();
+    assert_eq!(read_base_info(&dir).unwrap(), Some(info.clone()));
     // The noise scale is inference only: still the same base.
     let mut noisier = settings.clone();
     noisier.model.noise_scale = 0.9;
@@ -139,16 +147,16 @@ fn a_method_fine_tuned_from_the_base_starts_from_it() {
     // fine-tuning runs at its own rate; the base trained at `learning_rate`
     assert_eq!(config.learning_rate, 2e-4);
     assert_eq!(base.config.learning_rate, tiny_model().learning_rate);
-    for mode in [LossMode::Bc, LossMode::FilteredBc, LossMode::Decoupled] {
+    for mode in [Method::Bc, Method::FilteredBc, Method::Decoupled] {
         let trainer = fine_tune(
-            config.clone().with_loss_mode(mode).with_seed(11),
+            config.clone().with_objective(mode).with_seed(11),
             &base,
             &dir,
         )
         .unwrap();
         // The method's own objective, seed and schedule, from step 0, with the base's
         // normalizer and weights.
-        assert_eq!(trainer.config.loss_mode, mode);
+        assert_eq!(trainer.config.objective, mode);
         assert_eq!(trainer.config.seed, 11);
         assert_eq!(trainer.config.decay_steps, 50 - 2);
         assert_eq!(trainer.step, 0);
@@ -237,7 +245,7 @@ fn the_learner_fine_tunes_from_an_init_checkpoint() {
     let (trainer, _) = prepare(&cfg, &env, None, &mut |s| steps.push(s.step)).unwrap();
     // From step 0 with the learner's own objective, not the base's 20 BC steps.
     assert_eq!(steps, vec![1, 2, 3]);
-    assert_eq!(trainer.config.loss_mode, LossMode::Decoupled);
+    assert_eq!(trainer.config.objective, Method::Decoupled);
     assert_eq!(trainer.normalizer, base.normalizer);
     // The learner's checkpoint now exists; a restart resumes from it, not from the base.
     let (resumed, _) = prepare(&cfg, &env, None, &mut |_| panic!("no steps left")).unwrap();

@@ -10,7 +10,7 @@ use foresight_policy::fql::{FqlConfig, FqlTrainer};
 use foresight_policy::idql::{IdqlConfig, IdqlPolicy, IqlTrainer, Selection};
 use foresight_policy::method::latency_side_by_side;
 use foresight_policy::transitions::TransitionBatch;
-use foresight_policy::{AnyPolicy, Batch, LossMode, Normalizer, PolicyConfig, Trainer};
+use foresight_policy::{AnyPolicy, Batch, Method, Normalizer, PolicyConfig, Trainer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
@@ -80,11 +80,11 @@ fn main() {
     // The stages: FF's decoupled step; the BC flow step (IDQL's sampler and FQL's teacher train
     // the same way); IDQL's IQL critic step; FQL's student + twin-Q step.
     let mut ff = Trainer::new(
-        config.clone().with_loss_mode(LossMode::Decoupled),
+        config.clone().with_objective(Method::Decoupled),
         normalizer(),
     )
     .unwrap();
-    let mut bc = Trainer::new(config.clone().with_loss_mode(LossMode::Bc), normalizer()).unwrap();
+    let mut bc = Trainer::new(config.clone().with_objective(Method::Bc), normalizer()).unwrap();
     let mut iql = IqlTrainer::new(&bc.config, critic.clone()).unwrap();
     let mut fql = FqlTrainer::new(&bc.policy(), FqlConfig::new(critic.clone())).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(0);

@@ -2,7 +2,7 @@
 //! `cargo bench -p foresight-policy` (figures recorded in docs/benchmarks.md).
 //! Set FORESIGHT_BENCH_QUICK=1 for a short smoke run.
 
-use foresight_policy::{Batch, LossMode, Normalizer, PolicyConfig, Trainer, parameter_counts};
+use foresight_policy::{Batch, Method, Normalizer, PolicyConfig, Trainer, parameter_counts};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
@@ -67,24 +67,24 @@ fn main() {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let batches: Vec<Batch> = (0..8).map(|_| batch(&config, &mut rng, 128)).collect();
     let variants: Vec<(String, PolicyConfig)> = vec![
-        ("bc".into(), config.clone().with_loss_mode(LossMode::Bc)),
+        ("bc".into(), config.clone().with_objective(Method::Bc)),
         (
             "filtered_bc".into(),
-            config.clone().with_loss_mode(LossMode::FilteredBc),
+            config.clone().with_objective(Method::FilteredBc),
         ),
         (
             "coupled".into(),
-            config.clone().with_loss_mode(LossMode::Coupled),
+            config.clone().with_objective(Method::Coupled),
         ),
         (
             "decoupled".into(),
-            config.clone().with_loss_mode(LossMode::Decoupled),
+            config.clone().with_objective(Method::Decoupled),
         ),
         (
             "decoupled_nfe20_baseline".into(),
             config
                 .clone()
-                .with_loss_mode(LossMode::Decoupled)
+                .with_objective(Method::Decoupled)
                 .with_baseline_nfe(20),
         ),
     ];

@@ -267,6 +267,12 @@ fn check_shapes(
     Ok(())
 }
 
+/// The config of the checkpoint in `dir` (its files verified, no weights built).
+pub fn load_config(dir: &Path) -> anyhow::Result<PolicyConfig> {
+    let (_, files) = read_verified(dir)?;
+    Ok(parse_config(&files, dir)?.0)
+}
+
 /// Loads an inference policy with the acting weights (the EMA when the checkpoint has one);
 /// `expected` (if given) must have the same shapes.
 pub fn load_policy(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Result<Policy> {
@@ -363,7 +369,7 @@ pub fn fine_tune_mismatch(base: &PolicyConfig, config: &PolicyConfig) -> Option<
     None
 }
 
-/// A fresh trainer of `config` (its own loss mode, seed, learning-rate schedule and optimizer,
+/// A fresh trainer of `config` (its own objective, seed, learning-rate schedule and optimizer,
 /// at step 0) whose weights start as `base`'s acting weights and which keeps `base`'s normalizer
 /// (the weights are tied to it). The EMA copies (the weights' EMA and an EMA baseline) start at
 /// the same weights, so the trainer's policy acts exactly as `base` before any step, and the

@@ -1,6 +1,7 @@
 //! The policy's configuration: one `#[derive(Config)]`, saved as `config.json` beside every
 //! checkpoint so a checkpoint always says what it is.
 
+use crate::methods::Method;
 use burn::config::Config;
 use serde::{Deserialize, Serialize};
 
@@ -25,68 +26,6 @@ pub enum TimeSampling {
     Uniform,
     /// sigma ~ Beta(alpha, beta); pi0 uses Beta(1.5, 1).
     Beta { alpha: f64, beta: f64 },
-}
-
-/// Which objective a training step optimizes (DESIGN.md, "the method in one screen").
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum LossMode {
-    /// Plain CFM on the whole endpoint [a; s], unweighted: the generative model of Thm A.1.
-    Cfm,
-    /// Plain CFM on actions over all data.
-    Bc,
-    /// Plain CFM on actions over successful episodes only.
-    FilteredBc,
-    /// The AWR weight on both the action and the potential terms (the ablation).
-    Coupled,
-    /// The AWR weight on the action term only; the potential stays uniformly supervised (Eq. 16).
-    Decoupled,
-}
-
-impl LossMode {
-    pub const ALL: [LossMode; 5] = [
-        LossMode::Cfm,
-        LossMode::Bc,
-        LossMode::FilteredBc,
-        LossMode::Coupled,
-        LossMode::Decoupled,
-    ];
-
-    /// Whether the flow has a potential coordinate. The BC-style modes (BC, filtered BC, and so
-    /// the flows inside IDQL and FQL) have none: its slot of the network input is held at 0 in
-    /// training and inference alike, so nothing of `y` reaches them (DESIGN.md).
-    pub fn has_potential(self) -> bool {
-        !matches!(self, LossMode::Bc | LossMode::FilteredBc)
-    }
-
-    /// Whether the mode needs the one-step baseline (and so the extra boundary pass).
-    pub fn uses_baseline(self) -> bool {
-        matches!(self, LossMode::Coupled | LossMode::Decoupled)
-    }
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            LossMode::Cfm => "cfm",
-            LossMode::Bc => "bc",
-            LossMode::FilteredBc => "filtered_bc",
-            LossMode::Coupled => "coupled",
-            LossMode::Decoupled => "decoupled",
-        }
-    }
-}
-
-impl std::str::FromStr for LossMode {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
-        LossMode::ALL
-            .into_iter()
-            .find(|m| m.as_str() == s)
-            .ok_or_else(|| {
-                anyhow::anyhow!(
-                    "unknown loss mode `{s}`; expected one of cfm, bc, filtered_bc, coupled, decoupled"
-                )
-            })
-    }
 }
 
 /// Which network computes the one-step baseline V_hat.
@@ -164,8 +103,13 @@ pub struct PolicyConfig {
     /// AWR clip constant M (Eq. 15).
     #[config(default = 20.0)]
     pub clip_m: f64,
-    #[config(default = "LossMode::Decoupled")]
-    pub loss_mode: LossMode,
+    /// The training objective, named by the method whose flow loss it is (DESIGN.md, "the
+    /// method in one screen"): `bc`, `filtered_bc`, `coupled`, `decoupled` or `cfm`. The
+    /// separate-critic methods are no objective of their own (their flows train with `bc`,
+    /// [`Method::flow_objective`]), and `validate` refuses them. Configs of older builds name
+    /// this key `loss_mode` ([`rename_legacy_keys`]).
+    #[config(default = "Method::Decoupled")]
+    pub objective: Method,
     /// Factor on the action term of chunks that are not expert demonstrations (autonomous and
     /// policy rollouts), in [0, 1]: 1 is the paper (every chunk trains the actions under its
     /// weight), 0 keeps the actions on the demonstrations while every chunk still trains the
@@ -289,6 +233,19 @@ impl PolicyConfig {
             format!("policy config: `tau` must be > 0, got {}", self.tau),
         )?;
         check(
+            !self.objective.has_separate_critic(),
+            format!(
+                "policy config: `objective` {} is a separate-critic method, not a flow objective: \
+                 its flow trains with `{}` (train {} with `foresight train --method {}` or \
+                 `foresight reproduce --method {}`)",
+                self.objective,
+                self.objective.flow_objective(),
+                self.objective.name(),
+                self.objective,
+                self.objective
+            ),
+        )?;
+        check(
             self.clip_m >= 1.0,
             format!("policy config: `clip_m` must be >= 1, got {}", self.clip_m),
         )?;
@@ -385,10 +342,12 @@ impl PolicyConfig {
         lr * (self.min_lr_ratio + (1.0 - self.min_lr_ratio) * cosine)
     }
 
-    /// Reads a config from JSON written by this or an older build: keys an older build did not
-    /// know (burn's `Config` derive has no serde defaults) take their defaults.
+    /// Reads a config from JSON written by this or an older build: keys it named otherwise
+    /// take their new names ([`rename_legacy_keys`]), and keys it did not know (burn's `Config`
+    /// derive has no serde defaults) take their defaults.
     pub fn from_json(json: &[u8]) -> anyhow::Result<Self> {
         let mut value: serde_json::Value = serde_json::from_slice(json)?;
+        rename_legacy_keys(&mut value);
         if let Some(obj) = value.as_object() {
             let get = |k: &str| obj.get(k).cloned().unwrap_or(serde_json::Value::Null);
             let (ad, od, tasks) = (get("action_dim"), get("obs_dim"), get("tasks"));
@@ -412,6 +371,35 @@ impl PolicyConfig {
             )
         })
     }
+}
+
+/// Keys of [`PolicyConfig`] that older builds wrote under another name: (old, new).
+pub const RENAMED_KEYS: [(&str, &str); 1] = [("loss_mode", "objective")];
+
+/// Gives the keys of the config object `value` that an older build named otherwise their new
+/// names ([`RENAMED_KEYS`]). An old key replaces the new one where both are given: in a layered
+/// config (the learner's TOML, environment and flags over the defaults) the new key always
+/// holds the default, and the old one is what was set.
+pub fn rename_legacy_keys(value: &mut serde_json::Value) {
+    if let Some(obj) = value.as_object_mut() {
+        for (old, new) in RENAMED_KEYS {
+            if let Some(v) = obj.remove(old) {
+                obj.insert(new.to_string(), v);
+            }
+        }
+    }
+}
+
+/// `#[serde(deserialize_with = "foresight_policy::config::deserialize_legacy")]`: a
+/// [`PolicyConfig`] as this or an older build wrote it, its renamed keys read under their new
+/// names ([`rename_legacy_keys`]); unlike [`PolicyConfig::from_json`] no key is defaulted.
+pub fn deserialize_legacy<'de, D: serde::Deserializer<'de>>(
+    d: D,
+) -> Result<PolicyConfig, D::Error> {
+    use serde::de::Error as _;
+    let mut value = serde_json::Value::deserialize(d)?;
+    rename_legacy_keys(&mut value);
+    serde_json::from_value(value).map_err(D::Error::custom)
 }
 
 /// Adds to the JSON object `value` every key of the object `defaults` it lacks (one level).
@@ -471,6 +459,39 @@ mod tests {
         let bytes = serde_json::to_vec(&v).unwrap();
         assert!(serde_json::from_slice::<PolicyConfig>(&bytes).is_err());
         assert_eq!(PolicyConfig::from_json(&bytes).unwrap(), config());
+    }
+
+    #[test]
+    fn an_old_config_names_the_objective_loss_mode() {
+        let want = config().with_objective(Method::Bc);
+        let mut v = serde_json::to_value(&want).unwrap();
+        let m = v.as_object_mut().unwrap();
+        let objective = m.remove("objective").unwrap();
+        assert_eq!(objective, "bc");
+        m.insert("loss_mode".into(), objective);
+        let bytes = serde_json::to_vec(&v).unwrap();
+        assert_eq!(PolicyConfig::from_json(&bytes).unwrap(), want);
+        #[derive(Deserialize)]
+        struct Holder {
+            #[serde(deserialize_with = "deserialize_legacy")]
+            model: PolicyConfig,
+        }
+        let held: Holder = serde_json::from_value(serde_json::json!({ "model": v })).unwrap();
+        assert_eq!(held.model, want);
+    }
+
+    #[test]
+    fn a_separate_critic_method_is_no_flow_objective() {
+        for m in Method::EVERY {
+            let r = config().with_objective(m).validate();
+            assert_eq!(r.is_err(), m.has_separate_critic(), "{m}");
+        }
+        let e = config()
+            .with_objective(Method::Idql)
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`objective` idql") && e.contains("`bc`"), "{e}");
     }
 
     #[test]

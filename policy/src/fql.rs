@@ -129,9 +129,9 @@ impl FqlTrainer {
         let policy_config = teacher.config.clone();
         policy_config.validate()?;
         anyhow::ensure!(
-            !policy_config.loss_mode.has_potential(),
-            "fql: the teacher must be a BC-style flow (loss mode bc or filtered_bc), got {}",
-            policy_config.loss_mode.as_str()
+            !policy_config.objective.has_potential(),
+            "fql: the teacher must be a BC-style flow (objective bc or filtered_bc), got {}",
+            policy_config.objective
         );
         config.critic.validate()?;
         anyhow::ensure!(

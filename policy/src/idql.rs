@@ -1,6 +1,6 @@
 //! IDQL (Hansen-Estruch et al. 2023) on our backbone (appendix B.4): a separate IQL critic (twin
 //! Q(c, a) and V(c), expectile regression for V, TD for Q on chunk rewards from the stage labels),
-//! trained first; a flow policy (the policy trainer with `LossMode::Bc`, no potential) trained
+//! trained first; a flow policy (the policy trainer with objective `bc`, no potential) trained
 //! with IQL-style advantage weighting, w = min(M, exp(beta (min Q(c, a) - V(c)))) on its
 //! action loss ([`advantage_weights`], beta = 1 as Table 12), so IDQL at K = 1 is not plain BC;
 //! and inference that draws K candidates from the flow and executes the one with the highest Q,

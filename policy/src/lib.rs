@@ -14,6 +14,7 @@
 //! | normalization, checkpoints | `normalize.rs`, `checkpoint.rs` |
 //! | weights messages' payload: encode, decode, interface hash | `wire.rs` |
 //! | separate critics: twin Q, V, expectile, TD (B.4, B.5) | `critic.rs`, `transitions.rs` |
+//! | the methods of the comparison: objectives, critics, deployment | `methods.rs` |
 //! | IDQL and FQL baselines; one interface over the three | `idql.rs`, `fql.rs`, `method.rs` |
 
 pub mod anchors;
@@ -27,6 +28,7 @@ pub mod fql;
 pub mod idql;
 pub mod loss;
 pub mod method;
+pub mod methods;
 pub mod model;
 pub mod normalize;
 pub mod sampler;
@@ -37,10 +39,10 @@ pub mod wire;
 pub use batch::{Batch, ChunkDataset};
 pub use checkpoint::{WeightsBlob, fine_tune_trainer, load_policy, load_trainer, save_checkpoint};
 pub use config::{
-    Backbone, BaselineSource, LossMode, NormalizationMode, PolicyConfig, PotentialCoupling,
-    TimeSampling,
+    Backbone, BaselineSource, NormalizationMode, PolicyConfig, PotentialCoupling, TimeSampling,
 };
-pub use method::{AnyPolicy, ChunkPolicy, Method, ParamCounts, load_any_policy};
+pub use method::{AnyPolicy, ChunkPolicy, ParamCounts, load_any_policy};
+pub use methods::Method;
 pub use normalize::Normalizer;
 pub use sampler::{Decision, Policy};
 pub use trainer::{StepStats, Trainer};

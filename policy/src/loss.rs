@@ -1,7 +1,7 @@
 //! The training objectives: the AWR weight (Eq. 15) and the decoupled loss (Eq. 16), with the
 //! coupled ablation and the BC references.
 
-use crate::config::LossMode;
+use crate::methods::Method;
 use burn::prelude::*;
 
 /// w = min(M, exp(A / tau)) (Eq. 15), elementwise over the batch.
@@ -116,25 +116,26 @@ fn reduce_scalar(action: Tensor<1>, potential: Tensor<1>) -> LossTerms {
     }
 }
 
-/// Dispatches on the configured mode. `w` is required for the weighted modes, `success_mask`
-/// for filtered BC.
+/// Dispatches on the configured objective. `w` is required for the weighted objectives,
+/// `success_mask` for filtered BC. IDQL's and FQL's flows are BC flows
+/// ([`Method::flow_objective`]).
 pub fn loss_for_mode(
-    mode: LossMode,
+    mode: Method,
     err_action: Tensor<1>,
     err_potential: Tensor<1>,
     w: Option<Tensor<1>>,
     success_mask: Tensor<1>,
 ) -> LossTerms {
-    match mode {
-        LossMode::Decoupled => {
+    match mode.flow_objective() {
+        Method::Decoupled => {
             decoupled_loss(err_action, err_potential, w.expect("decoupled needs w"))
         }
-        LossMode::Coupled => coupled_loss(err_action, err_potential, w.expect("coupled needs w")),
-        LossMode::Cfm => cfm_loss(err_action, err_potential),
-        LossMode::Bc => {
+        Method::Coupled => coupled_loss(err_action, err_potential, w.expect("coupled needs w")),
+        Method::Cfm => cfm_loss(err_action, err_potential),
+        Method::Bc | Method::Idql | Method::Fql => {
             let ones = success_mask.ones_like();
             bc_loss(err_action, ones)
         }
-        LossMode::FilteredBc => bc_loss(err_action, success_mask),
+        Method::FilteredBc => bc_loss(err_action, success_mask),
     }
 }

@@ -9,13 +9,15 @@
 //! - `critic.bpk`: IDQL's IQL critic (twin Q and V) or FQL's twin Q;
 //! - `student.bpk`: FQL's one-step student.
 //!
-//! A directory without `method.json` is a ForesightFlow checkpoint.
+//! A directory without `method.json` is a flow checkpoint: ForesightFlow, or the flow of any
+//! other objective its config names (BC, filtered BC, ...).
 
-use crate::checkpoint::{load_policy, save_checkpoint};
+use crate::checkpoint::{load_config, load_policy, save_checkpoint};
 use crate::config::PolicyConfig;
 use crate::critic::TwinQ;
 use crate::fql::{FqlConfig, FqlPolicy};
 use crate::idql::{IdqlConfig, IdqlPolicy, IqlCritic};
+use crate::methods::Method;
 use crate::model::VelocityField;
 use crate::sampler::{Decision, Policy};
 use crate::trainer::Trainer;
@@ -28,63 +30,10 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::path::Path;
 
-/// Which system trains and acts.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
-pub enum Method {
-    /// The paper's method: one flow over [a; s], self-guided best-of-K.
-    #[default]
-    #[serde(rename = "foresightflow")]
-    ForesightFlow,
-    /// BC flow + separate IQL critic; the critic picks among the flow's candidates.
-    #[serde(rename = "idql")]
-    Idql,
-    /// BC flow teacher distilled into a one-step student with Q maximization.
-    #[serde(rename = "fql")]
-    Fql,
-}
-
-impl Method {
-    pub const ALL: [Method; 3] = [Method::ForesightFlow, Method::Idql, Method::Fql];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Method::ForesightFlow => "foresightflow",
-            Method::Idql => "idql",
-            Method::Fql => "fql",
-        }
-    }
-
-    /// The name the paper's tables use.
-    pub fn display_name(self) -> &'static str {
-        match self {
-            Method::ForesightFlow => "ForesightFlow",
-            Method::Idql => "IDQL",
-            Method::Fql => "FQL",
-        }
-    }
-}
-
-impl std::fmt::Display for Method {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
-    }
-}
-
-impl std::str::FromStr for Method {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
-        Method::ALL
-            .into_iter()
-            .find(|m| m.as_str() == s.to_ascii_lowercase())
-            .ok_or_else(|| {
-                anyhow::anyhow!("unknown method `{s}`; expected one of foresightflow, idql, fql")
-            })
-    }
-}
-
 /// What acting needs from a policy: its interface and a best-of-K decision.
 pub trait ChunkPolicy {
     fn config(&self) -> &PolicyConfig;
+    /// The method that trained it: a flow's objective, or IDQL / FQL.
     fn method(&self) -> Method;
     /// One decision over `k` candidates (k >= 1); the chunk is in environment units.
     fn decide_chunk<R: Rng>(
@@ -101,7 +50,7 @@ impl ChunkPolicy for Policy {
         &self.config
     }
     fn method(&self) -> Method {
-        Method::ForesightFlow
+        self.config.objective
     }
     fn decide_chunk<R: Rng>(
         &self,
@@ -291,9 +240,9 @@ impl ChunkPolicy for AnyPolicy {
     }
     fn method(&self) -> Method {
         match self {
-            AnyPolicy::ForesightFlow(_) => Method::ForesightFlow,
-            AnyPolicy::Idql(_) => Method::Idql,
-            AnyPolicy::Fql(_) => Method::Fql,
+            AnyPolicy::ForesightFlow(p) => p.method(),
+            AnyPolicy::Idql(p) => p.method(),
+            AnyPolicy::Fql(p) => p.method(),
         }
     }
     fn decide_chunk<R: Rng>(
@@ -439,11 +388,12 @@ pub fn save_fql(
     )
 }
 
-/// Which method a checkpoint directory holds.
+/// Which method a checkpoint directory holds: IDQL or FQL by its `method.json`, else the
+/// flow's objective.
 pub fn checkpoint_method(dir: &Path) -> anyhow::Result<Method> {
     let path = dir.join(METHOD_FILE);
     if !path.exists() {
-        return Ok(Method::ForesightFlow);
+        return Ok(load_config(dir)?.objective);
     }
     let file = read_method_file(&path)?;
     Ok(file.method)
@@ -476,7 +426,6 @@ pub fn load_any_policy(dir: &Path) -> anyhow::Result<AnyPolicy> {
     let flow = load_policy(&dir.join(POLICY_DIR), None)?;
     let device = flow.device.clone();
     match file.method {
-        Method::ForesightFlow => bail!("{}: method checkpoints hold IDQL or FQL", path.display()),
         Method::Idql => {
             let config = file
                 .idql
@@ -510,5 +459,9 @@ pub fn load_any_policy(dir: &Path) -> anyhow::Result<AnyPolicy> {
                 device,
             }))
         }
+        other => bail!(
+            "{}: method checkpoints hold IDQL or FQL, not {other}",
+            path.display()
+        ),
     }
 }

@@ -193,7 +193,7 @@ impl Policy {
             x0,
             cond,
             self.config.nfe,
-            self.config.loss_mode.has_potential(),
+            self.config.objective.has_potential(),
         ))
     }
 

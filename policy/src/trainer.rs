@@ -201,9 +201,9 @@ impl Trainer {
         anyhow::ensure!(b > 0, "empty batch");
         if let Some(w) = sample_weights {
             anyhow::ensure!(
-                !cfg.loss_mode.has_potential(),
-                "external sample weights apply to the BC-style modes only, not {}",
-                cfg.loss_mode.as_str()
+                !cfg.objective.has_potential(),
+                "external sample weights apply to the BC-style objectives only, not {}",
+                cfg.objective
             );
             anyhow::ensure!(
                 w.len() == b && w.iter().all(|v| v.is_finite() && *v >= 0.0),
@@ -216,7 +216,7 @@ impl Trainer {
             "batch shape does not match the policy (B={b}, H={h}, d_a={da}, obs_dim={})",
             cfg.obs_dim
         );
-        let mode = cfg.loss_mode;
+        let mode = cfg.objective;
         let (tau, clip_m, baseline_nfe) = (cfg.tau, cfg.clip_m, cfg.baseline_nfe);
         let with_potential = mode.has_potential();
 

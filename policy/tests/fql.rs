@@ -12,7 +12,7 @@ use foresight_policy::model::Context;
 use foresight_policy::sampler::select_best;
 use foresight_policy::trainer::cpu_device;
 use foresight_policy::transitions::TransitionBatch;
-use foresight_policy::{AnyPolicy, Backbone, LossMode, Trainer, load_any_policy};
+use foresight_policy::{AnyPolicy, Backbone, Method, Trainer, load_any_policy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -52,7 +52,7 @@ fn uniform(_: f32, rng: &mut ChaCha8Rng) -> f32 {
 
 /// A BC teacher on chunks whose level is drawn by `level`.
 fn teacher(steps: usize, level: fn(f32, &mut ChaCha8Rng) -> f32) -> Trainer {
-    let config = tiny_config(LossMode::Bc);
+    let config = tiny_config(Method::Bc);
     let mut t = Trainer::new(config.clone(), identity(&config)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(21);
     for _ in 0..steps {

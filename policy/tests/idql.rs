@@ -23,7 +23,7 @@ use foresight_policy::transitions::{
     TransitionBatch, TransitionDataset, chunk_return, step_rewards,
 };
 use foresight_policy::{
-    AnyPolicy, Backbone, Batch, LossMode, Normalizer, PolicyConfig, Trainer, load_any_policy,
+    AnyPolicy, Backbone, Batch, Method, Normalizer, PolicyConfig, Trainer, load_any_policy,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -249,7 +249,7 @@ fn chunks(levels: &[f32], horizon: usize) -> Tensor<3> {
 fn iql_critic_ranks_chunks_by_reward_and_v_is_an_upper_expectile() {
     // Q(c, +1) -> 1, Q(c, -1) -> 0. Under the data's 50/50 actions the tau-expectile of Q is
     // tau (0.9 * (1 - v) = 0.1 * v at v = 0.9; 0.5 at tau = 0.5): V must order with tau.
-    let config = synthetic::tiny_config(LossMode::Bc);
+    let config = synthetic::tiny_config(Method::Bc);
     let h = config.horizon;
     let mut v_at = vec![];
     for tau in [0.5, 0.9] {
@@ -308,7 +308,7 @@ fn small_transformer() -> PolicyConfig {
         .with_depth(2)
         .with_heads(4)
         .with_nfe(4)
-        .with_loss_mode(LossMode::Bc)
+        .with_objective(Method::Bc)
 }
 
 fn random_transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> TransitionBatch {
@@ -486,7 +486,7 @@ fn the_idql_actor_is_advantage_weighted_so_k1_is_not_plain_bc() {
     // Appendix B.4: the actor's action loss is weighted by min(M, exp(beta (Q - V))), beta = 1.
     // The data acts +1 (reward 1) or -1 (reward 0) half the time each: plain BC samples both
     // equally, the weighted flow prefers +1 by about exp(1) : 1.
-    let config = synthetic::tiny_config(LossMode::Bc);
+    let config = synthetic::tiny_config(Method::Bc);
     let h = config.horizon;
     let idql = IdqlConfig::new(tiny_critic(0.7));
     assert_eq!((idql.actor_beta, idql.actor_weight_clip), (1.0, 20.0));

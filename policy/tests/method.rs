@@ -11,7 +11,7 @@ use foresight_policy::loss::{
 };
 use foresight_policy::model::{Context, VelocityField};
 use foresight_policy::trainer::cpu_device;
-use foresight_policy::{LossMode, PolicyConfig, PotentialCoupling, Trainer};
+use foresight_policy::{Method, PolicyConfig, PotentialCoupling, Trainer};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use synthetic::*;
@@ -112,12 +112,12 @@ fn assert_boundary_identity(worst: (f32, f32, f32)) {
 fn boundary_identity_recovers_conditional_mean_and_success_probability() {
     // Thm A.1: at the optimum, x0 + v(x0, 0, c) = E[x1 | c] for every x0, and its potential
     // part is P(Y = 1 | c). Here E[a | c] = 2c - 1 and P(Y = 1 | c) = 0.2 + 0.6 c.
-    assert_boundary_identity(boundary_errors(tiny_config(LossMode::Cfm)));
+    assert_boundary_identity(boundary_errors(tiny_config(Method::Cfm)));
 }
 
 #[test]
 fn a_read_out_potential_keeps_the_boundary_identity_and_never_reaches_the_actions() {
-    let config = tiny_config(LossMode::Cfm).with_potential_coupling(PotentialCoupling::Readout);
+    let config = tiny_config(Method::Cfm).with_potential_coupling(PotentialCoupling::Readout);
     // The actions' velocity does not read the potential coordinate: two inputs that differ
     // only there give the same output, the potential's velocity included.
     let dev = cpu_device();
@@ -168,7 +168,7 @@ fn coupled_weighting_hallucinates_value_on_failures_decoupled_stays_calibrated()
     // Appendix A.4. Start from a model that over-rates everything (trained on all-success
     // labels), then train each mode for the same steps on the true mixed labels.
     let p = |c: f32| 0.2 + 0.3 * c;
-    let base = tiny_config(LossMode::Cfm);
+    let base = tiny_config(Method::Cfm);
     let mut optimist = Trainer::new(base.clone(), identity(&base)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     for _ in 0..600 {
@@ -184,9 +184,9 @@ fn coupled_weighting_hallucinates_value_on_failures_decoupled_stays_calibrated()
     let dir = tempfile::tempdir().unwrap();
     foresight_policy::save_checkpoint(&optimist, dir.path()).unwrap();
     let mut finals = vec![];
-    for mode in [LossMode::Coupled, LossMode::Decoupled] {
+    for mode in [Method::Coupled, Method::Decoupled] {
         let mut t = foresight_policy::load_trainer(dir.path(), None).unwrap();
-        t.config.loss_mode = mode;
+        t.config.objective = mode;
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for _ in 0..1500 {
             let batch = mixed_quality_batch(&mut rng, 256, base.horizon, p, None);
@@ -210,7 +210,7 @@ fn coupled_weighting_hallucinates_value_on_failures_decoupled_stays_calibrated()
 }
 
 /// Gradient of the potential head's weight for one over-rated failure sample.
-fn potential_head_grad(mode: LossMode) -> (f32, f32) {
+fn potential_head_grad(mode: Method) -> (f32, f32) {
     let mut config = tiny_config(mode);
     config.tau = 0.05;
     let dev = cpu_device().autodiff();
@@ -256,7 +256,7 @@ fn potential_head_grad(mode: LossMode) -> (f32, f32) {
     );
     let (ea, es) = velocity_errors(v, cfm_target(x0, x1));
     let terms = match mode {
-        LossMode::Coupled => coupled_loss(ea, es, w),
+        Method::Coupled => coupled_loss(ea, es, w),
         _ => decoupled_loss(ea, es, w),
     };
     let grads = terms.total.backward();
@@ -278,8 +278,8 @@ fn potential_head_grad(mode: LossMode) -> (f32, f32) {
 
 #[test]
 fn potential_head_keeps_its_gradient_on_masked_failures_only_when_decoupled() {
-    let (decoupled, w) = potential_head_grad(LossMode::Decoupled);
-    let (coupled, w2) = potential_head_grad(LossMode::Coupled);
+    let (decoupled, w) = potential_head_grad(Method::Decoupled);
+    let (coupled, w2) = potential_head_grad(Method::Coupled);
     assert!(
         w < 1e-6 && w2 < 1e-6,
         "the over-rated failure should get w ~ 0, got {w}, {w2}"
@@ -326,7 +326,7 @@ fn awr_weight_is_clipped_exponential_of_advantage() {
 /// `demonstration_potential_weight` = `demo` on a batch whose chunks are all rollouts
 /// (`demonstration` = 0) or all demonstrations.
 fn first_step_terms(rollout: f64, demo: f64, demonstrations: bool) -> (f32, f32) {
-    let config = tiny_config(LossMode::Decoupled)
+    let config = tiny_config(Method::Decoupled)
         .with_rollout_action_weight(rollout)
         .with_demonstration_potential_weight(demo);
     let mut trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
@@ -375,8 +375,8 @@ fn the_source_weights_scale_their_own_term_of_their_own_chunks_and_nothing_else(
         "rollouts keep their potential term"
     );
     for bad in [
-        tiny_config(LossMode::Decoupled).with_rollout_action_weight(1.5),
-        tiny_config(LossMode::Decoupled).with_demonstration_potential_weight(-0.1),
+        tiny_config(Method::Decoupled).with_rollout_action_weight(1.5),
+        tiny_config(Method::Decoupled).with_demonstration_potential_weight(-0.1),
     ] {
         let err = bad.validate().unwrap_err().to_string();
         assert!(err.contains("_weight` must be in [0, 1]"), "{err}");
@@ -387,7 +387,7 @@ fn the_source_weights_scale_their_own_term_of_their_own_chunks_and_nothing_else(
 /// untrained (rollouts only, weight 0), so only the potential's loss can move the network.
 fn action_drift_from_potential_loss(shape: impl Fn(PolicyConfig) -> PolicyConfig) -> f32 {
     let config = shape(
-        tiny_config(LossMode::Decoupled)
+        tiny_config(Method::Decoupled)
             .with_rollout_action_weight(0.0)
             .with_ema_decay(0.0),
     );
@@ -450,7 +450,7 @@ fn a_potential_that_trains_its_head_only_leaves_the_action_model_unchanged() {
 
 /// A tiny BC policy after 50 steps on the mixture, as a base to fine-tune from.
 fn bc_base(seed: u64) -> foresight_policy::Policy {
-    let config = tiny_config(LossMode::Bc);
+    let config = tiny_config(Method::Bc);
     let mut base = Trainer::new(config.clone(), identity(&config)).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     for _ in 0..50 {
@@ -463,7 +463,7 @@ fn bc_base(seed: u64) -> foresight_policy::Policy {
 #[test]
 fn a_potential_trunk_fine_tuned_from_a_joint_base_takes_over_the_bases_actions() {
     let base = bc_base(4);
-    let config = tiny_config(LossMode::Decoupled)
+    let config = tiny_config(Method::Decoupled)
         .with_potential_coupling(PotentialCoupling::Separate)
         .with_potential_width(32);
     let tuned = foresight_policy::fine_tune_trainer(config.clone(), &base)
@@ -499,7 +499,7 @@ fn a_fine_tunes_acting_average_starts_warm_and_stays_near_the_base() {
     let base = bc_base(5);
     // One fine-tune at a rate that moves the raw weights far; it acts with the weights' EMA
     // (decay 0.999) of that same path, so the comparison does not hang on the batches' noise.
-    let config = tiny_config(LossMode::Bc)
+    let config = tiny_config(Method::Bc)
         .with_learning_rate(1e-2)
         .with_ema_decay(0.999);
     let mut tuned = foresight_policy::fine_tune_trainer(config.clone(), &base).unwrap();

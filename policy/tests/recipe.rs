@@ -12,7 +12,7 @@ use foresight_policy::sampler::Decision;
 use foresight_policy::trainer::ema_decay_at;
 use foresight_policy::transitions::TransitionDataset;
 use foresight_policy::{
-    Batch, ChunkDataset, LossMode, NormalizationMode, Normalizer, Policy, PolicyConfig, Trainer,
+    Batch, ChunkDataset, Method, NormalizationMode, Normalizer, Policy, PolicyConfig, Trainer,
     load_policy, load_trainer, save_checkpoint,
 };
 use rand::SeedableRng;
@@ -23,7 +23,7 @@ use synthetic::*;
 /// and RNG agree exactly).
 fn twin_trainers(config: PolicyConfig) -> (Trainer, Trainer) {
     let dir = tempfile::tempdir().unwrap();
-    let trainer = Trainer::new(config, identity(&tiny_config(LossMode::Bc))).unwrap();
+    let trainer = Trainer::new(config, identity(&tiny_config(Method::Bc))).unwrap();
     save_checkpoint(&trainer, dir.path()).unwrap();
     (
         load_trainer(dir.path(), None).unwrap(),
@@ -46,7 +46,7 @@ fn chunk_of(policy: &Policy, noise: &[f32]) -> Vec<f32> {
 fn bc_style_modes_do_not_depend_on_the_label() {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let batch = mixed_quality_batch(&mut rng, 32, 2, |c| c, None);
-    for mode in [LossMode::Bc, LossMode::FilteredBc] {
+    for mode in [Method::Bc, Method::FilteredBc] {
         let (mut a, mut b) = twin_trainers(tiny_config(mode));
         for step in 0..5 {
             let sa = a.train_step(&with_labels(&batch, 0.0)).unwrap();
@@ -73,7 +73,7 @@ fn bc_style_modes_do_not_depend_on_the_label() {
         assert!(pot.iter().all(|&v| v == 0.0), "{mode:?}: {pot:?}");
     }
     // The control: a mode with a potential does see y, so the test above can fail.
-    let (mut a, mut b) = twin_trainers(tiny_config(LossMode::Decoupled));
+    let (mut a, mut b) = twin_trainers(tiny_config(Method::Decoupled));
     let sa = a.train_step(&with_labels(&batch, 0.0)).unwrap();
     let sb = b.train_step(&with_labels(&batch, 1.0)).unwrap();
     assert_ne!(sa.loss, sb.loss);
@@ -242,8 +242,8 @@ fn the_weights_ema_follows_its_update_rule_and_is_what_acts() {
     assert_eq!(ema_decay_at(0.999, 1_000_000), 0.999);
     assert_eq!(ema_decay_at(0.5, 90), 0.5);
 
-    let config = tiny_config(LossMode::Bc).with_ema_decay(0.9);
-    let mut trainer = Trainer::new(config, identity(&tiny_config(LossMode::Bc))).unwrap();
+    let config = tiny_config(Method::Bc).with_ema_decay(0.9);
+    let mut trainer = Trainer::new(config, identity(&tiny_config(Method::Bc))).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut ema = flat(&parameters_of(&trainer.model.valid()));
     for n in 0..3u64 {
@@ -287,8 +287,8 @@ fn the_weights_ema_follows_its_update_rule_and_is_what_acts() {
 
     // ema_decay = 0: the raw weights act.
     let mut raw = Trainer::new(
-        tiny_config(LossMode::Bc).with_ema_decay(0.0),
-        identity(&tiny_config(LossMode::Bc)),
+        tiny_config(Method::Bc).with_ema_decay(0.0),
+        identity(&tiny_config(Method::Bc)),
     )
     .unwrap();
     raw.train_step(&mixture_batch(&mut rng, 16, 2, |c| c))
@@ -302,11 +302,11 @@ fn the_weights_ema_follows_its_update_rule_and_is_what_acts() {
 
 #[test]
 fn the_schedule_drives_the_step_learning_rate() {
-    let config = tiny_config(LossMode::Bc)
+    let config = tiny_config(Method::Bc)
         .with_warmup_steps(4)
         .with_decay_steps(4)
         .with_min_lr_ratio(0.0);
-    let mut trainer = Trainer::new(config, identity(&tiny_config(LossMode::Bc))).unwrap();
+    let mut trainer = Trainer::new(config, identity(&tiny_config(Method::Bc))).unwrap();
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let lrs: Vec<f32> = (0..9)
         .map(|_| {

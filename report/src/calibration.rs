@@ -3,9 +3,9 @@
 //! success-labelled ones; the coupled ablation is expected to overrate failures (appendix A.4).
 
 use crate::config::{Hooks, ReproduceConfig};
-use crate::method::Method;
 use crate::potential::{Frame, frame_scores, label_of};
 use foresight_common::Episode;
+use foresight_policy::Method;
 use foresight_policy::Policy;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

@@ -1,9 +1,9 @@
 //! What a reproduction run depends on ([`ReproduceConfig`], recorded in `results.json`), who
 //! ran it, and the hooks it reports progress through.
 
-use crate::method::Method;
 use foresight_learner::config::LearnerConfig;
 use foresight_learner::pretrain::PretrainSettings;
+use foresight_policy::Method;
 use foresight_policy::PolicyConfig;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -27,7 +27,9 @@ pub struct ReproduceConfig {
     #[serde(default = "one_seed")]
     pub seeds: usize,
     pub batch_size: usize,
-    /// The policy's hyperparameters (the learner's defaults unless overridden).
+    /// The policy's hyperparameters (the learner's defaults unless overridden; a
+    /// `results.json` of an older build names the objective `loss_mode`).
+    #[serde(deserialize_with = "foresight_policy::config::deserialize_legacy")]
     pub model: PolicyConfig,
     /// The peak learning rate of every method fine-tuning from the base (the learner's
     /// `fine_tune_learning_rate` unless overridden).
@@ -150,6 +152,18 @@ impl ReproduceConfig {
 
     pub fn validate(&self) -> anyhow::Result<()> {
         anyhow::ensure!(!self.methods.is_empty(), "no methods to train");
+        if let Some(m) = self.methods.iter().find(|m| **m == Method::Cfm) {
+            anyhow::bail!(
+                "method {m} is the unweighted generative model of Thm A.1, not a method of the \
+                 comparison; choose from {}",
+                Method::ALL
+                    .into_iter()
+                    .chain(Method::SEPARATE_CRITIC)
+                    .map(Method::slug)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         anyhow::ensure!(!self.eval_tasks.is_empty(), "no tasks to evaluate");
         for t in self.eval_tasks.iter().chain([&self.stage_task]) {
             anyhow::ensure!(

@@ -1,8 +1,8 @@
 //! The report's figures, built from [`Results`] with the generic charts of `plots.rs`.
 
-use crate::method::Method;
 use crate::plots::{Bars, Lines, Panel, Series, Style, render};
 use crate::reproduce::Results;
+use foresight_policy::Method;
 use std::path::Path;
 
 /// File names of the figures, in report order.

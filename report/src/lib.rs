@@ -10,7 +10,6 @@
 //! | batched potential read-outs at any NFE (Eq. 9, 12-14) | `potential.rs` |
 //! | Figure 5 for one method (`CalibrationRun`) / Table 6 for one method (`Ranking`) | `calibration.rs` / `ranking.rs` |
 //! | the one-step baseline's cost (`Timing`) / appendix E's potential curves (`Curve`) | `timing.rs` / `curves.rs` |
-//! | the methods compared and how each trains and deploys | `method.rs` |
 //! | a run's settings (`ReproduceConfig`), provenance and progress hooks | `config.rs` |
 //! | the pipeline: the list of phases and the results they fill | `reproduce.rs` |
 //! | training seeds pooled: SR with Wilson intervals, score spread | `seeds.rs` |
@@ -23,7 +22,6 @@ pub mod curvature;
 pub mod curves;
 pub mod figures;
 pub mod markdown;
-pub mod method;
 pub mod plots;
 pub mod potential;
 pub mod ranking;
@@ -32,7 +30,6 @@ pub mod seeds;
 pub mod timing;
 
 pub use config::{Hooks, Provenance, ReproduceConfig};
-pub use method::Method;
 pub use reproduce::{Results, run};
 
 use anyhow::Context as _;

@@ -2,9 +2,9 @@
 //! metric defined where it is used.
 
 use crate::figures;
-use crate::method::Method;
 use crate::reproduce::{EvalRun, Results};
 use foresight_actor::eval::{Proportion, pooled_success};
+use foresight_policy::Method;
 use std::fmt::Write as _;
 
 /// SR of a task over every trial of every seed, with its 95 % Wilson interval.
@@ -54,7 +54,7 @@ pub fn paper_table1(m: Method) -> Option<(f64, f64)> {
         Method::Decoupled => Some((0.46, 39.6)),
         Method::Idql => Some((0.44, 39.0)),
         Method::Fql => Some((0.39, 34.4)),
-        Method::Coupled => None,
+        Method::Coupled | Method::Cfm => None,
     }
 }
 
@@ -153,7 +153,7 @@ pub fn paper_table5(m: Method) -> Option<[f64; 3]> {
         Method::Bc => Some([88.0, 59.0, 44.0]),
         Method::Coupled => Some([92.0, 62.0, 42.0]),
         Method::Decoupled => Some([97.0, 60.0, 51.0]),
-        Method::FilteredBc | Method::Idql | Method::Fql => None,
+        Method::FilteredBc | Method::Idql | Method::Fql | Method::Cfm => None,
     }
 }
 

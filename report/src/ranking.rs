@@ -4,9 +4,9 @@
 
 use crate::config::{Hooks, ReproduceConfig};
 use crate::curvature::{curvature, fraction_below};
-use crate::method::Method;
 use crate::potential::{Frame, draw_noise, potential_paths, sample_frames};
 use foresight_common::Episode;
+use foresight_policy::Method;
 use foresight_policy::Policy;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

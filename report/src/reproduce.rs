@@ -6,7 +6,6 @@
 use crate::calibration::{CalibrationRun, calibrate};
 use crate::config::{Hooks, Provenance, ReproduceConfig};
 use crate::curves::{Curve, curve};
-use crate::method::Method;
 use crate::potential::{all_frames, sample_frames};
 use crate::ranking::{Ranking, rank};
 use crate::seeds::{SeedAverage, SeedTask, pool, training_seed};
@@ -19,6 +18,7 @@ use foresight_learner::config::LearnerConfig;
 use foresight_learner::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset, pretrain};
 use foresight_learner::pretrain::{BaseInfo, PretrainProgress, ensure_base};
 use foresight_learner::service::{EnvInterface, policy_config};
+use foresight_policy::Method;
 use foresight_policy::{AnyPolicy, ChunkDataset, Policy, PolicyConfig, Trainer};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -220,7 +220,7 @@ pub struct Init<'a> {
 }
 
 /// The trainer a flow method starts from: fresh (`init` = `None`), or on the base's weights and
-/// normalizer with `config`'s loss mode, seed and schedule (`foresight_learner::pretrain::
+/// normalizer with `config`'s objective, seed and schedule (`foresight_learner::pretrain::
 /// fine_tune`).
 pub fn method_trainer(
     config: PolicyConfig,
@@ -285,20 +285,10 @@ fn train_method(
 ) -> anyhow::Result<(AnyPolicy, TrainRun)> {
     let policy_seed = training_seed(base.seed, seed);
     let base = &base.clone().with_seed(policy_seed);
-    if let Some(learner_method) = method.separate_critic() {
-        return train_separate_critic(
-            method,
-            seed,
-            learner_method,
-            base,
-            normalizer,
-            episodes,
-            init,
-            cfg,
-            hooks,
-        );
+    if method.has_separate_critic() {
+        return train_separate_critic(method, seed, base, normalizer, episodes, init, cfg, hooks);
     }
-    let config = base.clone().with_loss_mode(method.loss_mode());
+    let config = base.clone().with_objective(method.flow_objective());
     let mut trainer = method_trainer(config, normalizer, init)?;
     let label = train_label(cfg, method, seed);
     let tail = (cfg.steps / 10).max(1);
@@ -342,7 +332,6 @@ fn train_method(
 fn train_separate_critic(
     method: Method,
     seed: usize,
-    learner_method: foresight_policy::Method,
     base: &PolicyConfig,
     normalizer: &foresight_policy::Normalizer,
     episodes: &[Episode],
@@ -354,7 +343,7 @@ fn train_separate_critic(
     let total = 2 * cfg.steps;
     let mut done = 0u64;
     let trained = foresight_learner::baselines::train_method(
-        learner_method,
+        method,
         base,
         normalizer,
         episodes,
@@ -606,7 +595,7 @@ pub fn run(
         .into_iter()
         .filter(|m| cfg.methods.contains(m))
         .collect();
-    if rows.iter().any(|m| m.separate_critic().is_some()) {
+    if rows.iter().any(|m| m.has_separate_critic()) {
         let policies: Vec<&AnyPolicy> = rows
             .iter()
             .map(|m| policy_of(*m).expect("trained"))

@@ -2,7 +2,7 @@
 //! one-step and with a multi-step baseline, and BC, timed on the same data in one run.
 
 use crate::config::{Hooks, ReproduceConfig};
-use foresight_policy::{ChunkDataset, LossMode, PolicyConfig, Trainer};
+use foresight_policy::{ChunkDataset, Method, PolicyConfig, Trainer};
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 
@@ -32,18 +32,18 @@ pub(crate) fn time_baselines(
     let variants = [
         (
             "BC (no baseline)".to_string(),
-            base.clone().with_loss_mode(LossMode::Bc),
+            base.clone().with_objective(Method::Bc),
         ),
         (
             "decoupled, one-step baseline (NFE = 1)".to_string(),
             base.clone()
-                .with_loss_mode(LossMode::Decoupled)
+                .with_objective(Method::Decoupled)
                 .with_baseline_nfe(1),
         ),
         (
             format!("decoupled, NFE = {} baseline", cfg.timing_baseline_nfe),
             base.clone()
-                .with_loss_mode(LossMode::Decoupled)
+                .with_objective(Method::Decoupled)
                 .with_baseline_nfe(cfg.timing_baseline_nfe),
         ),
     ];

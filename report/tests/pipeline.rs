@@ -4,8 +4,8 @@
 mod support;
 
 use foresight_actor::eval::{Z95, wilson_interval};
-use foresight_policy::ChunkPolicy;
-use foresight_report::{Hooks, Method, Provenance, ReproduceConfig};
+use foresight_policy::{ChunkPolicy, Method};
+use foresight_report::{Hooks, Provenance, ReproduceConfig};
 use rand::SeedableRng;
 
 #[test]

@@ -5,7 +5,7 @@
 use foresight_policy::{ChunkPolicy, load_any_policy};
 mod support;
 
-use foresight_report::Method;
+use foresight_policy::Method;
 
 #[test]
 fn idql_and_fql_join_the_reproduction() {
@@ -20,6 +20,11 @@ fn idql_and_fql_join_the_reproduction() {
         !Method::ALL.contains(&Method::Fql),
         "not in the default set"
     );
+    // CFM is no method of the comparison.
+    let mut cfm = cfg.clone();
+    cfm.methods.push(Method::Cfm);
+    let e = cfm.validate().unwrap_err().to_string();
+    assert!(e.contains("method cfm") && e.contains("idql, fql"), "{e}");
 
     let results = support::run(&cfg);
     let trained: Vec<Method> = results.training.iter().map(|t| t.method).collect();
@@ -66,11 +71,7 @@ fn idql_and_fql_join_the_reproduction() {
     let obs = vec![0.0f32; obs_dim(&results)];
     for t in &results.training {
         let policy = load_any_policy(&t.checkpoint).unwrap();
-        let want = t
-            .method
-            .separate_critic()
-            .unwrap_or(foresight_policy::Method::ForesightFlow);
-        assert_eq!(policy.method(), want);
+        assert_eq!(policy.method(), t.method);
         let mut rng = rand::rng();
         let d = policy.decide_chunk(&obs, 0, 2, &mut rng).unwrap();
         assert!(d.chunk.iter().all(|a| a.is_finite()));

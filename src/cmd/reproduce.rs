@@ -1,7 +1,8 @@
 //! `foresight reproduce [--quick]`: the paper's tables and figures regenerated on the embedded
 //! suite (report/ has the pipeline); writes `reports/<name>/report.md`.
 
-use foresight_report::{Hooks, Method, Provenance, ReproduceConfig};
+use foresight_policy::Method;
+use foresight_report::{Hooks, Provenance, ReproduceConfig};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use std::collections::HashMap;
 use std::path::PathBuf;

@@ -1,9 +1,11 @@
 //! `foresight train`: the learner's offline phase on its own, on any dataset directory (the
 //! embedded suite's, or one imported with `dataset import --from lerobot`): tasks and
 //! dimensions from the data, a checkpoint the learner resumes, `serve` serves and `eval` runs.
+//! `--method idql|fql` trains a separate-critic baseline offline instead.
 
 use foresight_common::config::{self, ServiceArgs};
 use foresight_learner::config::LearnerConfig;
+use foresight_policy::Method;
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::PathBuf;
 
@@ -26,7 +28,12 @@ pub struct TrainArgs {
     /// Fine-tune from this checkpoint (its weights and normalizer) instead of from scratch.
     #[arg(long)]
     pub init: Option<PathBuf>,
-    /// The learner's TOML configuration file (its model and method settings apply).
+    /// The method: a flow objective (bc, filtered_bc, coupled, decoupled, cfm; sets
+    /// `model.objective`, default the learner's, decoupled), or a separate-critic baseline
+    /// trained offline (idql, fql; its settings under the learner's `[baselines]`).
+    #[arg(long)]
+    pub method: Option<Method>,
+    /// The learner's TOML configuration file (its model and baselines settings apply).
     #[arg(long, value_name = "PATH")]
     pub config: Option<PathBuf>,
     /// Set any learner key, e.g. `--set model.horizon=8` (repeatable).
@@ -61,7 +68,17 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         "init_checkpoint",
         args.init.as_deref().map(path),
     );
+    // A flow method is the model's objective; a baseline trains its own flow (with BC).
+    let baseline = args.method.filter(|m| m.has_separate_critic());
+    super::set_key(
+        &mut service,
+        "model.objective",
+        args.method
+            .filter(|m| !m.has_separate_critic())
+            .map(|m| super::toml_string(m.slug())),
+    );
     let mut cfg: LearnerConfig = config::load(&service)?;
+    let method = baseline.unwrap_or(cfg.model.objective);
     cfg.metrics.listen = String::new();
     if args.print_config {
         print!("{}", config::to_toml(&cfg));
@@ -77,8 +94,7 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     );
     let env = super::learner_interface(&cfg.dataset_dir)?;
     println!(
-        "foresight train: {} on {} ({}), {} steps, batch {}; run directory {}",
-        cfg.method,
+        "foresight train: {method} on {} ({}), {} steps, batch {}; run directory {}",
         cfg.dataset_dir.display(),
         if env.is_from_data() {
             "tasks and dimensions from its episodes".to_string()
@@ -90,11 +106,10 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
         cfg.run_dir.display()
     );
     let ckpt = cfg.checkpoint_dir();
-    if cfg.method != foresight_policy::Method::ForesightFlow {
-        let report = foresight_learner::baselines::run_offline(&cfg, &env)?;
+    if let Some(method) = baseline {
+        let report = foresight_learner::baselines::run_offline(method, &cfg, &env)?;
         println!(
-            "{}: {:.1} s; checkpoint {}",
-            cfg.method,
+            "{method}: {:.1} s; checkpoint {}",
             report.total_seconds(),
             ckpt.display()
         );

@@ -2,18 +2,18 @@
 #![allow(dead_code)]
 
 use foresight_policy::transitions::TransitionBatch;
-use foresight_policy::{Backbone, Batch, LossMode, NormalizationMode, Normalizer, PolicyConfig};
+use foresight_policy::{Backbone, Batch, Method, NormalizationMode, Normalizer, PolicyConfig};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 /// A one-dimensional context c in [0, 1], one action dimension, horizon 2, an MLP trunk.
-pub fn tiny_config(mode: LossMode) -> PolicyConfig {
+pub fn tiny_config(mode: Method) -> PolicyConfig {
     PolicyConfig::new(1, 1, vec!["synthetic".into()])
         .with_horizon(2)
         .with_backbone(Backbone::Mlp)
         .with_d_model(64)
         .with_depth(3)
-        .with_loss_mode(mode)
+        .with_objective(mode)
         .with_normalization(NormalizationMode::MeanStd)
         .with_learning_rate(1e-3)
         .with_seed(7)
