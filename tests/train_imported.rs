@@ -225,7 +225,7 @@ fn train_takes_the_method_as_its_own_flag() {
         "--set",
         "model.d_model=16",
         "--set",
-        "baselines.critic_d_model=8",
+        "baselines.idql.critic.d_model=8",
     ]);
     assert!(ok, "{out}");
     assert!(out.contains("foresight train: idql on"), "{out}");

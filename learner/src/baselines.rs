@@ -129,8 +129,8 @@ pub fn train_method(
         Some(b) => foresight_policy::fine_tune_trainer(flow_config.clone(), b)?,
         None => Trainer::new(flow_config.clone(), normalizer.clone())?,
     };
-    let transitions = || -> anyhow::Result<TransitionDataset> {
-        let mut t = TransitionDataset::new(&flow_config, normalizer.clone(), settings.gamma);
+    let transitions = |gamma: f64| -> anyhow::Result<TransitionDataset> {
+        let mut t = TransitionDataset::new(&flow_config, normalizer.clone(), gamma);
         for ep in episodes {
             t.push(ep)?;
         }
@@ -162,8 +162,8 @@ pub fn train_method(
     let no_weights = |_: &foresight_policy::Batch| Ok::<_, anyhow::Error>(Vec::new());
     let policy = match method {
         Method::Idql => {
-            let data = transitions()?;
             let idql_config = settings.idql_config(&flow_config);
+            let data = transitions(idql_config.critic.gamma)?;
             let mut iql = IqlTrainer::new(&flow_config, idql_config.critic.clone())?;
             phases.push(timed_phase("iql_critic", critic_steps, progress, || {
                 let s = iql.train_step(&data.sample(&mut flow.rng, batch_size))?;
@@ -187,8 +187,9 @@ pub fn train_method(
         }
         Method::Fql => {
             phases.push(flow_phase("bc_teacher", &mut flow, progress, &no_weights)?);
-            let data = transitions()?;
-            let mut fql = FqlTrainer::new(&flow.policy(), settings.fql_config(&flow_config))?;
+            let fql_config = settings.fql_config(&flow_config);
+            let data = transitions(fql_config.critic.gamma)?;
+            let mut fql = FqlTrainer::new(&flow.policy(), fql_config)?;
             phases.push(timed_phase(
                 "fql_student_critic",
                 critic_steps,
@@ -284,11 +285,7 @@ pub fn run_offline(
         Some(b) => b.normalizer.clone(),
         None => fit_normalizer(&episodes, &config)?,
     };
-    let critic_steps = if cfg.baselines.critic_steps == 0 {
-        cfg.offline_steps
-    } else {
-        cfg.baselines.critic_steps
-    };
+    let critic_steps = cfg.baselines.critic_steps_for(cfg.offline_steps);
     let t0 = Instant::now();
     let trained = train_method(
         method,

@@ -4,7 +4,7 @@ use foresight_common::config::{MetricsConfig, ServiceConfig, ZenohConfig};
 use foresight_common::protocol::validate_key_chunk;
 use foresight_policy::critic::CriticConfig;
 use foresight_policy::fql::FqlConfig;
-use foresight_policy::idql::{IdqlConfig, Selection};
+use foresight_policy::idql::IdqlConfig;
 use foresight_policy::{Backbone, PolicyConfig};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -59,92 +59,102 @@ fn strict_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<PolicyConfig, 
     serde_json::from_value(value).map_err(D::Error::custom)
 }
 
-/// Settings of the separate critics, `[baselines]` in the learner config. Defaults: the critic
-/// has the policy's default width and depth; the constants are the paper's (Tables 12, 13).
+/// A burn `Config` with a `critic` table, read strictly: an unknown key of `[baselines.NAME]`
+/// or of `[baselines.NAME.critic]` is an error naming it, and a key left out takes `default`'s
+/// value (burn's `Config` derive has no serde defaults).
+fn strict_with_critic<'de, D, T>(d: D, name: &str, default: &T) -> Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Serialize + serde::de::DeserializeOwned,
+{
+    use foresight_policy::config::fill_missing;
+    use serde::de::Error as _;
+    let mut value = serde_json::Value::deserialize(d)?;
+    let known = serde_json::to_value(default).map_err(D::Error::custom)?;
+    let section = format!("baselines.{name}");
+    let what = format!("the settings of {}", name.to_uppercase());
+    unknown_key(&value, &known, &section, &what).map_err(D::Error::custom)?;
+    if let (Some(critic), Some(known)) = (value.get_mut("critic"), known.get("critic")) {
+        unknown_key(
+            critic,
+            known,
+            &format!("{section}.critic"),
+            "the critic's settings",
+        )
+        .map_err(D::Error::custom)?;
+        fill_missing(critic, known.clone());
+    }
+    fill_missing(&mut value, known);
+    serde_json::from_value(value).map_err(D::Error::custom)
+}
+
+fn strict_idql<'de, D: serde::Deserializer<'de>>(d: D) -> Result<IdqlConfig, D::Error> {
+    strict_with_critic(d, "idql", &BaselineSettings::default().idql)
+}
+
+fn strict_fql<'de, D: serde::Deserializer<'de>>(d: D) -> Result<FqlConfig, D::Error> {
+    strict_with_critic(d, "fql", &BaselineSettings::default().fql)
+}
+
+/// Settings of the separate critics, `[baselines]` in the learner config: IDQL's and FQL's
+/// configs as the policy crate has them, under `[baselines.idql]` and `[baselines.fql]`, each
+/// with its critic under `[baselines.idql.critic]` / `[baselines.fql.critic]` (every key
+/// settable by TOML, `--set baselines.idql.actor_beta=...` and
+/// `FORESIGHT_LEARNER__BASELINES__IDQL__ACTOR_BETA`). Defaults: the paper's constants (Tables
+/// 12, 13), and critics whose network follows the policy's (no `backbone`, 0 for `d_model`,
+/// `depth`, `heads`, `mlp_ratio`: [`CriticConfig::for_policy`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BaselineSettings {
-    /// Critic width and depth (0: the policy's).
-    pub critic_d_model: usize,
-    pub critic_depth: usize,
     /// Gradient steps of the critic (IDQL) or of the student + critic (FQL); 0: `offline_steps`.
     pub critic_steps: u64,
-    pub critic_learning_rate: f64,
-    pub expectile: f64,
-    pub gamma: f64,
-    pub target_ema: f64,
-    /// IDQL's candidate selection: `{ kind = "max_q" }` or `{ kind = "resample", beta = 1.0 }`.
-    pub selection: Selection,
-    /// beta and clip M of IDQL's actor weight min(M, exp(beta A)) (Table 12: beta = 1; 0 is
-    /// plain BC).
-    pub idql_beta: f64,
-    pub idql_weight_clip: f64,
-    pub alpha_distill: f64,
-    pub alpha_bc: f64,
-    pub alpha_q: f64,
-    pub teacher_nfe: usize,
-    pub student_learning_rate: f64,
+    /// IDQL: its candidate selection (`{ kind = "max_q" }` or `{ kind = "resample", beta =
+    /// 1.0 }`), beta and clip M of its actor weight min(M, exp(beta A)) (Table 12: beta = 1; 0
+    /// is plain BC), and its IQL critic.
+    #[serde(deserialize_with = "strict_idql")]
+    pub idql: IdqlConfig,
+    /// FQL: the distillation, BC-anchor and Q weights, the teacher's Euler steps, the
+    /// student's learning rate, and its twin-Q critic.
+    #[serde(deserialize_with = "strict_fql")]
+    pub fql: FqlConfig,
 }
 
 impl Default for BaselineSettings {
     fn default() -> Self {
-        let c = CriticConfig::new();
-        let f = FqlConfig::new(CriticConfig::new());
-        let i = IdqlConfig::new(CriticConfig::new());
+        let critic = CriticConfig::new().following_the_policy();
         BaselineSettings {
-            critic_d_model: 0,
-            critic_depth: 0,
             critic_steps: 0,
-            critic_learning_rate: c.learning_rate,
-            expectile: c.expectile,
-            gamma: c.gamma,
-            target_ema: c.target_ema,
-            selection: Selection::MaxQ,
-            idql_beta: i.actor_beta,
-            idql_weight_clip: i.actor_weight_clip,
-            alpha_distill: f.alpha_distill,
-            alpha_bc: f.alpha_bc,
-            alpha_q: f.alpha_q,
-            teacher_nfe: f.teacher_nfe,
-            student_learning_rate: f.student_learning_rate,
+            idql: IdqlConfig::new(critic.clone()),
+            fql: FqlConfig::new(critic),
         }
     }
 }
 
 impl BaselineSettings {
-    /// The critic for a policy of `policy`'s backbone.
-    pub fn critic_config(&self, policy: &PolicyConfig) -> CriticConfig {
-        let pick = |v: usize, default: usize| if v == 0 { default } else { v };
-        CriticConfig::new()
-            .with_backbone(policy.backbone)
-            .with_d_model(pick(self.critic_d_model, policy.d_model))
-            .with_depth(pick(self.critic_depth, policy.depth))
-            .with_heads(if policy.backbone == Backbone::Transformer {
-                policy.heads
-            } else {
-                1
-            })
-            .with_mlp_ratio(policy.mlp_ratio)
-            .with_learning_rate(self.critic_learning_rate)
-            .with_expectile(self.expectile)
-            .with_gamma(self.gamma)
-            .with_target_ema(self.target_ema)
-    }
-
+    /// IDQL's config for a flow of `policy`'s backbone: its critic's shape set
+    /// ([`CriticConfig::for_policy`]).
     pub fn idql_config(&self, policy: &PolicyConfig) -> IdqlConfig {
-        IdqlConfig::new(self.critic_config(policy))
-            .with_selection(self.selection)
-            .with_actor_beta(self.idql_beta)
-            .with_actor_weight_clip(self.idql_weight_clip)
+        IdqlConfig {
+            critic: self.idql.critic.for_policy(policy),
+            ..self.idql.clone()
+        }
     }
 
+    /// FQL's config for a teacher of `policy`'s backbone: its critic's shape set.
     pub fn fql_config(&self, policy: &PolicyConfig) -> FqlConfig {
-        FqlConfig::new(self.critic_config(policy))
-            .with_alpha_distill(self.alpha_distill)
-            .with_alpha_bc(self.alpha_bc)
-            .with_alpha_q(self.alpha_q)
-            .with_teacher_nfe(self.teacher_nfe)
-            .with_student_learning_rate(self.student_learning_rate)
+        FqlConfig {
+            critic: self.fql.critic.for_policy(policy),
+            ..self.fql.clone()
+        }
+    }
+
+    /// The critic steps of a run of `offline_steps` flow steps (`critic_steps`, 0: as many).
+    pub fn critic_steps_for(&self, offline_steps: u64) -> u64 {
+        if self.critic_steps == 0 {
+            offline_steps
+        } else {
+            self.critic_steps
+        }
     }
 }
 

@@ -1,15 +1,18 @@
 //! The learner's methods end to end on a tiny labeled dataset: each of ForesightFlow
 //! (decoupled), IDQL and FQL trains, reports its stages and parameter counts, saves a checkpoint
 //! that loads back as the same method, and decides at K = 1 and K = 3; the `[baselines]`
-//! settings load from TOML and the environment.
+//! settings nest IDQL's and FQL's configs and load from TOML, the environment and flags.
 
 use foresight_common::{Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind};
 use foresight_learner::baselines::train_method;
 use foresight_learner::config::BaselineSettings;
 use foresight_learner::config::LearnerConfig;
 use foresight_learner::offline::fit_normalizer;
+use foresight_policy::critic::CriticConfig;
 use foresight_policy::method::checkpoint_method;
-use foresight_policy::{ChunkPolicy, Method, NormalizationMode, PolicyConfig, load_any_policy};
+use foresight_policy::{
+    Backbone, ChunkPolicy, Method, NormalizationMode, PolicyConfig, load_any_policy,
+};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 
@@ -76,10 +79,8 @@ fn every_method_trains_saves_loads_and_decides() {
         .with_nfe(2)
         .with_normalization(NormalizationMode::Quantile);
     let normalizer = fit_normalizer(&eps, &config).unwrap();
-    let settings = BaselineSettings {
-        teacher_nfe: 2,
-        ..BaselineSettings::default()
-    };
+    let mut settings = BaselineSettings::default();
+    settings.fql.teacher_nfe = 2;
     let dir = tempfile::tempdir().unwrap();
     let mut critic_params = vec![];
     for method in [Method::Decoupled, Method::Idql, Method::Fql] {
@@ -139,45 +140,114 @@ fn every_method_trains_saves_loads_and_decides() {
 }
 
 #[test]
-fn the_learner_config_has_no_method_of_its_own() {
-    let cfg: LearnerConfig =
-        serde_json::from_str(r#"{"baselines": {"selection": {"kind": "resample", "beta": 2.0}}}"#)
-            .unwrap();
+fn the_baselines_settings_nest_the_idql_and_fql_configs() {
+    let cfg: LearnerConfig = serde_json::from_str(
+        r#"{"baselines": {"idql": {"selection": {"kind": "resample", "beta": 2.0}}}}"#,
+    )
+    .unwrap();
     let policy = PolicyConfig::new(2, 3, vec!["t".into()]);
     let idql = cfg.baselines.idql_config(&policy);
     assert_eq!(
         idql.selection,
         foresight_policy::idql::Selection::Resample { beta: 2.0 }
     );
-    // The critic follows the policy's backbone unless set.
-    assert_eq!(idql.critic.d_model, policy.d_model);
-    // The learner trains no baseline itself: `foresight train --method` does.
+    // The keys left out keep their defaults, the paper's constants.
+    let defaults = BaselineSettings::default();
+    assert_eq!(idql.actor_beta, defaults.idql.actor_beta);
+    assert_eq!(cfg.baselines.fql, defaults.fql);
+    // The critic follows the policy's backbone unless set, as it did with the flat keys.
+    assert_eq!(idql.critic.backbone, Some(policy.backbone));
+    assert_eq!(
+        (idql.critic.d_model, idql.critic.depth, idql.critic.heads),
+        (policy.d_model, policy.depth, policy.heads)
+    );
+    assert_eq!(idql.critic.mlp_ratio, policy.mlp_ratio);
+    let mlp = policy.clone().with_backbone(Backbone::ResidualMlp);
+    let fql = cfg.baselines.fql_config(&mlp);
+    assert_eq!(fql.critic.backbone, Some(Backbone::ResidualMlp));
+    assert_eq!(fql.critic.heads, 1);
+    // What the flat keys set before: the same configs.
+    let c = CriticConfig::new();
+    assert_eq!(
+        (
+            fql.critic.learning_rate,
+            fql.critic.expectile,
+            fql.critic.gamma
+        ),
+        (c.learning_rate, c.expectile, c.gamma)
+    );
+    assert_eq!(fql.critic.target_ema, c.target_ema);
+    // The learner trains no baseline itself: no `method` key, and the old flat keys are gone.
     assert!(serde_json::from_str::<LearnerConfig>(r#"{"method": "idql"}"#).is_err());
+    assert!(serde_json::from_str::<LearnerConfig>(r#"{"baselines": {"idql_beta": 0.5}}"#).is_err());
     assert_eq!("FQL".parse::<Method>().unwrap(), Method::Fql);
 }
 
 #[test]
-fn the_baselines_settings_load_from_toml_and_the_environment_and_render() {
+fn a_learner_toml_overriding_baselines_knobs_round_trips() {
     use foresight_common::config::{ServiceArgs, load_from, to_toml};
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("learner.toml");
-    std::fs::write(&file, "[baselines]\nalpha_bc = 2.5\ncritic_depth = 1\n").unwrap();
+    std::fs::write(
+        &file,
+        "[baselines]\ncritic_steps = 7\n\
+         [baselines.idql]\nactor_beta = 0.5\nselection = { kind = \"resample\", beta = 2.0 }\n\
+         [baselines.idql.critic]\nd_model = 24\nbackbone = \"mlp\"\n\
+         [baselines.fql]\nalpha_bc = 2.5\n[baselines.fql.critic]\ndepth = 1\n",
+    )
+    .unwrap();
     let args = ServiceArgs {
-        config: Some(file),
+        config: Some(file.clone()),
         ..ServiceArgs::default()
     };
     let cfg: LearnerConfig = load_from(&args, &[]).unwrap();
-    assert_eq!(cfg.baselines.alpha_bc, 2.5);
-    assert_eq!(cfg.baselines.critic_depth, 1);
-    let env = vec![(
-        "FORESIGHT_LEARNER__BASELINES__IDQL_BETA".to_string(),
-        "0.5".to_string(),
-    )];
-    let cfg: LearnerConfig = load_from(&args, &env).unwrap();
-    assert_eq!(cfg.baselines.idql_beta, 0.5);
+    let b = &cfg.baselines;
+    assert_eq!(b.critic_steps, 7);
+    assert_eq!(b.idql.actor_beta, 0.5);
+    assert_eq!(
+        b.idql.selection,
+        foresight_policy::idql::Selection::Resample { beta: 2.0 }
+    );
+    assert_eq!(
+        (b.idql.critic.d_model, b.idql.critic.backbone),
+        (24, Some(Backbone::Mlp))
+    );
+    assert_eq!((b.fql.alpha_bc, b.fql.critic.depth), (2.5, 1));
+    // What the file leaves out keeps its one default.
+    let defaults = BaselineSettings::default();
+    assert_eq!(b.idql.actor_weight_clip, defaults.idql.actor_weight_clip);
+    assert_eq!(b.idql.critic.depth, 0);
+    assert_eq!(b.fql.critic.backbone, None);
+    assert_eq!(b.fql.alpha_distill, defaults.fql.alpha_distill);
+    // The environment and flags reach every nested knob, over the file.
+    let env = vec![
+        (
+            "FORESIGHT_LEARNER__BASELINES__IDQL__ACTOR_WEIGHT_CLIP".to_string(),
+            "10".to_string(),
+        ),
+        (
+            "FORESIGHT_LEARNER__BASELINES__FQL__CRITIC__GAMMA".to_string(),
+            "0.9".to_string(),
+        ),
+    ];
+    let flags = ServiceArgs {
+        set: vec![
+            "baselines.fql.normalize_q=false".into(),
+            "baselines.idql.critic.weight_decay=0.001".into(),
+        ],
+        ..args.clone()
+    };
+    let cfg: LearnerConfig = load_from(&flags, &env).unwrap();
+    let b = &cfg.baselines;
+    assert_eq!(b.idql.actor_weight_clip, 10.0);
+    assert_eq!(b.fql.critic.gamma, 0.9);
+    assert!(!b.fql.normalize_q);
+    assert_eq!(b.idql.critic.weight_decay, 0.001);
+    assert_eq!(b.idql.actor_beta, 0.5);
     // `--print-config` renders it, and the rendering loads back to the same config.
     let text = to_toml(&cfg);
     assert!(!text.starts_with("# cannot render"), "{text}");
+    assert!(text.contains("[baselines.idql.critic]"), "{text}");
     let back = dir.path().join("back.toml");
     std::fs::write(&back, &text).unwrap();
     let again: LearnerConfig = load_from(
@@ -189,6 +259,22 @@ fn the_baselines_settings_load_from_toml_and_the_environment_and_render() {
     )
     .unwrap();
     assert_eq!(again, cfg);
+    // A misspelt knob is refused by name, with the keys of its table.
+    for (key, listed) in [
+        ("baselines.idql.actor_bta", "actor_beta"),
+        ("baselines.fql.critic.gama", "gamma"),
+    ] {
+        let e = load_from::<LearnerConfig>(
+            &ServiceArgs {
+                set: vec![format!("{key}=1")],
+                ..args.clone()
+            },
+            &[],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains(&format!("`{key}`")) && e.contains(listed), "{e}");
+    }
 }
 
 #[test]

@@ -63,7 +63,7 @@ fn main() {
         .unwrap_or(1);
     let config = bench_config();
     let critic = CriticConfig::new()
-        .with_backbone(config.backbone)
+        .with_backbone(Some(config.backbone))
         .with_d_model(env("FORESIGHT_BENCH_CRITIC_D_MODEL").unwrap_or(config.d_model))
         .with_depth(env("FORESIGHT_BENCH_CRITIC_DEPTH").unwrap_or(config.depth))
         .with_heads(config.heads)

@@ -16,16 +16,24 @@ use burn::tensor::activation::silu;
 
 /// Size and training constants of the critic. The network defaults match the policy's default
 /// backbone (the paper's critics are a smaller transformer on a large encoder, Table 12/13).
+/// The network's shape can follow the policy's instead: no `backbone`, or 0 for `d_model`,
+/// `depth`, `heads` or `mlp_ratio`, is the policy's ([`CriticConfig::for_policy`]).
 #[derive(Config, Debug, PartialEq)]
 pub struct CriticConfig {
-    #[config(default = "Backbone::Transformer")]
-    pub backbone: Backbone,
+    /// The chunk network; none: the policy's.
+    #[config(default = "Some(Backbone::Transformer)")]
+    pub backbone: Option<Backbone>,
+    /// Width (0: the policy's).
     #[config(default = 64)]
     pub d_model: usize,
+    /// Blocks or hidden layers (0: the policy's).
     #[config(default = 2)]
     pub depth: usize,
+    /// Attention heads of a transformer critic (0: the policy's when it is a transformer too,
+    /// else 1).
     #[config(default = 4)]
     pub heads: usize,
+    /// Feed-forward width as a multiple of d_model (0: the policy's).
     #[config(default = 2)]
     pub mlp_ratio: usize,
     /// Expectile tau of the V regression (IQL); 0.5 is plain regression to the mean.
@@ -48,16 +56,48 @@ pub struct CriticConfig {
 }
 
 impl CriticConfig {
+    /// The network shape that follows the policy's: this config with no backbone, and 0 for
+    /// the width, depth, heads and feed-forward ratio (the learner's `[baselines.*.critic]`
+    /// default).
+    pub fn following_the_policy(self) -> Self {
+        self.with_backbone(None)
+            .with_d_model(0)
+            .with_depth(0)
+            .with_heads(0)
+            .with_mlp_ratio(0)
+    }
+
+    /// This config with the shape it leaves to the policy taken from `policy`: its backbone,
+    /// width, depth and feed-forward ratio, and its heads when both are transformers (1 head
+    /// otherwise). Set values stay as they are.
+    pub fn for_policy(&self, policy: &PolicyConfig) -> Self {
+        let pick = |v: usize, policy: usize| if v == 0 { policy } else { v };
+        let backbone = self.backbone.unwrap_or(policy.backbone);
+        let policy_heads = if backbone == Backbone::Transformer && policy.backbone == backbone {
+            policy.heads
+        } else {
+            1
+        };
+        self.clone()
+            .with_backbone(Some(backbone))
+            .with_d_model(pick(self.d_model, policy.d_model))
+            .with_depth(pick(self.depth, policy.depth))
+            .with_heads(pick(self.heads, policy_heads))
+            .with_mlp_ratio(pick(self.mlp_ratio, policy.mlp_ratio))
+    }
+
     /// The policy config the critic's backbone pieces are built from: the policy's interface
-    /// (obs_dim, action_dim, horizon, tasks) with the critic's own width and depth.
+    /// (obs_dim, action_dim, horizon, tasks) with the critic's own width and depth
+    /// ([`CriticConfig::for_policy`]).
     pub fn trunk(&self, policy: &PolicyConfig) -> PolicyConfig {
+        let critic = self.for_policy(policy);
         policy
             .clone()
-            .with_backbone(self.backbone)
-            .with_d_model(self.d_model)
-            .with_depth(self.depth)
-            .with_heads(self.heads)
-            .with_mlp_ratio(self.mlp_ratio)
+            .with_backbone(critic.backbone.unwrap_or(policy.backbone))
+            .with_d_model(critic.d_model)
+            .with_depth(critic.depth)
+            .with_heads(critic.heads)
+            .with_mlp_ratio(critic.mlp_ratio)
     }
 
     /// The discount of one whole chunk, gamma^H.
@@ -65,13 +105,21 @@ impl CriticConfig {
         self.gamma.powi(horizon as i32)
     }
 
+    /// Checks a config ready to train: its shape set ([`CriticConfig::for_policy`] sets what
+    /// it leaves to the policy) and its constants in range.
     pub fn validate(&self) -> anyhow::Result<()> {
+        let Some(backbone) = self.backbone else {
+            anyhow::bail!(
+                "critic config: no `backbone` (none is the policy's: `CriticConfig::for_policy`)"
+            );
+        };
         anyhow::ensure!(
-            self.d_model > 0 && self.depth > 0,
-            "critic config: `d_model` and `depth` must be > 0"
+            self.d_model > 0 && self.depth > 0 && self.heads > 0 && self.mlp_ratio > 0,
+            "critic config: `d_model`, `depth`, `heads` and `mlp_ratio` must be > 0 (0 is the \
+             policy's: `CriticConfig::for_policy`)"
         );
         anyhow::ensure!(
-            self.backbone != Backbone::Transformer || self.d_model.is_multiple_of(self.heads),
+            backbone != Backbone::Transformer || self.d_model.is_multiple_of(self.heads),
             "critic config: `d_model` ({}) must be divisible by `heads` ({})",
             self.d_model,
             self.heads

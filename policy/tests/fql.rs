@@ -20,7 +20,7 @@ use synthetic::*;
 
 fn tiny_critic() -> CriticConfig {
     CriticConfig::new()
-        .with_backbone(Backbone::Mlp)
+        .with_backbone(Some(Backbone::Mlp))
         .with_d_model(32)
         .with_depth(2)
         .with_learning_rate(2e-3)

@@ -187,7 +187,7 @@ fn r_failed() -> Vec<f32> {
 fn target_ema_moves_by_the_rate() {
     let config = PolicyConfig::new(2, 3, vec!["a".into()]).with_horizon(2);
     let critic = CriticConfig::new()
-        .with_backbone(Backbone::Mlp)
+        .with_backbone(Some(Backbone::Mlp))
         .with_d_model(8);
     let dev = cpu_device();
     let build = || foresight_policy::trainer::exclusive_init(|| TwinQ::new(&config, &critic, &dev));
@@ -218,7 +218,7 @@ fn bandit(rng: &mut ChaCha8Rng, size: usize, horizon: usize) -> TransitionBatch 
 
 fn tiny_critic(expectile: f64) -> CriticConfig {
     CriticConfig::new()
-        .with_backbone(Backbone::Mlp)
+        .with_backbone(Some(Backbone::Mlp))
         .with_d_model(32)
         .with_depth(2)
         .with_learning_rate(2e-3)
