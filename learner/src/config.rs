@@ -4,8 +4,8 @@ use foresight_common::config::{MetricsConfig, ServiceConfig, ZenohConfig};
 use foresight_common::protocol::validate_key_chunk;
 use foresight_policy::critic::CriticConfig;
 use foresight_policy::fql::FqlConfig;
-use foresight_policy::idql::{IdqlConfig, Selection};
-use foresight_policy::{Backbone, Method, PolicyConfig};
+use foresight_policy::idql::IdqlConfig;
+use foresight_policy::{Backbone, PolicyConfig};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -26,111 +26,135 @@ pub fn default_model() -> PolicyConfig {
         .with_noise_scale(0.5)
 }
 
-/// `[model]` as [`PolicyConfig`] reads it, but an unknown key is an error naming it (burn's
-/// `Config` would ignore a misspelt knob).
-fn strict_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<PolicyConfig, D::Error> {
-    use serde::de::Error as _;
-    let value = serde_json::Value::deserialize(d)?;
-    let known = serde_json::to_value(default_model()).map_err(D::Error::custom)?;
-    if let (Some(given), Some(known)) = (value.as_object(), known.as_object())
+/// The first key of the object `given` that the object `known` (a default's serialization)
+/// lacks, as an error naming it `section.key` and listing the `what` settings.
+fn unknown_key(
+    given: &serde_json::Value,
+    known: &serde_json::Value,
+    section: &str,
+    what: &str,
+) -> Result<(), String> {
+    if let (Some(given), Some(known)) = (given.as_object(), known.as_object())
         && let Some(key) = given.keys().find(|k| !known.contains_key(*k))
     {
         let mut keys: Vec<&str> = known.keys().map(String::as_str).collect();
         keys.sort_unstable();
-        return Err(D::Error::custom(format!(
-            "unknown key `model.{key}`; the policy's settings are {}",
+        return Err(format!(
+            "unknown key `{section}.{key}`; {what} are {}",
             keys.join(", ")
-        )));
+        ));
     }
+    Ok(())
+}
+
+/// `[model]` as [`PolicyConfig`] reads it, but an unknown key is an error naming it (burn's
+/// `Config` would ignore a misspelt knob); the objective's old name `loss_mode` is read as
+/// `objective` ([`foresight_policy::config::rename_legacy_keys`]).
+fn strict_model<'de, D: serde::Deserializer<'de>>(d: D) -> Result<PolicyConfig, D::Error> {
+    use serde::de::Error as _;
+    let mut value = serde_json::Value::deserialize(d)?;
+    foresight_policy::config::rename_legacy_keys(&mut value);
+    let known = serde_json::to_value(default_model()).map_err(D::Error::custom)?;
+    unknown_key(&value, &known, "model", "the policy's settings").map_err(D::Error::custom)?;
     serde_json::from_value(value).map_err(D::Error::custom)
 }
 
-/// Settings of the separate critics, `[baselines]` in the learner config. Defaults: the critic
-/// has the policy's default width and depth; the constants are the paper's (Tables 12, 13).
+/// A burn `Config` with a `critic` table, read strictly: an unknown key of `[baselines.NAME]`
+/// or of `[baselines.NAME.critic]` is an error naming it, and a key left out takes `default`'s
+/// value (burn's `Config` derive has no serde defaults).
+fn strict_with_critic<'de, D, T>(d: D, name: &str, default: &T) -> Result<T, D::Error>
+where
+    D: serde::Deserializer<'de>,
+    T: Serialize + serde::de::DeserializeOwned,
+{
+    use foresight_policy::config::fill_missing;
+    use serde::de::Error as _;
+    let mut value = serde_json::Value::deserialize(d)?;
+    let known = serde_json::to_value(default).map_err(D::Error::custom)?;
+    let section = format!("baselines.{name}");
+    let what = format!("the settings of {}", name.to_uppercase());
+    unknown_key(&value, &known, &section, &what).map_err(D::Error::custom)?;
+    if let (Some(critic), Some(known)) = (value.get_mut("critic"), known.get("critic")) {
+        unknown_key(
+            critic,
+            known,
+            &format!("{section}.critic"),
+            "the critic's settings",
+        )
+        .map_err(D::Error::custom)?;
+        fill_missing(critic, known.clone());
+    }
+    fill_missing(&mut value, known);
+    serde_json::from_value(value).map_err(D::Error::custom)
+}
+
+fn strict_idql<'de, D: serde::Deserializer<'de>>(d: D) -> Result<IdqlConfig, D::Error> {
+    strict_with_critic(d, "idql", &BaselineSettings::default().idql)
+}
+
+fn strict_fql<'de, D: serde::Deserializer<'de>>(d: D) -> Result<FqlConfig, D::Error> {
+    strict_with_critic(d, "fql", &BaselineSettings::default().fql)
+}
+
+/// Settings of the separate critics, `[baselines]` in the learner config: IDQL's and FQL's
+/// configs as the policy crate has them, under `[baselines.idql]` and `[baselines.fql]`, each
+/// with its critic under `[baselines.idql.critic]` / `[baselines.fql.critic]` (every key
+/// settable by TOML, `--set baselines.idql.actor_beta=...` and
+/// `FORESIGHT_LEARNER__BASELINES__IDQL__ACTOR_BETA`). Defaults: the paper's constants (Tables
+/// 12, 13), and critics whose network follows the policy's (no `backbone`, 0 for `d_model`,
+/// `depth`, `heads`, `mlp_ratio`: [`CriticConfig::for_policy`]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BaselineSettings {
-    /// Critic width and depth (0: the policy's).
-    pub critic_d_model: usize,
-    pub critic_depth: usize,
     /// Gradient steps of the critic (IDQL) or of the student + critic (FQL); 0: `offline_steps`.
     pub critic_steps: u64,
-    pub critic_learning_rate: f64,
-    pub expectile: f64,
-    pub gamma: f64,
-    pub target_ema: f64,
-    /// IDQL's candidate selection: `{ kind = "max_q" }` or `{ kind = "resample", beta = 1.0 }`.
-    pub selection: Selection,
-    /// beta and clip M of IDQL's actor weight min(M, exp(beta A)) (Table 12: beta = 1; 0 is
-    /// plain BC).
-    pub idql_beta: f64,
-    pub idql_weight_clip: f64,
-    pub alpha_distill: f64,
-    pub alpha_bc: f64,
-    pub alpha_q: f64,
-    pub teacher_nfe: usize,
-    pub student_learning_rate: f64,
+    /// IDQL: its candidate selection (`{ kind = "max_q" }` or `{ kind = "resample", beta =
+    /// 1.0 }`), beta and clip M of its actor weight min(M, exp(beta A)) (Table 12: beta = 1; 0
+    /// is plain BC), and its IQL critic.
+    #[serde(deserialize_with = "strict_idql")]
+    pub idql: IdqlConfig,
+    /// FQL: the distillation, BC-anchor and Q weights, the teacher's Euler steps, the
+    /// student's learning rate, and its twin-Q critic.
+    #[serde(deserialize_with = "strict_fql")]
+    pub fql: FqlConfig,
 }
 
 impl Default for BaselineSettings {
     fn default() -> Self {
-        let c = CriticConfig::new();
-        let f = FqlConfig::new(CriticConfig::new());
-        let i = IdqlConfig::new(CriticConfig::new());
+        let critic = CriticConfig::new().following_the_policy();
         BaselineSettings {
-            critic_d_model: 0,
-            critic_depth: 0,
             critic_steps: 0,
-            critic_learning_rate: c.learning_rate,
-            expectile: c.expectile,
-            gamma: c.gamma,
-            target_ema: c.target_ema,
-            selection: Selection::MaxQ,
-            idql_beta: i.actor_beta,
-            idql_weight_clip: i.actor_weight_clip,
-            alpha_distill: f.alpha_distill,
-            alpha_bc: f.alpha_bc,
-            alpha_q: f.alpha_q,
-            teacher_nfe: f.teacher_nfe,
-            student_learning_rate: f.student_learning_rate,
+            idql: IdqlConfig::new(critic.clone()),
+            fql: FqlConfig::new(critic),
         }
     }
 }
 
 impl BaselineSettings {
-    /// The critic for a policy of `policy`'s backbone.
-    pub fn critic_config(&self, policy: &PolicyConfig) -> CriticConfig {
-        let pick = |v: usize, default: usize| if v == 0 { default } else { v };
-        CriticConfig::new()
-            .with_backbone(policy.backbone)
-            .with_d_model(pick(self.critic_d_model, policy.d_model))
-            .with_depth(pick(self.critic_depth, policy.depth))
-            .with_heads(if policy.backbone == Backbone::Transformer {
-                policy.heads
-            } else {
-                1
-            })
-            .with_mlp_ratio(policy.mlp_ratio)
-            .with_learning_rate(self.critic_learning_rate)
-            .with_expectile(self.expectile)
-            .with_gamma(self.gamma)
-            .with_target_ema(self.target_ema)
-    }
-
+    /// IDQL's config for a flow of `policy`'s backbone: its critic's shape set
+    /// ([`CriticConfig::for_policy`]).
     pub fn idql_config(&self, policy: &PolicyConfig) -> IdqlConfig {
-        IdqlConfig::new(self.critic_config(policy))
-            .with_selection(self.selection)
-            .with_actor_beta(self.idql_beta)
-            .with_actor_weight_clip(self.idql_weight_clip)
+        IdqlConfig {
+            critic: self.idql.critic.for_policy(policy),
+            ..self.idql.clone()
+        }
     }
 
+    /// FQL's config for a teacher of `policy`'s backbone: its critic's shape set.
     pub fn fql_config(&self, policy: &PolicyConfig) -> FqlConfig {
-        FqlConfig::new(self.critic_config(policy))
-            .with_alpha_distill(self.alpha_distill)
-            .with_alpha_bc(self.alpha_bc)
-            .with_alpha_q(self.alpha_q)
-            .with_teacher_nfe(self.teacher_nfe)
-            .with_student_learning_rate(self.student_learning_rate)
+        FqlConfig {
+            critic: self.fql.critic.for_policy(policy),
+            ..self.fql.clone()
+        }
+    }
+
+    /// The critic steps of a run of `offline_steps` flow steps (`critic_steps`, 0: as many).
+    pub fn critic_steps_for(&self, offline_steps: u64) -> u64 {
+        if self.critic_steps == 0 {
+            offline_steps
+        } else {
+            self.critic_steps
+        }
     }
 }
 
@@ -176,10 +200,8 @@ pub struct LearnerConfig {
     /// The peak learning rate when fine-tuning from a base policy (`init_checkpoint`, the
     /// base of `reproduce` and `up`); `model.learning_rate` is then the base's own.
     pub fine_tune_learning_rate: f64,
-    /// Which system to train: `foresightflow` (online), or the offline separate-critic
-    /// baselines `idql` / `fql` (see `baselines.rs`).
-    pub method: Method,
-    /// Settings of the IDQL / FQL critics.
+    /// Settings of the IDQL / FQL baselines, which train offline only (`foresight train
+    /// --method idql|fql`, `foresight reproduce --method idql`; `baselines.rs`).
     pub baselines: BaselineSettings,
     /// The learner's ed25519 secret key file (`foresight keys init DIR` makes
     /// `DIR/learner.key`): every weights version and every ack is signed with it, and actors
@@ -221,7 +243,6 @@ impl Default for LearnerConfig {
             status_period_s: 2.0,
             model: default_model(),
             fine_tune_learning_rate: 1e-3,
-            method: Method::ForesightFlow,
             baselines: BaselineSettings::default(),
             signing_key: None,
             labeler_public_key: None,
@@ -250,6 +271,15 @@ impl ServiceConfig for LearnerConfig {
             ));
         }
         let m = &self.model;
+        if m.objective.has_separate_critic() {
+            return Err(format!(
+                "model.objective is {}, a separate-critic baseline: it trains offline, with \
+                 `foresight train --method {}` or `foresight reproduce --method {}`; the \
+                 learner's policy trains one of bc, filtered_bc, coupled, decoupled, cfm \
+                 (default decoupled)",
+                m.objective, m.objective, m.objective
+            ));
+        }
         if m.obs_dim != 0
             || m.action_dim != 0
             || !m.tasks.is_empty()
@@ -331,7 +361,7 @@ mod tests {
         let one = |text: String| vec![(var(""), text)];
         match (key, default) {
             ("backbone", _) => one("mlp".into()),
-            ("loss_mode", _) => one("bc".into()),
+            ("objective", _) => one("bc".into()),
             ("potential_coupling", _) => one("separate".into()),
             ("normalization", _) => one("mean_std".into()),
             ("baseline", _) => vec![
@@ -369,6 +399,36 @@ mod tests {
             checked += 1;
         }
         assert!(checked >= 30, "only {checked} hyperparameters");
+    }
+
+    #[test]
+    fn the_objective_s_old_name_still_sets_it_and_a_baseline_is_refused() {
+        let c: LearnerConfig = load_from(
+            &ServiceArgs::default(),
+            &env_of(&[("FORESIGHT_LEARNER__MODEL__LOSS_MODE", "filtered_bc")]),
+        )
+        .unwrap();
+        assert_eq!(c.model.objective, foresight_policy::Method::FilteredBc);
+        let args = ServiceArgs {
+            set: vec!["model.loss_mode=\"bc\"".into()],
+            ..ServiceArgs::default()
+        };
+        let c: LearnerConfig = load_from(&args, &[]).unwrap();
+        assert_eq!(c.model.objective, foresight_policy::Method::Bc);
+        assert_eq!(
+            LearnerConfig::default().model.objective,
+            foresight_policy::Method::Decoupled
+        );
+        let e = load_from::<LearnerConfig>(
+            &ServiceArgs::default(),
+            &env_of(&[("FORESIGHT_LEARNER__MODEL__OBJECTIVE", "fql")]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("model.objective is fql") && e.contains("foresight train --method fql"),
+            "{e}"
+        );
     }
 
     #[test]
