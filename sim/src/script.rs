@@ -387,8 +387,16 @@ impl Runner {
             self.dart_left = dart.hold.max(1);
         }
         self.dart_left -= 1;
-        for arm in 0..2 {
-            for k in 0..4 {
+        // a skill's own noise moves only the arm it drives, and only its position: noise on
+        // the wrists (which no expert turns) or on an idle arm put wrist and idle-arm motion
+        // into every demonstration's statistics, and the suite v8 base learnt to turn its
+        // wrists on every task (docs/results.md, "What v8 is")
+        let (arms, channels) = match self.skills.get(self.idx) {
+            Some(s) if s.dart.is_some() => (s.arm..s.arm + 1, 0..3),
+            _ => (0..2, 0..4),
+        };
+        for arm in arms {
+            for k in channels.clone() {
                 a[arm * 5 + k] = (a[arm * 5 + k] + self.dart_bias[arm * 4 + k]).clamp(-1.0, 1.0);
             }
         }
