@@ -147,3 +147,20 @@ fn the_paper_roll_demonstrations_correct_overshoots_and_descend_clean() {
     );
     assert_eq!(grew_low, 0, "the last descent should run without noise");
 }
+
+/// Executed noise moves positions only: the paper roll's demonstrations never turn a wrist (no
+/// expert of it does), so a policy's wrist commands stay constant. Noise that turned them (suite
+/// v8's first paper-roll carry) taught the base to turn its wrists on every task.
+#[test]
+fn the_paper_roll_demonstrations_never_turn_a_wrist() {
+    for seed in 0..10 {
+        let ep = expert_episode("set_paper_roll", seed);
+        for (i, s) in ep.steps.iter().enumerate() {
+            assert_eq!(
+                (s.obs[3], s.obs[9]),
+                (0.0, 0.0),
+                "seed {seed} step {i}: a wrist turned"
+            );
+        }
+    }
+}
