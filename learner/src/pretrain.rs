@@ -28,7 +28,7 @@ use std::time::Instant;
 pub const BASE_SEED_BASE: u64 = 3_000_000;
 /// Where `foresight pretrain`, `reproduce` and `up` keep the base by default: named after
 /// [`foresight_sim::SUITE_VERSION`] (a test holds the two together; clap's defaults need a literal).
-pub const DEFAULT_BASE_DIR: &str = "data/base-v8";
+pub const DEFAULT_BASE_DIR: &str = "data/base-v7";
 /// Gradient steps of the default base. Suites v6 and v7: 12,000 (v5: 24,000), about 34 passes over its
 /// 44,612 chunks (v7: 44,438).
 pub const DEFAULT_BASE_STEPS: u64 = 12_000;

@@ -39,9 +39,6 @@ pub enum Kind {
         /// Release once the TCP is within this horizontal and vertical distance (m) of its
         /// goal; `None`: within 4 mm in 3D.
         release: Option<(f32, f32)>,
-        /// The funnel's floor and width (m, [`funnel_height`]): below `floor` of horizontal
-        /// error the descent goes to the goal's height; it rises to `hover` over `width`.
-        funnel: (f32, f32),
     },
     /// Move the TCP to a point.
     Go {
@@ -80,9 +77,6 @@ pub struct Skill {
     /// Use the real offset between the held object and the TCP (an expert does); otherwise the
     /// offset the plan assumed at the grasp.
     pub compensate: bool,
-    /// Executed, unrecorded noise while this skill runs, in place of the runner's
-    /// ([`Runner::dart`]): a demonstration shows the correction where an imitator errs.
-    pub dart: Option<Dart>,
 }
 
 impl Skill {
@@ -91,7 +85,6 @@ impl Skill {
             arm,
             kind,
             compensate: true,
-            dart: None,
         }
     }
     pub fn pick(arm: usize, obj: usize, grasp: Tgt, approach: f32) -> Self {
@@ -116,26 +109,8 @@ impl Skill {
                 hover,
                 early: None,
                 release: None,
-                funnel: (FUNNEL_TOL, FUNNEL_PLACE),
             },
         )
-    }
-
-    /// A place whose descent goes all the way down within `floor` (m) of horizontal error
-    /// (instead of [`FUNNEL_TOL`]) and rises to its hover height over `width` beyond it
-    /// (instead of [`FUNNEL_PLACE`]): where the clearance allows, an imitator that is a few mm
-    /// off still finds the demonstrations going down.
-    pub fn funnel(mut self, floor: f32, width: f32) -> Self {
-        if let Kind::Place { funnel, .. } = &mut self.kind {
-            *funnel = (floor, width);
-        }
-        self
-    }
-
-    /// Executed, unrecorded noise while this skill runs ([`Skill::dart`]).
-    pub fn with_dart(mut self, dart: Dart) -> Self {
-        self.dart = Some(dart);
-        self
     }
 
     /// A place that releases inside a box of `xy` horizontally and `z` vertically around its
@@ -207,8 +182,6 @@ pub struct Runner {
     pub dart: Dart,
     dart_bias: [f32; 8],
     dart_left: u32,
-    /// Whether the current skill's own noise applies this step (set by the skill).
-    skill_dart_on: bool,
     rng: ChaCha8Rng,
 }
 
@@ -242,18 +215,18 @@ const PHASE_TIMEOUT: u32 = 70;
 const FUNNEL_PICK: f32 = 0.012;
 /// The same for a place: wider than a policy's error (4-9 mm), so that how high to carry is a
 /// smooth function of what it observes, and narrower than the clearances it places into (the
-/// paper roll's 38 mm around its post, a cube's 20 mm).
+/// paper roll's 23 mm around its post, a cube's 20 mm).
 const FUNNEL_PLACE: f32 = 0.015;
 /// Horizontal error (m) below which the funnel is at the bottom.
 const FUNNEL_TOL: f32 = 0.003;
 
 /// The height the TCP aims for on its way to `goal`: `height` above it while the horizontal
-/// error exceeds `floor + width`, then linearly down to the goal's own height at `floor`. A function
+/// error exceeds `FUNNEL_TOL + width`, then linearly down to the goal's own height. A function
 /// of the TCP and the goal only, so the demonstration's descent is decided by what a policy
 /// observes, never by a hidden phase.
-fn funnel_height(tcp: Vector, goal: Vector, height: f32, (floor, width): (f32, f32)) -> f32 {
+fn funnel_height(tcp: Vector, goal: Vector, height: f32, width: f32) -> f32 {
     let xy = ((tcp.x - goal.x).powi(2) + (tcp.y - goal.y).powi(2)).sqrt();
-    let s = ((xy - floor) / width).clamp(0.0, 1.0);
+    let s = ((xy - FUNNEL_TOL) / width).clamp(0.0, 1.0);
     goal.z + height * s
 }
 
@@ -289,7 +262,6 @@ impl Runner {
             dart: Dart::OFF,
             dart_bias: [0.0; 8],
             dart_left: 0,
-            skill_dart_on: false,
             rng,
         }
     }
@@ -300,7 +272,6 @@ impl Runner {
 
     fn next(&mut self) {
         self.idx += 1;
-        self.skill_dart_on = false;
         self.phase = 0;
         self.n = 0;
         self.attempts = 0;
@@ -366,37 +337,22 @@ impl Runner {
         };
         noisy(&mut a, self.noise);
         let record = to_targets(w, a);
-        // a place's own noise runs only while it carries high (the upper half of its hover
-        // height): never in the last descent, while it opens or while it retreats
-        let dart = match self.skills.get(self.idx) {
-            Some(s) if s.dart.is_some() => {
-                s.dart.filter(|_| self.skill_dart_on).unwrap_or(Dart::OFF)
-            }
-            _ => self.dart,
-        };
-        if dart.amplitude <= 0.0 {
+        if self.dart.amplitude <= 0.0 {
             return Some(Act {
                 record,
                 execute: record,
             });
         }
         if self.dart_left == 0 {
+            let amplitude = self.dart.amplitude;
             for b in &mut self.dart_bias {
-                *b = self.rng.random_range(-1.0..1.0f32) * dart.amplitude;
+                *b = self.rng.random_range(-1.0..1.0f32) * amplitude;
             }
-            self.dart_left = dart.hold.max(1);
+            self.dart_left = self.dart.hold.max(1);
         }
         self.dart_left -= 1;
-        // a skill's own noise moves only the arm it drives, and only its position: noise on
-        // the wrists (which no expert turns) or on an idle arm put wrist and idle-arm motion
-        // into every demonstration's statistics, and the suite v8 base learnt to turn its
-        // wrists on every task (docs/results.md, "What v8 is")
-        let (arms, channels) = match self.skills.get(self.idx) {
-            Some(s) if s.dart.is_some() => (s.arm..s.arm + 1, 0..3),
-            _ => (0..2, 0..4),
-        };
-        for arm in arms {
-            for k in channels.clone() {
+        for arm in 0..2 {
+            for k in 0..4 {
                 a[arm * 5 + k] = (a[arm * 5 + k] + self.dart_bias[arm * 4 + k]).clamp(-1.0, 1.0);
             }
         }
@@ -500,7 +456,7 @@ impl Runner {
                         // the funnel: above the grasp point by `approach` while far, down as
                         // the horizontal error closes (a function of what the policy observes)
                         self.grip_cmd[arm] = -1.0;
-                        let z = funnel_height(g.pos, gp, *approach, (FUNNEL_TOL, FUNNEL_PICK));
+                        let z = funnel_height(g.pos, gp, *approach, FUNNEL_PICK);
                         self.drive(w, arm, Vector::new(gp.x, gp.y, z), a);
                         if ((g.pos - gp).length() < 0.004 && g.grip <= 0.0) || timed_out {
                             self.phase = 3;
@@ -544,7 +500,6 @@ impl Runner {
                 hover,
                 early,
                 release,
-                funnel,
             } => {
                 let off = self.offset(w, &skill);
                 let tcp_t = target(w) - off;
@@ -554,19 +509,8 @@ impl Runner {
                             self.start = g.pos;
                         }
                         let goal = tcp_t + Vector::new(0.0, 0.0, *clearance);
-                        let z = funnel_height(g.pos, goal, *hover, *funnel);
-                        self.skill_dart_on = g.pos.z - goal.z > 0.5 * *hover;
-                        // a widened floor is a column: inside it the descent goes straight
-                        // down, so that the demonstrations release from every offset inside
-                        // it, the offsets an imitator arrives with
-                        let (floor, _) = *funnel;
-                        let xy = (g.pos - goal).truncate().length();
-                        let aim = if floor > FUNNEL_TOL && xy < floor {
-                            Vector::new(g.pos.x, g.pos.y, z)
-                        } else {
-                            Vector::new(goal.x, goal.y, z)
-                        };
-                        self.drive(w, arm, aim, a);
+                        let z = funnel_height(g.pos, goal, *hover, FUNNEL_PLACE);
+                        self.drive(w, arm, Vector::new(goal.x, goal.y, z), a);
                         if let Some(f) = early {
                             let total = (goal - self.start).length().max(1e-3);
                             let done = (g.pos - self.start).length();

@@ -152,18 +152,13 @@ fn the_focus_points_at_the_first_cube_and_the_plate() {
 
 #[test]
 fn a_demonstration_replays_from_its_recorded_actions() {
-    // the recorded action is what the controller executed: replaying it reproduces the episode,
-    // up to where a demonstration executes noise it does not record (the paper roll's carry to
-    // its holder, after the handover is done: suite v8)
+    // the recorded action is what the controller executed: replaying it reproduces the episode
     for task in TASKS {
         let ep = foresight_sim::expert_episode(task, 11);
         assert!(ep.is_success(), "{task}: the expert failed seed 11");
         let mut sim = Sim::new();
         let mut obs = sim.reset(task, 11).unwrap().state;
-        let noisy = |o: &[f32]| task == "set_paper_roll" && o[127] == 1.0;
-        let clean = ep.steps.iter().take_while(|s| !noisy(&s.obs)).count();
-        assert!(clean > 40, "{task}: {clean} clean steps");
-        for (i, step) in ep.steps.iter().take(clean).enumerate() {
+        for (i, step) in ep.steps.iter().enumerate() {
             let drift = obs
                 .iter()
                 .zip(&step.obs)

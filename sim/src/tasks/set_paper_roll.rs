@@ -1,7 +1,6 @@
 //! set_paper_roll: pick up a paper roll, hand it to the other gripper, set it over the holder's post.
 
 use super::*;
-use crate::script::Dart;
 
 /// The registry's entry.
 pub const INFO: TaskInfo = TaskInfo {
@@ -23,20 +22,6 @@ const POST_TOP: f32 = 0.13;
 /// half the clearance around the post, twice the policy's measured closed-loop offset.
 const ROLL_RELEASE: f32 = 0.012;
 const HOLDER_BASE: f32 = 0.01;
-/// Suite v8: the place comes straight down once the roll is within 10 mm of its seat
-/// horizontally, and rises to its carrying height over the next 30 mm (v1-v7: down only within
-/// 3 mm, up over 15 mm). The v7 base arrived 3-8 mm off and hovered there, a state no
-/// demonstration visited (docs/results.md, "What v8 is"); 40 mm of error keeps the roll's rim
-/// above the post top.
-const PLACE_FLOOR: f32 = 0.010;
-const PLACE_FUNNEL: f32 = 0.030;
-/// Suite v8: executed, unrecorded noise while the roll is carried high (the upper half of
-/// the carrying height), held 8 steps: the v7 base overshot the seat by 10-140 mm in the
-/// direction it carried, a side no demonstration had corrected from.
-const CARRY_DART: Dart = Dart {
-    amplitude: 0.35,
-    hold: 8,
-};
 
 pub struct SetPaperRoll {
     pub roll: usize,
@@ -245,9 +230,7 @@ impl Task for SetPaperRoll {
                 stage: 2,
                 skills: vec![
                     Skill::place(LEFT, place_t, 0.0, POST_TOP + 0.02)
-                        .release_within(ROLL_RELEASE, ROLL_RELEASE)
-                        .funnel(PLACE_FLOOR, PLACE_FUNNEL)
-                        .with_dart(CARRY_DART),
+                        .release_within(ROLL_RELEASE, ROLL_RELEASE),
                     Skill::go(LEFT, tgt(|w: &World| home_tgt(w, LEFT))),
                     Skill::go(RIGHT, tgt(|w: &World| home_tgt(w, RIGHT))),
                 ],

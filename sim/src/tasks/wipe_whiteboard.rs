@@ -24,9 +24,7 @@ pub const MARK_COLS: usize = 5;
 /// all 15; docs/results.md, "Suite changelog").
 pub const WIPED_FOR_DONE: usize = 12;
 /// The plate is back when its centre is within this horizontal distance (m) of its place.
-/// Suite v8 calibration: 35 mm (v1-v7: 25 mm), about twice the v7 base's median error when it
-/// lets the plate go (16 mm; docs/results.md, "What v8 is").
-const PLATE_HOME_TOL: f32 = 0.035;
+const PLATE_HOME_TOL: f32 = 0.025;
 /// ... and its yaw within this (rad) of its place's.
 const PLATE_HOME_YAW_TOL: f32 = 0.2;
 
