@@ -10,8 +10,8 @@
 //! the flow methods only: the baselines are offline references.
 
 use crate::config::{BaselineSettings, LearnerConfig};
+use crate::interface::{EnvInterface, policy_config};
 use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset};
-use crate::service::{EnvInterface, policy_config};
 use foresight_common::Episode;
 use foresight_policy::fql::FqlTrainer;
 use foresight_policy::idql::{IdqlPolicy, IqlTrainer, advantage_weights};

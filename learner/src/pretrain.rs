@@ -10,8 +10,8 @@
 //! settings, and trains it otherwise. [`fine_tune`] starts a method's trainer from it.
 
 use crate::config::LearnerConfig;
+use crate::interface::{EnvInterface, policy_config};
 use crate::offline::{chunk_dataset, fit_normalizer, pretrain};
-use crate::service::{EnvInterface, policy_config};
 use anyhow::Context as _;
 use foresight_common::Episode;
 use foresight_labeler::{LabelOutcome, label_in_place};

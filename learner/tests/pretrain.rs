@@ -4,10 +4,11 @@
 //! `pretrain::fine_tune` and in the learner's offline phase (`init_checkpoint`).
 
 use foresight_learner::config::{LearnerConfig, default_model};
+use foresight_learner::interface::{EnvInterface, policy_config};
 use foresight_learner::pretrain::{
     BASE_FILE, BASE_SEED_BASE, PretrainSettings, ensure_base, fine_tune, read_base_info,
 };
-use foresight_learner::service::{EnvInterface, policy_config, prepare};
+use foresight_learner::service::prepare;
 use foresight_policy::PolicyConfig;
 use foresight_policy::{Method, WeightsBlob, load_policy};
 use rand::SeedableRng;

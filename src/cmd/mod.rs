@@ -22,12 +22,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 /// The embedded simulator's interface for the policy: its tasks, in index order, and the action
 /// anchors they share (an error when two tasks report different ones).
-pub fn sim_interface() -> anyhow::Result<foresight_learner::service::EnvInterface> {
+pub fn sim_interface() -> anyhow::Result<foresight_learner::interface::EnvInterface> {
     let specs = foresight_sim::TASKS
         .iter()
         .map(|t| foresight_sim::spec(t))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    foresight_learner::service::EnvInterface::from_specs(&specs)
+    foresight_learner::interface::EnvInterface::from_specs(&specs)
 }
 
 /// What the learner trains for on `dataset` (`foresight_learner::offline::dataset_kind`): the
@@ -35,7 +35,7 @@ pub fn sim_interface() -> anyhow::Result<foresight_learner::service::EnvInterfac
 /// dimensions otherwise (an imported LeRobotDataset).
 pub fn learner_interface(
     dataset: &std::path::Path,
-) -> anyhow::Result<foresight_learner::service::EnvInterface> {
+) -> anyhow::Result<foresight_learner::interface::EnvInterface> {
     use foresight_learner::offline::{DatasetKind, dataset_kind};
     match dataset_kind(dataset)? {
         DatasetKind::Embedded => sim_interface(),
@@ -44,7 +44,7 @@ pub fn learner_interface(
                 "dataset {}: not the embedded suite; tasks and dimensions from its episodes",
                 dataset.display()
             );
-            Ok(foresight_learner::service::EnvInterface::from_data())
+            Ok(foresight_learner::interface::EnvInterface::from_data())
         }
     }
 }
