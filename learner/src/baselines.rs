@@ -13,9 +13,9 @@ use crate::config::{BaselineSettings, LearnerConfig};
 use crate::interface::{EnvInterface, policy_config};
 use crate::offline::{chunk_dataset, fit_normalizer, load_labeled_dataset};
 use foresight_common::Episode;
+use foresight_policy::any_policy::{save_fql, save_idql};
 use foresight_policy::fql::FqlTrainer;
 use foresight_policy::idql::{IdqlPolicy, IqlTrainer, advantage_weights};
-use foresight_policy::method::{save_fql, save_idql};
 use foresight_policy::transitions::TransitionDataset;
 use foresight_policy::{
     AnyPolicy, Method, Normalizer, ParamCounts, PolicyConfig, Trainer, save_checkpoint,

@@ -8,8 +8,8 @@ use foresight_learner::baselines::train_method;
 use foresight_learner::config::BaselineSettings;
 use foresight_learner::config::LearnerConfig;
 use foresight_learner::offline::fit_normalizer;
+use foresight_policy::any_policy::checkpoint_method;
 use foresight_policy::critic::CriticConfig;
-use foresight_policy::method::checkpoint_method;
 use foresight_policy::{
     Backbone, ChunkPolicy, Method, NormalizationMode, PolicyConfig, load_any_policy,
 };

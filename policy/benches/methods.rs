@@ -5,10 +5,10 @@
 //! FORESIGHT_BENCH_QUICK=1 for a short smoke run; FORESIGHT_BENCH_D_MODEL / _DEPTH for another
 //! policy size (the critic follows it unless FORESIGHT_BENCH_CRITIC_D_MODEL / _DEPTH are set).
 
+use foresight_policy::any_policy::latency_side_by_side;
 use foresight_policy::critic::CriticConfig;
 use foresight_policy::fql::{FqlConfig, FqlTrainer};
 use foresight_policy::idql::{IdqlConfig, IdqlPolicy, IqlTrainer, Selection};
-use foresight_policy::method::latency_side_by_side;
 use foresight_policy::transitions::TransitionBatch;
 use foresight_policy::{AnyPolicy, Batch, Method, Normalizer, PolicyConfig, Trainer};
 use rand::{Rng, SeedableRng};

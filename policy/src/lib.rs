@@ -15,9 +15,10 @@
 //! | weights messages' payload: encode, decode, interface hash | `wire.rs` |
 //! | separate critics: twin Q, V, expectile, TD (B.4, B.5) | `critic.rs`, `transitions.rs` |
 //! | the methods of the comparison: objectives, critics, deployment | `methods.rs` |
-//! | IDQL and FQL baselines; one interface over the three | `idql.rs`, `fql.rs`, `method.rs` |
+//! | IDQL and FQL baselines; one interface over the three | `idql.rs`, `fql.rs`, `any_policy.rs` |
 
 pub mod anchors;
+pub mod any_policy;
 pub mod baseline;
 pub mod batch;
 pub mod checkpoint;
@@ -27,7 +28,6 @@ pub mod flow;
 pub mod fql;
 pub mod idql;
 pub mod loss;
-pub mod method;
 pub mod methods;
 pub mod model;
 pub mod normalize;
@@ -36,12 +36,12 @@ pub mod trainer;
 pub mod transitions;
 pub mod wire;
 
+pub use any_policy::{AnyPolicy, ChunkPolicy, ParamCounts, load_any_policy};
 pub use batch::{Batch, ChunkDataset};
 pub use checkpoint::{WeightsBlob, fine_tune_trainer, load_policy, load_trainer, save_checkpoint};
 pub use config::{
     Backbone, BaselineSource, NormalizationMode, PolicyConfig, PotentialCoupling, TimeSampling,
 };
-pub use method::{AnyPolicy, ChunkPolicy, ParamCounts, load_any_policy};
 pub use methods::Method;
 pub use normalize::Normalizer;
 pub use sampler::{Decision, Policy};

@@ -119,14 +119,14 @@ fn reduce_scalar(action: Tensor<1>, potential: Tensor<1>) -> LossTerms {
 /// Dispatches on the configured objective. `w` is required for the weighted objectives,
 /// `success_mask` for filtered BC. IDQL's and FQL's flows are BC flows
 /// ([`Method::flow_objective`]).
-pub fn loss_for_mode(
-    mode: Method,
+pub fn loss_for_objective(
+    objective: Method,
     err_action: Tensor<1>,
     err_potential: Tensor<1>,
     w: Option<Tensor<1>>,
     success_mask: Tensor<1>,
 ) -> LossTerms {
-    match mode.flow_objective() {
+    match objective {
         Method::Decoupled => {
             decoupled_loss(err_action, err_potential, w.expect("decoupled needs w"))
         }

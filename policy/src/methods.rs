@@ -5,7 +5,7 @@
 //! A flow's training objective ([`crate::PolicyConfig::objective`]) is named by the method whose
 //! flow loss it is: `bc`, `filtered_bc`, `coupled`, `decoupled`, or `cfm`. IDQL's and FQL's
 //! flows are BC flows ([`Method::flow_objective`]); their critics train separately
-//! (`idql.rs`, `fql.rs`), and their checkpoints say so in `method.json` (`method.rs`).
+//! (`idql.rs`, `fql.rs`), and their checkpoints say so in `method.json` (`any_policy.rs`).
 
 use serde::{Deserialize, Serialize};
 

@@ -6,7 +6,7 @@ use crate::baseline::{advantage, baseline_value, boundary_estimate};
 use crate::batch::Batch;
 use crate::config::{BaselineSource, PolicyConfig, TimeSampling};
 use crate::flow::{cfm_target, flow_start, interpolate};
-use crate::loss::{awr_weight, clip_fraction, loss_for_mode, source_weights, velocity_errors};
+use crate::loss::{awr_weight, clip_fraction, loss_for_objective, source_weights, velocity_errors};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use crate::sampler::Policy;
@@ -292,7 +292,7 @@ impl Trainer {
             .as_ref()
             .map(|w| Tensor::<1>::from_data(TensorData::new(w.clone(), [b]), &dev));
         let success = Tensor::<1>::from_data(TensorData::new(batch.success.clone(), [b]), &dev);
-        let terms = loss_for_mode(mode, err_a, err_s, w, success);
+        let terms = loss_for_objective(mode, err_a, err_s, w, success);
 
         let loss = terms.total.clone().into_scalar_f32()?;
         anyhow::ensure!(

@@ -5,9 +5,9 @@
 mod synthetic;
 
 use burn::prelude::*;
+use foresight_policy::any_policy::{ChunkPolicy, latency_side_by_side, save_fql};
 use foresight_policy::critic::{CriticConfig, parameters_of};
 use foresight_policy::fql::{FqlConfig, FqlPolicy, FqlTrainer, teacher_actions};
-use foresight_policy::method::{ChunkPolicy, latency_side_by_side, save_fql};
 use foresight_policy::model::Context;
 use foresight_policy::sampler::select_best;
 use foresight_policy::trainer::cpu_device;

@@ -8,6 +8,7 @@ use burn::prelude::*;
 use foresight_common::{
     Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind, StageLabels,
 };
+use foresight_policy::any_policy::{ChunkPolicy, save_idql};
 use foresight_policy::critic::{
     CriticConfig, TwinQ, expectile_loss, parameters_of, soft_update, td_target,
 };
@@ -15,7 +16,6 @@ use foresight_policy::idql::{
     IdqlConfig, IdqlPolicy, IqlTrainer, Selection, advantage_weights, draw_index,
     resample_probabilities,
 };
-use foresight_policy::method::{ChunkPolicy, save_idql};
 use foresight_policy::model::Context;
 use foresight_policy::sampler::select_best;
 use foresight_policy::trainer::cpu_device;

@@ -608,7 +608,7 @@ pub fn run(
         let task = base.task_index(&frame.task)?;
         let rounds = if cfg.quick { 20 } else { 60 };
         let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x7ab4);
-        let latency = foresight_policy::method::latency_side_by_side(
+        let latency = foresight_policy::any_policy::latency_side_by_side(
             &policies,
             &frame.steps[0].obs,
             task,

@@ -1,8 +1,8 @@
 //! One episode step by step (a development aid): `trace_episode FILE.mcap [EVERY]`. Per printed
-//! step: each gripper's TCP (mm) and holding flag, the active object's offset from its
-//! the active object's offset from the left TCP (117..120) and from its
-//! destination (observation 123..126, mm), the done flags, and the left and right position
-//! targets and grip commands of the action (mm), and each gripper's release progress.
+//! step: each gripper's TCP (mm) and holding flag, the active object's offset from the left TCP
+//! (observation 117..120, mm) and its destination's offset from it (123..126, mm), the done
+//! flags, the left and right position targets (mm) and grip commands of the action, and each
+//! gripper's release progress (the observation's last two floats).
 use foresight_common::mcap_episode::read_episode;
 
 fn mm(v: &[f32]) -> String {
