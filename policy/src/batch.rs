@@ -153,7 +153,11 @@ impl ChunkLayout {
 pub struct ChunkDataset {
     layout: ChunkLayout,
     episodes: Vec<PreparedEpisode>,
-    /// (episode, t) for every t with t + H <= T, as Algorithm 1 (t <= T - H + 1).
+    /// (episode, t) for every step t < T. Chunks that run past the end repeat the last action
+    /// (hold still), as LeRobot and openpi pad them: cut only where t + H <= T (Algorithm 1's
+    /// t <= T - H + 1), no demonstration's last H - 1 steps, where its final release happens,
+    /// were ever a chunk start, and the policy planned "open in 9 steps" at every step there
+    /// (`cargo run --release --example grip_diag`, docs/results.md).
     index: Vec<(u32, u32)>,
 }
 
@@ -166,12 +170,12 @@ impl ChunkDataset {
         }
     }
 
-    /// Adds a labeled episode; returns the number of chunks it contributed (0 when it is
-    /// shorter than H). Errors name the episode and what is wrong with it.
+    /// Adds a labeled episode; returns the number of chunks it contributed (one per step).
+    /// Errors name the episode and what is wrong with it.
     pub fn push(&mut self, episode: &Episode) -> anyhow::Result<usize> {
         let (_, prepared) = self.layout.prepare(episode)?;
         let e = self.episodes.len() as u32;
-        let chunks = (prepared.len() + 1).saturating_sub(self.layout.horizon);
+        let chunks = prepared.len();
         self.index.extend((0..chunks as u32).map(|t| (e, t)));
         self.episodes.push(prepared);
         Ok(chunks)

@@ -9,8 +9,8 @@
 //!   IDQL, appendix D.3).
 //!
 //! A chunk starting at t earns R_t = sum_{k<H} gamma^k r_{t+k}, bootstraps from c_{t+H} with
-//! gamma^H, and is terminal when it reaches the episode's last step. Unlike the policy's chunks
-//! (which need t + H <= T), every step starts a transition: a chunk that runs past the end repeats
+//! gamma^H, and is terminal when it reaches the episode's last step. As for the policy's chunks
+//! (`ChunkDataset`), every step starts a transition: a chunk that runs past the end repeats
 //! the last action, so the terminal rewards are seen directly by the critic rather than only
 //! through bootstrapped values of contexts no chunk starts from.
 

@@ -161,10 +161,11 @@ fn training_chunks_are_relative_to_their_first_observation() {
     let len = 6;
     let config = anchored_config();
     let mut data = ChunkDataset::new(&config, normalizer());
-    assert_eq!(data.push(&episode(len)).unwrap(), 4);
+    // every step starts a chunk, the last ones padded with the last action
+    assert_eq!(data.push(&episode(len)).unwrap(), len);
     let mut transitions = TransitionDataset::new(&config, normalizer(), 0.99);
     transitions.push(&episode(len)).unwrap();
-    for t in 0..4 {
+    for t in 0..len {
         let b = data.batch(&[t]);
         let tb = transitions.batch(&[t]);
         assert_eq!(
