@@ -2,7 +2,7 @@
 //! multi-stage real-world tasks (appendix D.2), scripted experts, an autonomous-rollout
 //! generator with realistic failure modes (appendix D.3), and MCAP dataset generation.
 //!
-//! Suite version [`SUITE_VERSION`] (7): position-target actions, a debounced gripper whose release
+//! Suite version [`SUITE_VERSION`] (8): position-target actions, a debounced gripper whose release
 //! progress is observed, places that release inside a region a policy can reach,
 //! observations with the active object and its destination, experts with one fixed style (v3);
 //! an episode ends at a stall (v4); tolerances calibrated on the base policy's measured
@@ -10,7 +10,9 @@
 //! its length, 12 of 15 marks; docs/results.md, "Suite changelog"), then tightened where the residual
 //! base succeeded above 70 % (v6: cubes back to 20 mm, a smaller trash bin and large bowl;
 //! docs/results.md, "What v6 is"), then a smaller trash bin still and the paper roll's holder and
-//! the whiteboard in narrower ranges (v7; docs/results.md, "What v7 is").
+//! the whiteboard in narrower ranges (v7; docs/results.md, "What v7 is"), then, once the policy
+//! trained on every chunk, a thicker post for the paper roll and a shorter base pretraining (v8;
+//! docs/results.md, "What v8 is").
 //!
 //! # Action (10 floats)
 //! `[left: x, y, z, wrist, grip, right: x, y, z, wrist, grip]`
@@ -80,7 +82,7 @@ pub const OBS_DIM: usize =
     12 + TASKS.len() + 4 * MAX_SLOTS + 2 * 3 * MAX_SLOTS + 9 + MAX_STAGES + 2;
 /// The version of the embedded task suite: its action and observation interface, the experts
 /// and the tolerances. Recorded in dataset metadata and every report.
-pub const SUITE_VERSION: u32 = 7;
+pub const SUITE_VERSION: u32 = 8;
 /// `[action, observation]` index pairs: the TCP position and wrist targets of each arm and the
 /// observed TCP position and wrist angle they are absolute values of.
 pub const ACTION_ANCHORS: [[usize; 2]; 8] = [

@@ -208,14 +208,15 @@ fn carry_roll_to(sim: &mut Sim, roll: usize, centre: [f32; 3], steps: usize) -> 
 
 #[test]
 fn a_held_object_stops_on_fixed_furniture_instead_of_passing_through() {
-    // lowered 2 cm off the post's axis (clear of the post), the roll's wall lands on the
-    // holder's 10 mm base; before suite v6 it went through it down to the table
+    // lowered 1 cm off the post's axis (clear of the post: 19 mm of clearance since suite v8),
+    // the roll's wall lands on the holder's 10 mm base; before suite v6 it went through it down
+    // to the table
     let (mut sim, roll) = left_holding_the_roll();
     let holder = sim
         .world()
         .unwrap()
         .pos(sim.world().unwrap().find("holder").unwrap());
-    let (x, y) = (holder.x + 0.02, holder.y);
+    let (x, y) = (holder.x + 0.01, holder.y);
     carry_roll_to(&mut sim, roll, [x, y, 0.25], 25);
     let bottom = carry_roll_to(&mut sim, roll, [x, y, -0.2], 25);
     assert!(
@@ -228,7 +229,7 @@ fn a_held_object_stops_on_fixed_furniture_instead_of_passing_through() {
         assert!(
             (bottom - 0.010).abs() < 1e-3,
             "{} mm off the axis: the roll's bottom at {bottom} m, not on the base",
-            20 + 5 * i
+            10 + 5 * i
         );
     }
     // the same descent away from the holder reaches the table

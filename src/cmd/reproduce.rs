@@ -93,7 +93,7 @@ pub struct ReproduceArgs {
     /// Train every method from scratch instead of fine-tuning from the base.
     #[arg(long, conflicts_with = "base")]
     pub no_base: bool,
-    /// Gradient steps of the base (default: `foresight pretrain`'s, 12000).
+    /// Gradient steps of the base (default: `foresight pretrain`'s, 8000).
     #[arg(long)]
     pub base_steps: Option<u64>,
     /// Expert demonstrations per task of the base (default: `foresight pretrain`'s, 50).

@@ -11,10 +11,10 @@ pub const INFO: TaskInfo = TaskInfo {
     build: |w, rng| Box::new(PickTrash::build(w, rng)),
 };
 
-/// Inner half-widths of the trash bin. Suite v7 calibration: 40 mm (v6: 50 mm, v1-v5: 70 mm),
-/// a ball centre within 18 mm of the bin's, about twice the v6 base's median release error of
-/// 7 mm (p90 14 mm; docs/results.md, "What v7 is").
-const BIN_IN: [f32; 2] = [0.04, 0.04];
+/// Inner half-widths of the trash bin. Suite v8 calibration: 35 mm (v7: 40 mm, v6: 50 mm,
+/// v1-v5: 70 mm), a ball centre within 13 mm of the bin's: BC fine-tuned on v8's data
+/// completed pick_trash in 77 % with the v7 bin (docs/results.md, "What v8 is").
+const BIN_IN: [f32; 2] = [0.035, 0.035];
 const BIN_WALL: f32 = 0.10;
 const BIN_T: f32 = 0.008;
 const BALL_R: f32 = 0.022;

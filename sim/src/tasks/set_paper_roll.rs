@@ -16,7 +16,10 @@ pub const INFO: TaskInfo = TaskInfo {
 const ROLL_IN: f32 = 0.045;
 const ROLL_T: f32 = 0.008;
 const ROLL_HH: f32 = 0.045;
-const POST_H: f32 = 0.007;
+/// Half-width of the holder's post. Suite v8: 26 mm (v1-v7: 7 mm), so the roll clears it by
+/// 19 mm instead of 38: once every chunk was trained, the base set the roll on 95 % of trials
+/// and BC fine-tuned from a shorter base still on 80 % (docs/results.md, "What v8 is").
+const POST_H: f32 = 0.026;
 const POST_TOP: f32 = 0.13;
 /// The roll is released within this distance (m) of its seat, horizontally and vertically:
 /// half the clearance around the post, twice the policy's measured closed-loop offset.

@@ -24,7 +24,10 @@ pub const MARK_COLS: usize = 5;
 /// all 15; docs/results.md, "Suite changelog").
 pub const WIPED_FOR_DONE: usize = 12;
 /// The plate is back when its centre is within this horizontal distance (m) of its place.
-const PLATE_HOME_TOL: f32 = 0.025;
+/// Suite v8: 35 mm (v1-v7: 25 mm), about twice the base's median error putting it back (16 mm
+/// on v7), since BC fine-tuned on v8's data completed the whiteboard in 0 % (docs/results.md,
+/// "What v8 is").
+const PLATE_HOME_TOL: f32 = 0.035;
 /// ... and its yaw within this (rad) of its place's.
 const PLATE_HOME_YAW_TOL: f32 = 0.2;
 
