@@ -10,16 +10,13 @@
 //! Variables (defaults): CHECKPOINT (data/base-v8), TASK (set_paper_roll), EPISODES (4 held-out
 //! expert seeds 500,000+), EXEC (8: the executed steps of a chunk), ROLLOUTS (0: then also the
 //! policy's own rollouts, K = 1, seeds 900,000+, the same plans on their states while the arm
-//! holds within 80 mm of the destination's height).
+//! holds within ZMAX (0.08 m) of the destination's height).
 use foresight_policy::AnyPolicy;
 use rand::SeedableRng;
 
-fn env<T: std::str::FromStr>(k: &str, d: T) -> T {
-    std::env::var(k)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(d)
-}
+#[path = "support/mod.rs"]
+mod support;
+use support::env;
 
 fn main() -> anyhow::Result<()> {
     let dir: String = env("CHECKPOINT", "data/base-v8".to_string());

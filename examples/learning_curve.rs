@@ -25,15 +25,12 @@ use foresight_common::Episode;
 use foresight_policy::{Method, PolicyConfig, Trainer};
 use std::time::Instant;
 
+#[path = "support/mod.rs"]
+mod support;
+use support::env;
+
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
-fn env<T: std::str::FromStr>(k: &str, d: T) -> T {
-    std::env::var(k)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(d)
-}
 
 fn main() -> anyhow::Result<()> {
     let task: String = env("TASK", "cube_stack".to_string());

@@ -50,17 +50,27 @@ fn a_policy_trains_on_an_imported_two_task_dataset_and_acts() {
     let data = import_success_fixture(tmp.path());
     assert_eq!(dataset_kind(&data).unwrap(), DatasetKind::Own);
 
-    // The fixture's episodes are 5 to 8 frames long: the default horizon (16) leaves no chunk,
-    // which is an error that says how to fix it, not a silent untrained checkpoint.
-    let run = tmp.path().join("run");
-    let (ok, out) = foresight(&["train", "--dataset", s(&data), "--out", s(&run)]);
-    assert!(!ok, "{out}");
+    // The fixture's episodes are 5 to 8 frames long, shorter than the default horizon (16):
+    // every step still starts a chunk, the chunk padded with the episode's last action.
+    let short = tmp.path().join("short");
+    let (ok, out) = foresight(&[
+        "train",
+        "--dataset",
+        s(&data),
+        "--out",
+        s(&short),
+        "--steps",
+        "3",
+        "--set",
+        "model.d_model=16",
+    ]);
+    assert!(ok, "{out}");
     assert!(
-        out.contains("shorter than the chunk horizon H = 16") && out.contains("model.horizon"),
+        out.contains("on 19 chunks of 3 episodes") && out.contains("horizon 16"),
         "{out}"
     );
-    assert!(!run.join("checkpoints/latest").exists());
 
+    let run = tmp.path().join("run");
     let train = |steps: &str| {
         foresight(&[
             "train",
@@ -177,7 +187,7 @@ fn train_logs_the_learners_messages_at_the_verbosity_asked_for() {
     };
     let default = run("a", None);
     assert!(
-        default.contains("INFO") && default.contains("offline pretraining: 5 steps on 10 chunks"),
+        default.contains("INFO") && default.contains("offline pretraining: 5 steps on 19 chunks"),
         "{default}"
     );
     assert!(!default.contains("DEBUG"), "{default}");

@@ -134,11 +134,9 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
     let c = &trainer.config;
     anyhow::ensure!(
         !offline.is_empty(),
-        "no training chunks in {}: every episode is shorter than the chunk horizon H = {}; \
-         lower it with `--set model.horizon=N` (N at most the shortest episode's length you \
-         want to learn from)",
-        cfg.dataset_dir.display(),
-        c.horizon
+        "no training chunks in {}: no labeled episode in it holds a step (every step of one \
+         starts a chunk); import or generate episodes there first",
+        cfg.dataset_dir.display()
     );
     println!(
         "at step {} after {:.1} s on {} chunks of {} episodes: tasks {:?}, obs {}, action {}, \
