@@ -13,6 +13,7 @@
 //! holds within ZMAX (0.08 m) of the destination's height).
 use foresight_policy::AnyPolicy;
 use rand::SeedableRng;
+use std::sync::Arc;
 
 #[path = "support/mod.rs"]
 mod support;
@@ -23,9 +24,12 @@ fn main() -> anyhow::Result<()> {
     let task: String = env("TASK", "set_paper_roll".to_string());
     let episodes: u64 = env("EPISODES", 4);
     let exec: usize = env("EXEC", 8);
+    let zmax: f32 = env("ZMAX", 0.08);
     let AnyPolicy::ForesightFlow(policy) = foresight_policy::load_any_policy(dir.as_ref())? else {
         anyhow::bail!("{dir}: grip_diag reads a flow policy's checkpoint (BC or ForesightFlow)");
     };
+    // shared with the rollouts' policy source, so the weights are loaded once
+    let policy = Arc::new(policy);
     let task_idx = foresight_sim::task_index(&task)
         .ok_or_else(|| anyhow::anyhow!("TASK={task}: not a task of the suite"))?;
     let da = foresight_sim::ACTION_DIM;
@@ -33,15 +37,7 @@ fn main() -> anyhow::Result<()> {
     let zero = vec![0.0; policy.endpoint_len()];
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
     let signs = |c: &[f32], arm: usize| -> String {
-        (0..h)
-            .map(|k| {
-                if c[k * da + arm * 5 + 4] > 0.0 {
-                    '+'
-                } else {
-                    '-'
-                }
-            })
-            .collect()
+        (0..h).map(|k| grip_char(c[k * da + arm * 5 + 4])).collect()
     };
     for seed in 500_000..500_000 + episodes {
         let ep = foresight_sim::expert_episode(&task, seed);
@@ -70,7 +66,7 @@ fn main() -> anyhow::Result<()> {
             let obs = &ep.steps[t].obs;
             let d = policy.decide_with_noise(obs, task_idx, &zero)?;
             let expert: Vec<f32> = (0..h)
-                .flat_map(|k| ep.steps[t + k].action.clone())
+                .flat_map(|k| ep.steps[t + k].action.iter().copied())
                 .collect();
             let mut opens = 0;
             for _ in 0..16 {
@@ -93,12 +89,11 @@ fn main() -> anyhow::Result<()> {
         }
     }
     let rollouts: u64 = env("ROLLOUTS", 0);
-    let shared = std::sync::Arc::new(policy.clone());
     for seed in 900_000..900_000 + rollouts {
         let mut sim = foresight_sim::Sim::new();
         let ep = foresight_actor::rollout::run_episode_with(
             &mut sim,
-            &mut || Ok((shared.clone(), 0)),
+            &mut || Ok((policy.clone(), 0)),
             &task,
             seed,
             format!("grip-diag-{seed}"),
@@ -120,7 +115,7 @@ fn main() -> anyhow::Result<()> {
             let Some(arm) = (0..2).find(|&a| o[a * 6 + 5] > 0.5) else {
                 continue;
             };
-            if o[125].abs() > env("ZMAX", 0.08) || t % 2 == 1 {
+            if o[125].abs() > zmax || t % 2 == 1 {
                 continue;
             }
             let d = policy.decide_with_noise(o, task_idx, &zero)?;
@@ -132,11 +127,7 @@ fn main() -> anyhow::Result<()> {
                 "  t{t:>3} arm {arm} plan {} raw [{}] executed {} active->dest ({:.0}, {:.0}, {:.0}) mm",
                 signs(&d.chunk, arm),
                 raw.join(" "),
-                if s.action[arm * 5 + 4] > 0.0 {
-                    '+'
-                } else {
-                    '-'
-                },
+                grip_char(s.action[arm * 5 + 4]),
                 o[123] * 1000.0,
                 o[124] * 1000.0,
                 o[125] * 1000.0
@@ -144,4 +135,9 @@ fn main() -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// A grip command as the simulator reads it: `+` closes (> 0), `-` opens.
+fn grip_char(command: f32) -> char {
+    if command > 0.0 { '+' } else { '-' }
 }

@@ -153,11 +153,10 @@ impl ChunkLayout {
 pub struct ChunkDataset {
     layout: ChunkLayout,
     episodes: Vec<PreparedEpisode>,
-    /// (episode, t) for every step t < T. Chunks that run past the end repeat the last action
-    /// (hold still), as LeRobot and openpi pad them: cut only where t + H <= T (Algorithm 1's
-    /// t <= T - H + 1), no demonstration's last H - 1 steps, where its final release happens,
-    /// were ever a chunk start, and the policy planned "open in 9 steps" at every step there
-    /// (`cargo run --release --example grip_diag`, docs/results.md).
+    /// (episode, t) for every step t < T; chunks that run past the end repeat the last action
+    /// (hold still), as LeRobot and openpi pad them. Cut only where t + H <= T (Algorithm 1),
+    /// no demonstration's last H - 1 steps, where it finishes its task, were ever trained on
+    /// (docs/results.md, "What v8 is").
     index: Vec<(u32, u32)>,
 }
 

@@ -22,7 +22,8 @@ const ROLL_HH: f32 = 0.045;
 const POST_H: f32 = 0.026;
 const POST_TOP: f32 = 0.13;
 /// The roll is released within this distance (m) of its seat, horizontally and vertically:
-/// half the clearance around the post, twice the policy's measured closed-loop offset.
+/// inside the clearance around the post (19 mm since v8), twice the policy's measured
+/// closed-loop offset.
 const ROLL_RELEASE: f32 = 0.012;
 const HOLDER_BASE: f32 = 0.01;
 
