@@ -110,3 +110,42 @@ fn demonstrations_record_the_expert_correction_not_the_executed_noise() {
         }
     }
 }
+
+/// Suite v9: once the wiping stage is done, the observation's focus names the eraser's home (not
+/// the next mark) and the expert takes it there: the eraser never wipes on after the stage.
+#[test]
+fn the_wiping_expert_stops_where_the_stage_is_done() {
+    // observation indices (docs/episode-format.md): the eraser's slot, the active object's
+    // destination relative to it, the marks' unwiped fraction (the marks centre slot's scalar)
+    const ERASER: usize = 17 + 2 * 4;
+    const DEST_REL: usize = 123;
+    const UNWIPED: usize = 17 + 3 * 4 + 3;
+    for seed in 0..10 {
+        let ep = expert_episode("wipe_whiteboard", seed);
+        assert!(ep.is_success(), "seed {seed}");
+        let done = ep
+            .stage_events
+            .iter()
+            .find(|e| e.stage == 2 && e.kind == foresight_common::StageEventKind::Completed)
+            .expect("the wiping stage completes")
+            .step as usize;
+        let home = &ep.steps[0].obs[ERASER..ERASER + 3];
+        let after = &ep.steps[done + 1].obs;
+        for k in 0..3 {
+            let destination = after[ERASER + k] + after[DEST_REL + k];
+            assert!(
+                (destination - home[k]).abs() < 1e-3,
+                "seed {seed}: after the wiping stage the focus points at {destination} on axis \
+                 {k}, not at the eraser's home {}",
+                home[k]
+            );
+        }
+        let unwiped_then = after[UNWIPED];
+        let unwiped_end = ep.steps.last().unwrap().obs[UNWIPED];
+        assert!(
+            unwiped_then > 0.0 && unwiped_end >= unwiped_then - 1.5 / 15.0,
+            "seed {seed}: {unwiped_then} of the marks left at the stage's end, {unwiped_end} at \
+             the episode's: the expert wiped on"
+        );
+    }
+}

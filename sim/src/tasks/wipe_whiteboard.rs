@@ -1,6 +1,8 @@
 //! wipe_whiteboard: lift the cover plate, wipe the marks off with the eraser, put the plate back.
 
 use super::*;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU32, Ordering};
 
 /// The registry's entry.
 pub const INFO: TaskInfo = TaskInfo {
@@ -36,6 +38,10 @@ pub struct WipeWhiteboard {
     pub eraser: usize,
     pub marks_center: Vector,
     pub wiped: [bool; MARK_ROWS * MARK_COLS],
+    /// `wiped` as a bit mask, shared with the expert's wiping skill: the expert wipes the first
+    /// mark not wiped until the stage is done, the same target the observation's focus shows
+    /// (suite v9).
+    wiped_mask: Arc<AtomicU32>,
     cover_home: Pose,
     eraser_home: Vector,
     lifted: bool,
@@ -78,6 +84,7 @@ impl WipeWhiteboard {
             eraser,
             marks_center: m,
             wiped: [false; MARK_ROWS * MARK_COLS],
+            wiped_mask: Arc::new(AtomicU32::new(0)),
             cover_home,
             eraser_home: Vector::new(p[0], p[1], ERASER_H[2]),
             lifted: false,
@@ -92,8 +99,19 @@ impl WipeWhiteboard {
         let c = (i % MARK_COLS) as f32 - (MARK_COLS as f32 - 1.0) * 0.5;
         self.marks_center + Vector::new(r * 0.02, c * 0.024, 0.0)
     }
+    pub fn wiped_count(&self) -> usize {
+        self.wiped.iter().filter(|&&x| x).count()
+    }
+    /// The mark the wiping stage goes for: the first not wiped, while fewer than
+    /// [`WIPED_FOR_DONE`] are.
+    fn mark_to_wipe(wiped: impl Fn(usize) -> bool) -> Option<usize> {
+        let n = (0..MARK_ROWS * MARK_COLS).filter(|&i| wiped(i)).count();
+        (n < WIPED_FOR_DONE)
+            .then(|| (0..MARK_ROWS * MARK_COLS).find(|&i| !wiped(i)))
+            .flatten()
+    }
     pub fn wiped_fraction(&self) -> f32 {
-        self.wiped.iter().filter(|&&x| x).count() as f32 / self.wiped.len() as f32
+        self.wiped_count() as f32 / self.wiped.len() as f32
     }
     pub fn cover_at_home(&self, w: &World) -> bool {
         let p = w.pose(self.cover);
@@ -150,6 +168,10 @@ impl Task for WipeWhiteboard {
                 }
             }
         }
+        let mask = (0..self.wiped.len())
+            .filter(|&i| self.wiped[i])
+            .fold(0u32, |m, i| m | (1 << i));
+        self.wiped_mask.store(mask, Ordering::Relaxed);
         let s0 = if self.dropped {
             Status::Partial
         } else if self.lifted {
@@ -157,7 +179,7 @@ impl Task for WipeWhiteboard {
         } else {
             Status::None
         };
-        let n = self.wiped.iter().filter(|&&x| x).count();
+        let n = self.wiped_count();
         let s2 = if n >= WIPED_FOR_DONE {
             Status::Done
         } else if n > 0 {
@@ -202,7 +224,9 @@ impl Task for WipeWhiteboard {
         ]
     }
     fn focus(&self, w: &World) -> Focus {
-        let unwiped = (0..self.wiped.len()).find(|&i| !self.wiped[i]);
+        // Suite v9: the eraser's destination is a mark only until the stage is done (v1-v8:
+        // until every mark was), so a policy that has wiped enough is told to put it away.
+        let unwiped = Self::mark_to_wipe(|i| self.wiped[i]);
         let eraser_held = w.held_by(self.eraser).is_some();
         if !self.lifted {
             Focus {
@@ -253,25 +277,30 @@ impl Task for WipeWhiteboard {
             tgt(move |w: &World| w.pos(eraser)),
             st.approach,
         )];
-        let m = self.marks_center;
+        // Suite v9: the expert wipes closed loop, always toward the first mark not wiped, until
+        // the stage is done (v1-v8: three fixed strokes over every mark), so its next move is
+        // the one the observation's focus names, in recoveries too.
         let z = ERASER_H[2] - 0.002;
+        let cells: Vec<Vector> = (0..MARK_ROWS * MARK_COLS).map(|i| self.cell(i)).collect();
+        let first = cells[0];
         let mut b2 = vec![Skill::move_held(
             RIGHT,
-            tgt(move |_w: &World| m + Vector::new(-0.02, -0.075, z + 0.04)),
+            tgt(move |_w: &World| first + Vector::new(0.0, 0.0, z + 0.04)),
         )];
-        for (k, &dx) in [-0.02f32, 0.0, 0.02].iter().enumerate() {
-            let (y0, y1) = if k % 2 == 0 {
-                (-0.075, 0.075)
-            } else {
-                (0.075, -0.075)
-            };
+        // several skills, as one skill times out after PHASE_TIMEOUT steps; once the stage is
+        // done each ends at once (its target is where the eraser is)
+        for _ in 0..3 {
+            let mask = self.wiped_mask.clone();
+            let cells = cells.clone();
             b2.push(Skill::move_held(
                 RIGHT,
-                tgt(move |_w: &World| m + Vector::new(dx, y0, z)),
-            ));
-            b2.push(Skill::move_held(
-                RIGHT,
-                tgt(move |_w: &World| m + Vector::new(dx, y1, z)),
+                tgt(move |w: &World| {
+                    let m = mask.load(Ordering::Relaxed);
+                    match Self::mark_to_wipe(|i| m & (1 << i) != 0) {
+                        Some(i) => cells[i] + Vector::new(0.0, 0.0, z),
+                        None => w.pos(eraser),
+                    }
+                }),
             ));
         }
         let eh = self.eraser_home;
