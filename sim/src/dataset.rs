@@ -68,8 +68,17 @@ impl TaskComposition {
 
     pub fn add(&mut self, ep: &Episode) {
         let n = ep.len();
-        match &ep.source {
+        // the robot's own experience, scripted or a learned policy's, is what the outcome
+        // columns count; a policy's rollouts are listed as the mode `policy`
+        let mode = match &ep.source {
             EpisodeSource::Autonomous { failure_mode } => {
+                Some(failure_mode.clone().unwrap_or_else(|| "none".into()))
+            }
+            EpisodeSource::Policy { .. } => Some("policy".to_string()),
+            EpisodeSource::Expert => None,
+        };
+        match mode {
+            Some(m) => {
                 let t = match ep.outcome() {
                     Outcome::Success => &mut self.auto_success,
                     Outcome::Partial => &mut self.auto_partial,
@@ -79,7 +88,6 @@ impl TaskComposition {
                 t.frames += n;
                 let k = self.auto_total();
                 self.auto_stage_score += (ep.stage_score() - self.auto_stage_score) / k as f32;
-                let m = failure_mode.clone().unwrap_or_else(|| "none".into());
                 match self.modes.iter_mut().find(|(x, _)| *x == m) {
                     Some((_, c)) => *c += 1,
                     None => {
@@ -88,7 +96,7 @@ impl TaskComposition {
                     }
                 }
             }
-            _ => {
+            None => {
                 self.expert.episodes += 1;
                 self.expert.frames += n;
                 if ep.is_success() {

@@ -110,3 +110,22 @@ fn generate_small_dataset_and_resume() {
     };
     assert!(generate_dataset(dir.path(), &bad, |_, _| {}).is_err());
 }
+
+/// A learned policy's rollouts are the robot's own experience: `dataset inspect` counts them in
+/// the outcome columns (mode `policy`), not as expert demonstrations.
+#[test]
+fn policy_rollouts_count_as_experience_not_as_demonstrations() {
+    let mut rollout = foresight_sim::expert_episode("cube_stack", 1);
+    rollout.source = foresight_common::EpisodeSource::Policy {
+        actor_id: "actor-0".into(),
+        policy_version: 3,
+        k: 5,
+    };
+    let expert = foresight_sim::expert_episode("cube_stack", 2);
+    let comp = Composition::from_episodes([&rollout, &expert]);
+    let t = &comp.tasks[0];
+    assert_eq!(t.expert.episodes, 1);
+    assert_eq!(t.auto_total(), 1);
+    assert_eq!(t.auto_success.episodes, rollout.is_success() as usize);
+    assert_eq!(t.modes, vec![("policy".to_string(), 1)]);
+}
