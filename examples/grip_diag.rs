@@ -11,13 +11,11 @@
 //! expert seeds 500,000+), EXEC (8: the executed steps of a chunk), ROLLOUTS (0: then also the
 //! policy's own rollouts, K = 1, seeds 900,000+, the same plans on their states while the arm
 //! holds within ZMAX (0.08 m) of the destination's height).
-use foresight_policy::AnyPolicy;
 use rand::SeedableRng;
-use std::sync::Arc;
 
 #[path = "support/mod.rs"]
 mod support;
-use support::env;
+use support::{env, load_flow_policy, rollout};
 
 fn main() -> anyhow::Result<()> {
     let dir: String = env("CHECKPOINT", "data/base-v9".to_string());
@@ -25,11 +23,7 @@ fn main() -> anyhow::Result<()> {
     let episodes: u64 = env("EPISODES", 4);
     let exec: usize = env("EXEC", 8);
     let zmax: f32 = env("ZMAX", 0.08);
-    let AnyPolicy::ForesightFlow(policy) = foresight_policy::load_any_policy(dir.as_ref())? else {
-        anyhow::bail!("{dir}: grip_diag reads a flow policy's checkpoint (BC or ForesightFlow)");
-    };
-    // shared with the rollouts' policy source, so the weights are loaded once
-    let policy = Arc::new(policy);
+    let policy = load_flow_policy(&dir, "grip-diag")?;
     let task_idx = foresight_sim::task_index(&task)
         .ok_or_else(|| anyhow::anyhow!("TASK={task}: not a task of the suite"))?;
     let da = foresight_sim::ACTION_DIM;
@@ -90,21 +84,7 @@ fn main() -> anyhow::Result<()> {
     }
     let rollouts: u64 = env("ROLLOUTS", 0);
     for seed in 900_000..900_000 + rollouts {
-        let mut sim = foresight_sim::Sim::new();
-        let ep = foresight_actor::rollout::run_episode_with(
-            &mut sim,
-            &mut || Ok((policy.clone(), 0)),
-            &task,
-            seed,
-            format!("grip-diag-{seed}"),
-            "grip-diag",
-            foresight_actor::rollout::RolloutSettings {
-                k: 1,
-                execute_steps: exec,
-            },
-            &mut rng,
-            &mut |_, _| {},
-        )?;
+        let ep = rollout(&policy, &task, seed, 1, exec, "grip-diag", &mut rng)?;
         println!(
             "rollout {seed}: {} steps, success {}",
             ep.len(),

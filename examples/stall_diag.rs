@@ -11,13 +11,11 @@
 //! 900,000+), K (1), EXEC (4: executed steps of a chunk), TRACE (0: also print the state every
 //! TRACE steps).
 use foresight_common::StageEventKind;
-use foresight_policy::AnyPolicy;
 use rand::SeedableRng;
-use std::sync::Arc;
 
 #[path = "support/mod.rs"]
 mod support;
-use support::env;
+use support::{env, load_flow_policy, rollout};
 
 /// Observation indices (docs/episode-format.md, "Observation").
 const HELD: [usize; 2] = [5, 11];
@@ -32,29 +30,12 @@ fn main() -> anyhow::Result<()> {
     let k: usize = env("K", 1);
     let exec: usize = env("EXEC", 4);
     let trace: usize = env("TRACE", 0);
-    let AnyPolicy::ForesightFlow(policy) = foresight_policy::load_any_policy(dir.as_ref())? else {
-        anyhow::bail!("{dir}: stall_diag reads a flow policy's checkpoint (BC or ForesightFlow)");
-    };
-    let policy = Arc::new(policy);
+    let policy = load_flow_policy(&dir, "stall-diag")?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let mut ended_at: Vec<usize> = Vec::new();
     let mut successes = 0;
     for seed in 900_000..900_000 + rollouts {
-        let mut sim = foresight_sim::Sim::new();
-        let ep = foresight_actor::rollout::run_episode_with(
-            &mut sim,
-            &mut || Ok((policy.clone(), 0)),
-            &task,
-            seed,
-            format!("stall-diag-{seed}"),
-            "stall-diag",
-            foresight_actor::rollout::RolloutSettings {
-                k,
-                execute_steps: exec,
-            },
-            &mut rng,
-            &mut |_, _| {},
-        )?;
+        let ep = rollout(&policy, &task, seed, k, exec, "stall-diag", &mut rng)?;
         let stages = ep.num_stages as usize;
         let completed: Vec<String> = (0..stages)
             .map(|s| {
