@@ -48,11 +48,11 @@ fn main() -> anyhow::Result<()> {
             })
             .collect();
         let describe = |o: &[f32]| -> String {
-            let frontier = (0..stages).find(|&s| o[DONE + s] < 0.5).unwrap_or(stages);
+            let frontier = frontier(o, stages);
             let held: String = (0..2)
                 .map(|a| if o[HELD[a]] > 0.5 { 'H' } else { '.' })
                 .collect();
-            let scalars: Vec<String> = (0..10)
+            let scalars: Vec<String> = (0..foresight_sim::MAX_SLOTS)
                 .map(|s| o[SLOTS + s * 4 + 3])
                 .map(|v| format!("{v:.2}"))
                 .collect();
@@ -65,10 +65,7 @@ fn main() -> anyhow::Result<()> {
             )
         };
         let last = &ep.steps.last().expect("an episode has steps").obs;
-        let frontier = (0..stages)
-            .find(|&s| last[DONE + s] < 0.5)
-            .unwrap_or(stages);
-        ended_at.push(frontier);
+        ended_at.push(frontier(last, stages));
         successes += ep.is_success() as usize;
         println!(
             "rollout {seed}: {} steps, success {}, stages completed at [{}]; end: {}",
@@ -89,4 +86,9 @@ fn main() -> anyhow::Result<()> {
         println!("  frontier {f}: {n}");
     }
     Ok(())
+}
+
+/// The first stage not yet done in the observation's done flags (`stages` when all are).
+fn frontier(obs: &[f32], stages: usize) -> usize {
+    (0..stages).find(|&s| obs[DONE + s] < 0.5).unwrap_or(stages)
 }

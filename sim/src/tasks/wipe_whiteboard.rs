@@ -37,11 +37,9 @@ pub struct WipeWhiteboard {
     pub cover: usize,
     pub eraser: usize,
     pub marks_center: Vector,
-    pub wiped: [bool; MARK_ROWS * MARK_COLS],
-    /// `wiped` as a bit mask, shared with the expert's wiping skill: the expert wipes the first
-    /// mark not wiped until the stage is done, the same target the observation's focus shows
-    /// (suite v9).
-    wiped_mask: Arc<AtomicU32>,
+    /// The wiped marks, bit `i` for mark `i`; shared with the expert's wiping skill, which
+    /// wipes toward the mark the observation's focus names (suite v9).
+    wiped: Arc<AtomicU32>,
     cover_home: Pose,
     eraser_home: Vector,
     lifted: bool,
@@ -83,8 +81,7 @@ impl WipeWhiteboard {
             cover,
             eraser,
             marks_center: m,
-            wiped: [false; MARK_ROWS * MARK_COLS],
-            wiped_mask: Arc::new(AtomicU32::new(0)),
+            wiped: Arc::new(AtomicU32::new(0)),
             cover_home,
             eraser_home: Vector::new(p[0], p[1], ERASER_H[2]),
             lifted: false,
@@ -99,19 +96,18 @@ impl WipeWhiteboard {
         let c = (i % MARK_COLS) as f32 - (MARK_COLS as f32 - 1.0) * 0.5;
         self.marks_center + Vector::new(r * 0.02, c * 0.024, 0.0)
     }
-    pub fn wiped_count(&self) -> usize {
-        self.wiped.iter().filter(|&&x| x).count()
+    fn wiped_mask(&self) -> u32 {
+        self.wiped.load(Ordering::Relaxed)
     }
-    /// The mark the wiping stage goes for: the first not wiped, while fewer than
+    /// The mark the wiping stage goes for: the first not wiped in `mask`, while fewer than
     /// [`WIPED_FOR_DONE`] are.
-    fn mark_to_wipe(wiped: impl Fn(usize) -> bool) -> Option<usize> {
-        let n = (0..MARK_ROWS * MARK_COLS).filter(|&i| wiped(i)).count();
-        (n < WIPED_FOR_DONE)
-            .then(|| (0..MARK_ROWS * MARK_COLS).find(|&i| !wiped(i)))
+    fn mark_to_wipe(mask: u32) -> Option<usize> {
+        ((mask.count_ones() as usize) < WIPED_FOR_DONE)
+            .then(|| (0..MARK_ROWS * MARK_COLS).find(|&i| mask & (1 << i) == 0))
             .flatten()
     }
     pub fn wiped_fraction(&self) -> f32 {
-        self.wiped_count() as f32 / self.wiped.len() as f32
+        self.wiped_mask().count_ones() as f32 / (MARK_ROWS * MARK_COLS) as f32
     }
     pub fn cover_at_home(&self, w: &World) -> bool {
         let p = w.pose(self.cover);
@@ -158,20 +154,16 @@ impl Task for WipeWhiteboard {
         if w.up(self.eraser) > 0.9 && w.aabb(self.eraser).mins.z < WIPE_HEIGHT {
             let cp = w.pose(cover);
             let cover_down = cp.translation.z < 0.02;
-            for i in 0..self.wiped.len() {
+            for i in 0..MARK_ROWS * MARK_COLS {
                 let l = ep.inverse_transform_point(self.cell(i));
                 // marks under the cover plate cannot be reached
                 let lc = cp.inverse_transform_point(self.cell(i));
                 let covered = cover_down && lc.x.abs() < COVER_H[0] && lc.y.abs() < COVER_H[1];
                 if !covered && l.x.abs() < ERASER_H[0] && l.y.abs() < ERASER_H[1] {
-                    self.wiped[i] = true;
+                    self.wiped.fetch_or(1 << i, Ordering::Relaxed);
                 }
             }
         }
-        let mask = (0..self.wiped.len())
-            .filter(|&i| self.wiped[i])
-            .fold(0u32, |m, i| m | (1 << i));
-        self.wiped_mask.store(mask, Ordering::Relaxed);
         let s0 = if self.dropped {
             Status::Partial
         } else if self.lifted {
@@ -179,7 +171,7 @@ impl Task for WipeWhiteboard {
         } else {
             Status::None
         };
-        let n = self.wiped_count();
+        let n = self.wiped_mask().count_ones() as usize;
         let s2 = if n >= WIPED_FOR_DONE {
             Status::Done
         } else if n > 0 {
@@ -226,7 +218,7 @@ impl Task for WipeWhiteboard {
     fn focus(&self, w: &World) -> Focus {
         // Suite v9: the eraser's destination is a mark only until the stage is done (v1-v8:
         // until every mark was), so a policy that has wiped enough is told to put it away.
-        let unwiped = Self::mark_to_wipe(|i| self.wiped[i]);
+        let unwiped = Self::mark_to_wipe(self.wiped_mask());
         let eraser_held = w.held_by(self.eraser).is_some();
         if !self.lifted {
             Focus {
@@ -290,17 +282,16 @@ impl Task for WipeWhiteboard {
         // several skills, as one skill times out after PHASE_TIMEOUT steps; once the stage is
         // done each ends at once (its target is where the eraser is)
         for _ in 0..3 {
-            let mask = self.wiped_mask.clone();
+            let wiped = self.wiped.clone();
             let cells = cells.clone();
             b2.push(Skill::move_held(
                 RIGHT,
-                tgt(move |w: &World| {
-                    let m = mask.load(Ordering::Relaxed);
-                    match Self::mark_to_wipe(|i| m & (1 << i) != 0) {
+                tgt(
+                    move |w: &World| match Self::mark_to_wipe(wiped.load(Ordering::Relaxed)) {
                         Some(i) => cells[i] + Vector::new(0.0, 0.0, z),
                         None => w.pos(eraser),
-                    }
-                }),
+                    },
+                ),
             ));
         }
         let eh = self.eraser_home;
