@@ -10,8 +10,10 @@
 #   `foresight certs init` on the first `up` (a CA and a certificate per role, kept in the
 #   certs-ca volume, which only `certs` mounts) and copies each role's pair + ca.pem into that
 #   role's volume (certs-router, certs-learner, certs-labeler, certs-actor), mounted read-only
-#   by that role only. Every link is tls/...; a client without a certificate of this CA is
-#   refused at the handshake, and each certificate may only use its role's keys.
+#   by that role only. Every service's link is quic/... (QUIC, TLS 1.3 with mutual authentication;
+#   the router also listens on tls/... over TCP for clients that need it, docs/security.md); a
+#   client without a certificate of this CA is refused at the handshake, and each certificate may
+#   only use its role's keys.
 # - Signed weights, acks and labeled episodes: the one-shot `keys` service makes the signing keys
 #   on the first `up` into one volume per role: the learner's secret key only in keys-learner,
 #   the labeler's only in keys-labeler, the public keys in keys-public (mounted by every actor).
@@ -24,9 +26,10 @@
 #   password: GRAFANA_ADMIN_PASSWORD must be set, or every compose command on this file stops
 #   with "set GRAFANA_ADMIN_PASSWORD".
 #
-# Every service is a Zenoh client of `router` (tls/router:7447); actors on other machines connect
-# to the router's published port (FORESIGHT_ROUTER_PUBLISH, default 127.0.0.1:7447; set e.g.
-# 0.0.0.0:7447 to open it to other machines) with the actor certificate, and FORESIGHT_ROUTER_HOST
+# Every service is a Zenoh client of `router` (quic/router:7447); actors on other machines connect
+# to the router's published port (FORESIGHT_ROUTER_PUBLISH, default 127.0.0.1:7447, UDP for quic/
+# and TCP for tls/; set e.g. 0.0.0.0:7447 to open it to other machines) with the actor
+# certificate, and FORESIGHT_ROUTER_HOST
 # names the host they connect to, so that the router's certificate is valid for it.
 # Metrics: each service serves /metrics on its default port (router 9101, labeler 9102,
 # actor 9103, learner 9104), published on an ephemeral 127.0.0.1 port
@@ -49,7 +52,7 @@ x-foresight: &foresight
   security_opt: ["no-new-privileges=true"]
 
 x-env: &env
-  FORESIGHT_ROUTER: tls/router:7447
+  FORESIGHT_ROUTER: quic/router:7447
   FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
   RUST_LOG: ${RUST_LOG:-info}
   # A panic or an aborted allocation prints its backtrace (docs/security.md, "Known problems");
@@ -103,7 +106,7 @@ services:
     command: ["router"]
     mem_limit: ${FORESIGHT_ROUTER_MEM:-256m}
     environment:
-      FORESIGHT_LISTEN: tls/0.0.0.0:7447
+      FORESIGHT_LISTEN: quic/0.0.0.0:7447,tls/0.0.0.0:7447
       FORESIGHT_NAMESPACE: ${FORESIGHT_NAMESPACE:-foresight}
       RUST_LOG: ${RUST_LOG:-info}
       RUST_BACKTRACE: "1"
@@ -116,7 +119,8 @@ services:
     volumes:
       - certs-router:/certs/router:ro
     ports:
-      - "${FORESIGHT_ROUTER_PUBLISH:-127.0.0.1:7447}:7447"
+      - "${FORESIGHT_ROUTER_PUBLISH:-127.0.0.1:7447}:7447/udp"
+      - "${FORESIGHT_ROUTER_PUBLISH:-127.0.0.1:7447}:7447/tcp"
       - "127.0.0.1::9101"
     depends_on:
       certs: {condition: service_completed_successfully}

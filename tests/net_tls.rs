@@ -49,7 +49,18 @@ fn tls_router(ns: &str, acl: bool) -> (Proc, String, std::net::SocketAddr) {
 
 /// [`tls_router`] with more arguments, e.g. `--config FILE`.
 fn tls_router_with(ns: &str, acl: bool, more: &[&str]) -> (Proc, String, std::net::SocketAddr) {
-    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    secure_router(ns, acl, "tls", more)
+}
+
+/// A router (router certificate) listening on `protocol` (`tls` or `quic`), with the
+/// access-control rules when `acl`.
+fn secure_router(
+    ns: &str,
+    acl: bool,
+    protocol: &str,
+    more: &[&str],
+) -> (Proc, String, std::net::SocketAddr) {
+    let endpoint = format!("{protocol}/127.0.0.1:{}", free_port());
     let mut args = vec![
         "router",
         "--listen",
@@ -180,6 +191,58 @@ fn without_a_certificate_of_the_ca_nothing_connects() {
     assert!(
         deliver(&learner, &keys.ack("a1"), b"ack over tls", &got),
         "a learner's ack never reached the actor over TLS"
+    );
+}
+
+/// QUIC (the compose cluster's links, TLS 1.3 inside quinn) authenticates and obeys the rules
+/// as TLS over TCP does: no certificate, no session; the actor's certificate cannot put
+/// weights; the learner's acks reach the actor.
+#[test]
+fn quic_links_are_mutually_authenticated_and_obey_the_rules() {
+    let ns = namespace("tq");
+    let (_router, endpoint, _) = secure_router(&ns, true, "quic", &[]);
+    assert!(endpoint.starts_with("quic/"));
+
+    let mut no_cert = bounded_client(&endpoint, &ns);
+    no_cert.raw.insert(
+        "transport/link/tls/root_ca_certificate".into(),
+        serde_json::json!(certs().join("ca.pem").display().to_string()),
+    );
+    let e = no_cert
+        .open()
+        .expect_err("a QUIC client without a certificate connected");
+    eprintln!("quic, no certificate: {e:#}");
+
+    let (actor, keys) = session(&endpoint, &ns, "actor");
+    let (learner, _) = session(&endpoint, &ns, "learner");
+    let (hostile, _) = session(&endpoint, &ns, "actor");
+    let (_a, acks_got) = collect(&actor, &keys.ack("a1"));
+    assert!(
+        deliver(&learner, &keys.ack("a1"), b"ack over quic", &acks_got),
+        "a learner's ack never reached the actor over QUIC"
+    );
+    // The learner's own weights reach the actor; the actor certificate's never do.
+    let (_w, weights_got) = collect(&actor, &keys.weights_latest());
+    assert!(
+        deliver(
+            &learner,
+            &keys.weights_latest(),
+            b"learner weights",
+            &weights_got
+        ),
+        "the learner's weights never reached the actor over QUIC"
+    );
+    for _ in 0..20 {
+        hostile
+            .put(keys.weights_latest(), b"forged weights".to_vec())
+            .wait()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        !heard(&weights_got, b"forged weights"),
+        "an actor certificate's weights reached a subscriber over QUIC"
     );
 }
 

@@ -30,6 +30,7 @@ fn transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Tran
     let batch = Batch {
         size,
         obs: uniform(size * config.obs_dim),
+        entry_obs: vec![],
         task: (0..size).map(|i| (i % 5) as i64).collect(),
         actions: uniform(size * h * config.action_dim),
         y: (0..size).map(|i| (i % 2) as f32).collect(),

@@ -19,6 +19,7 @@ fn batch(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Batch {
         obs: (0..size * config.obs_dim)
             .map(|_| rng.random::<f32>() * 2.0 - 1.0)
             .collect(),
+        entry_obs: vec![],
         task: (0..size).map(|i| (i % 5) as i64).collect(),
         actions: (0..size * config.horizon * config.action_dim)
             .map(|_| rng.random::<f32>() * 2.0 - 1.0)

@@ -13,6 +13,9 @@ pub struct Batch {
     pub size: usize,
     /// [B, obs_dim], normalized.
     pub obs: Vec<f32>,
+    /// [B, obs_dim], normalized: the observation where each chunk's stage attempt began
+    /// (`BaselineState::StageEntry`); empty: each chunk's own observation.
+    pub entry_obs: Vec<f32>,
     /// [B] task indices.
     pub task: Vec<i64>,
     /// [B, H, d_a], normalized (anchored dimensions relative to the chunk's first observation).
@@ -37,6 +40,8 @@ pub(crate) struct PreparedEpisode {
     /// [T, anchors], the raw observation values the anchored action dimensions are relative to.
     pub anchor_obs: Vec<f32>,
     pub y: Vec<f32>,
+    /// [T] the step where the stage attempted at each step began.
+    pub stage_entry: Vec<u32>,
     pub success: bool,
     pub demonstration: bool,
 }
@@ -100,6 +105,7 @@ impl ChunkLayout {
             actions,
             anchor_obs,
             y: labels.y.clone(),
+            stage_entry: stage_entries(&labels.stage_of_step),
             success: episode.is_success(),
             demonstration: matches!(episode.source, EpisodeSource::Expert),
         };
@@ -111,6 +117,7 @@ impl ChunkLayout {
         Batch {
             size: 0,
             obs: Vec::with_capacity(n * self.obs_dim),
+            entry_obs: Vec::with_capacity(n * self.obs_dim),
             task: Vec::with_capacity(n),
             actions: Vec::with_capacity(n * self.horizon * self.action_dim),
             y: Vec::with_capacity(n),
@@ -126,6 +133,9 @@ impl ChunkLayout {
         let (h, da, dobs) = (self.horizon, self.action_dim, self.obs_dim);
         b.size += 1;
         b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
+        let e = ep.stage_entry[t] as usize;
+        b.entry_obs
+            .extend_from_slice(&ep.obs[e * dobs..(e + 1) * dobs]);
         b.task.push(ep.task);
         let start = b.actions.len();
         if t + h <= ep.len() {
@@ -211,6 +221,22 @@ impl ChunkDataset {
     }
 }
 
+/// For each step, the first step of the run of equal stages it belongs to: where the attempt at
+/// its stage began.
+pub fn stage_entries(stage_of_step: &[u32]) -> Vec<u32> {
+    let mut entry = 0u32;
+    stage_of_step
+        .iter()
+        .enumerate()
+        .map(|(t, s)| {
+            if t > 0 && stage_of_step[t - 1] != *s {
+                entry = t as u32;
+            }
+            entry
+        })
+        .collect()
+}
+
 /// Task index, normalized observations, raw actions, raw anchor values.
 type EpisodeArrays = (i64, Vec<f32>, Vec<f32>, Vec<f32>);
 
@@ -260,11 +286,22 @@ fn checked_arrays(
 }
 
 impl Batch {
+    /// The observations the baseline is read at for `state`, [B, obs_dim].
+    pub fn baseline_obs(&self, state: crate::config::BaselineState) -> &[f32] {
+        match state {
+            crate::config::BaselineState::StageEntry if !self.entry_obs.is_empty() => {
+                &self.entry_obs
+            }
+            _ => &self.obs,
+        }
+    }
+
     /// Concatenates batches (for mixing offline and online data).
     pub fn concat(parts: Vec<Batch>) -> Batch {
         let mut out = Batch {
             size: 0,
             obs: vec![],
+            entry_obs: vec![],
             task: vec![],
             actions: vec![],
             y: vec![],
@@ -273,6 +310,11 @@ impl Batch {
         };
         for p in parts {
             out.size += p.size;
+            if p.entry_obs.is_empty() {
+                out.entry_obs.extend_from_slice(&p.obs);
+            } else {
+                out.entry_obs.extend(p.entry_obs);
+            }
             out.obs.extend(p.obs);
             out.task.extend(p.task);
             out.actions.extend(p.actions);

@@ -38,6 +38,20 @@ pub enum BaselineSource {
     Ema { decay: f64 },
 }
 
+/// The state the one-step baseline V_hat of a chunk's advantage A = y - V_hat is read at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BaselineState {
+    /// The chunk's own observation (Eq. 11-14, the paper).
+    Chunk,
+    /// The observation where the chunk's stage attempt began: every chunk of one attempt shares
+    /// A = y - V_hat(entry), the attempt's outcome against what was expected when it started,
+    /// so a failed and a successful attempt from alike states are weighted exp(1 / tau) apart.
+    /// At the chunk's own state a failure already foreseen there has A near 0 (docs/results.md,
+    /// "Why filtered BC leads").
+    StageEntry,
+}
+
 /// How the potential coordinate enters the velocity field.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -131,6 +145,8 @@ pub struct PolicyConfig {
     pub potential_width: usize,
     #[config(default = "BaselineSource::Current")]
     pub baseline: BaselineSource,
+    #[config(default = "BaselineState::Chunk")]
+    pub baseline_state: BaselineState,
     /// Euler steps of the baseline pass: 1 is the paper's one-step foresight; more is the
     /// compute ablation.
     #[config(default = 1)]

@@ -44,9 +44,26 @@ pub struct FqlConfig {
     /// Euler steps of the frozen teacher (Table 13: 20).
     #[config(default = 20)]
     pub teacher_nfe: usize,
+    /// Chunks of each batch the distillation term is estimated on (the first ones; 0: the whole
+    /// batch). The teacher's ODE is three quarters of an FQL step's compute at the full batch
+    /// (docs/benchmarks.md); the term's mean over a sub-batch is an unbiased estimate of the
+    /// same loss, while the BC and Q terms keep the whole batch.
+    #[config(default = 32)]
+    pub distill_batch: usize,
     /// Student learning rate (Table 13: 1e-4 at pi0.5 scale; ours is the policy's default).
     #[config(default = 3e-4)]
     pub student_learning_rate: f64,
+}
+
+impl FqlConfig {
+    /// How many chunks of a batch of `batch` the distillation term uses.
+    pub fn distill_chunks(&self, batch: usize) -> usize {
+        if self.distill_batch == 0 {
+            batch
+        } else {
+            self.distill_batch.min(batch)
+        }
+    }
 }
 
 /// What one FQL step measured.
@@ -212,12 +229,17 @@ impl FqlTrainer {
             .q_optimizer
             .step(self.config.critic.learning_rate, self.q.clone(), grads);
 
-        // Student: distillation towards the frozen teacher from the same noise, BC anchor, Q.
+        // Student: distillation towards the frozen teacher from the same noise (on the first
+        // `nd` chunks), BC anchor, Q.
         let z = self.noise(b * h * tok);
+        let nd = self.config.distill_chunks(b);
+        let teacher_z = Tensor::<3>::from_data(TensorData::new(z.clone(), [b, h, tok]), &plain)
+            .narrow(0, 0, nd);
+        let teacher_ctx = context_tensors(&t.batch, &plain).head(nd);
         let teacher_chunk = host_3(teacher_actions(
             &self.teacher,
-            Tensor::from_data(TensorData::new(z.clone(), [b, h, tok]), &plain),
-            &context_tensors(&t.batch, &plain),
+            teacher_z,
+            &teacher_ctx,
             self.config.teacher_nfe,
         ))?;
         let mu = student_actions(
@@ -225,8 +247,10 @@ impl FqlTrainer {
             Tensor::from_data(TensorData::new(z, [b, h, tok]), &dev),
             &ctx,
         );
-        let teacher_t = Tensor::<3>::from_data(TensorData::new(teacher_chunk, [b, h, da]), &dev);
-        let distill = (mu.clone() - teacher_t).powi_scalar(2).mean();
+        let teacher_t = Tensor::<3>::from_data(TensorData::new(teacher_chunk, [nd, h, da]), &dev);
+        let distill = (mu.clone().narrow(0, 0, nd) - teacher_t)
+            .powi_scalar(2)
+            .mean();
         let bc = (mu.clone() - data_actions).powi_scalar(2).mean();
         let (p1, p2) = self.q.forward(mu, &ctx);
         let q_pi = (p1 + p2).mul_scalar(0.5);

@@ -40,7 +40,8 @@ pub use any_policy::{AnyPolicy, ChunkPolicy, ParamCounts, load_any_policy};
 pub use batch::{Batch, ChunkDataset};
 pub use checkpoint::{WeightsBlob, fine_tune_trainer, load_policy, load_trainer, save_checkpoint};
 pub use config::{
-    Backbone, BaselineSource, NormalizationMode, PolicyConfig, PotentialCoupling, TimeSampling,
+    Backbone, BaselineSource, BaselineState, NormalizationMode, PolicyConfig, PotentialCoupling,
+    TimeSampling,
 };
 pub use methods::Method;
 pub use normalize::Normalizer;

@@ -212,7 +212,9 @@ impl Trainer {
             );
         }
         anyhow::ensure!(
-            batch.actions.len() == b * h * da && batch.obs.len() == b * cfg.obs_dim,
+            batch.actions.len() == b * h * da
+                && batch.obs.len() == b * cfg.obs_dim
+                && (batch.entry_obs.is_empty() || batch.entry_obs.len() == b * cfg.obs_dim),
             "batch shape does not match the policy (B={b}, H={h}, d_a={da}, obs_dim={})",
             cfg.obs_dim
         );
@@ -247,7 +249,12 @@ impl Trainer {
                 Some(ema) => ema.clone(),
                 None => self.model.valid(),
             };
-            let ctx = context_tensors(batch, &plain);
+            // At the chunk's own state (the paper) or where its stage attempt began.
+            let ctx = Context::from_host(
+                batch.baseline_obs(self.config.baseline_state).to_vec(),
+                batch.task.clone(),
+                &plain,
+            );
             let x0p = Tensor::<3>::from_data(TensorData::new(x0.clone(), [b, h, t]), &plain);
             let cond = net.encode(&ctx);
             let v_hat = baseline_value(boundary_estimate(&net, x0p, cond, baseline_nfe));

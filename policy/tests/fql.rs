@@ -87,11 +87,25 @@ fn mean_student_action(policy: &FqlPolicy, z: Tensor<3>, ctx: &Context) -> f32 {
 }
 
 #[test]
+fn the_distillation_sub_batch_is_the_batch_head_or_all_of_it() {
+    let config = FqlConfig::new(tiny_critic());
+    assert_eq!(config.distill_chunks(128), 32, "the default sub-batch");
+    assert_eq!(config.distill_chunks(20), 20, "never more than the batch");
+    assert_eq!(
+        config.with_distill_batch(0).distill_chunks(128),
+        128,
+        "0: all"
+    );
+}
+
+#[test]
 fn distillation_loss_falls_and_the_teacher_stays_frozen() {
     // The teacher maps noise onto the two modes +-1 in 20 Euler steps; the student starts as the
-    // teacher used with one step (close to the conditional mean 0) and must learn the map.
+    // teacher used with one step (close to the conditional mean 0) and must learn the map, from
+    // a distillation term estimated on 16 of each batch's 64 chunks.
     let bc = teacher(1000, half_half);
     let config = FqlConfig::new(tiny_critic())
+        .with_distill_batch(16)
         .with_alpha_q(0.0)
         .with_alpha_bc(0.0)
         .with_alpha_distill(1.0)

@@ -316,6 +316,7 @@ fn random_transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) 
     let batch = Batch {
         size,
         obs: (0..size * config.obs_dim).map(|_| rng.random()).collect(),
+        entry_obs: vec![],
         task: (0..size).map(|i| (i % 2) as i64).collect(),
         actions: (0..size * h * config.action_dim)
             .map(|_| rng.random::<f32>() * 2.0 - 1.0)

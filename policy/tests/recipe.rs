@@ -12,8 +12,8 @@ use foresight_policy::sampler::Decision;
 use foresight_policy::trainer::ema_decay_at;
 use foresight_policy::transitions::TransitionDataset;
 use foresight_policy::{
-    Batch, ChunkDataset, Method, NormalizationMode, Normalizer, Policy, PolicyConfig, Trainer,
-    load_policy, load_trainer, save_checkpoint,
+    BaselineState, Batch, ChunkDataset, Method, NormalizationMode, Normalizer, Policy,
+    PolicyConfig, Trainer, load_policy, load_trainer, save_checkpoint,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -331,4 +331,58 @@ fn the_schedule_drives_the_step_learning_rate() {
     for (g, w) in lrs.iter().zip(want) {
         assert!((g - w).abs() < 1e-8, "{lrs:?}");
     }
+}
+
+#[test]
+fn each_chunk_carries_the_observation_where_its_stage_attempt_began() {
+    let config = anchored_config();
+    let mut ep = episode(6);
+    ep.labels.as_mut().unwrap().stage_of_step = vec![0, 0, 1, 1, 1, 2];
+    assert_eq!(
+        foresight_policy::batch::stage_entries(&[0, 0, 1, 1, 1, 2]),
+        vec![0, 0, 2, 2, 2, 5]
+    );
+    let mut data = ChunkDataset::new(&config, normalizer());
+    data.push(&ep).unwrap();
+    for (t, entry) in [0, 0, 2, 2, 2, 5].into_iter().enumerate() {
+        let b = data.batch(&[t]);
+        let mut want = obs_at(entry);
+        normalizer().normalize_obs(&mut want);
+        assert_eq!(b.entry_obs, want, "step {t}: its attempt began at {entry}");
+        assert_eq!(b.baseline_obs(BaselineState::StageEntry), &want[..]);
+        assert_eq!(b.baseline_obs(BaselineState::Chunk), &b.obs[..]);
+    }
+}
+
+/// With `baseline_state = stage_entry` the one-step baseline is read at the batch's entry
+/// observations: the same as at the chunk where they are the chunk's own, different elsewhere.
+#[test]
+fn the_stage_entry_baseline_reads_the_entry_observation() {
+    let chunk = tiny_config(Method::Decoupled);
+    let entry = chunk.clone().with_baseline_state(BaselineState::StageEntry);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut batch = mixed_quality_batch(&mut rng, 64, chunk.horizon, |c| c, None);
+    let step = |config: &PolicyConfig, batch: &Batch| {
+        Trainer::new(config.clone(), identity(config))
+            .unwrap()
+            .train_step(batch)
+            .unwrap()
+    };
+    batch.entry_obs = batch.obs.clone();
+    let (a, b) = (step(&chunk, &batch), step(&entry, &batch));
+    assert_eq!(
+        a.mean_weight, b.mean_weight,
+        "entry = chunk: the same weights"
+    );
+    batch.entry_obs = batch.obs.iter().map(|c| 1.0 - c).collect();
+    let (a, b) = (step(&chunk, &batch), step(&entry, &batch));
+    assert_eq!(
+        a.mean_weight,
+        step(&chunk, &batch).mean_weight,
+        "the chunk baseline ignores the entry observations"
+    );
+    assert_ne!(
+        a.mean_weight, b.mean_weight,
+        "the stage-entry baseline reads them"
+    );
 }

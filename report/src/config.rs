@@ -21,6 +21,10 @@ pub struct ReproduceConfig {
     pub methods: Vec<Method>,
     /// Gradient steps per method.
     pub steps: u64,
+    /// Gradient steps of IDQL's critic and of FQL's student + critic (their flows train for
+    /// `steps`); 0: as many as `steps`.
+    #[serde(default)]
+    pub critic_steps: u64,
     /// Training seeds per method: run i trains from init and sampling seed `model.seed + i`
     /// (PolicyConfig.seed) on the same data, and every run is evaluated on the same fixed trial
     /// seeds. SR is reported as the mean over seeds with a Wilson interval over trials x seeds.
@@ -107,6 +111,7 @@ impl ReproduceConfig {
             out_dir: PathBuf::from("reports/full"),
             methods: Method::ALL.to_vec(),
             steps: 6000,
+            critic_steps: 0,
             seeds: 3,
             batch_size: learner.batch_size,
             model: learner.model,
@@ -147,6 +152,15 @@ impl ReproduceConfig {
             timing_steps: 60,
             curve_stride: 4,
             ..ReproduceConfig::full(dataset)
+        }
+    }
+
+    /// Gradient steps of the separate critics (`critic_steps`, 0: `steps`).
+    pub fn critic_steps_or_steps(&self) -> u64 {
+        if self.critic_steps == 0 {
+            self.steps
+        } else {
+            self.critic_steps
         }
     }
 

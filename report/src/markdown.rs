@@ -244,8 +244,16 @@ pub fn render(r: &Results, written: &[&str]) -> String {
         .collect();
     let _ = writeln!(
         s,
-        "| training | {} steps per method and seed, batch {}, tau {}; {} training seed(s) per method (init and sampling seed {}) on the same data |",
+        "| training | {} steps per method and seed{}, batch {}, tau {}; {} training seed(s) per method (init and sampling seed {}) on the same data |",
         c.steps,
+        if c.methods.iter().any(|m| m.has_separate_critic()) {
+            format!(
+                "; IDQL's critic and FQL's student + critic {} steps",
+                c.critic_steps_or_steps()
+            )
+        } else {
+            String::new()
+        },
         c.batch_size,
         c.model.tau,
         c.seeds,

@@ -327,7 +327,7 @@ fn train_method(
 
 /// IDQL and FQL through the learner's `baselines::train_method` on the same data and
 /// backbone: the BC flow for `cfg.steps` (fine-tuned from the base when there is one), then the
-/// critic (IDQL) or the student and critic (FQL) for as many steps.
+/// critic (IDQL) or the student and critic (FQL) for `cfg.critic_steps` (0: as many).
 #[allow(clippy::too_many_arguments)]
 fn train_separate_critic(
     method: Method,
@@ -340,7 +340,8 @@ fn train_separate_critic(
     hooks: &Hooks,
 ) -> anyhow::Result<(AnyPolicy, TrainRun)> {
     let label = train_label(cfg, method, seed);
-    let total = 2 * cfg.steps;
+    let critic_steps = cfg.critic_steps_or_steps();
+    let total = cfg.steps + critic_steps;
     let mut done = 0u64;
     let trained = foresight_learner::baselines::train_method(
         method,
@@ -349,7 +350,7 @@ fn train_separate_critic(
         episodes,
         &foresight_learner::config::BaselineSettings::default(),
         cfg.steps,
-        cfg.steps,
+        critic_steps,
         cfg.batch_size,
         init.map(|b| b.policy),
         &mut |_, _, _| {

@@ -22,7 +22,7 @@ pub enum ExportFormat {
 
 #[derive(Args)]
 pub struct ExportArgs {
-    /// A ForesightFlow policy checkpoint (e.g. data/base-v9).
+    /// A ForesightFlow policy checkpoint (e.g. data/base-v10).
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Target format.

@@ -22,6 +22,9 @@ pub struct ReproduceArgs {
     /// Gradient steps per method (default: 2000 quick, 6000 full).
     #[arg(long)]
     pub steps: Option<u64>,
+    /// Gradient steps of IDQL's critic and of FQL's student + critic (default: as `--steps`).
+    #[arg(long)]
+    pub critic_steps: Option<u64>,
     /// Training seeds per method (default: 3): each trains from its own init and sampling seed
     /// on the same data and is evaluated on the same trial seeds; SR is the mean over seeds with
     /// a 95 % Wilson interval over trials x seeds.
@@ -76,6 +79,10 @@ pub struct ReproduceArgs {
     /// regression never moves the features the actions use.
     #[arg(long, conflicts_with = "potential_readout")]
     pub potential_trunk: bool,
+    /// Read the one-step baseline of the ForesightFlow methods where each chunk's stage attempt
+    /// began instead of at the chunk (`model.baseline_state = "stage_entry"`).
+    #[arg(long)]
+    pub baseline_at_stage_entry: bool,
     /// Transformer blocks of the backbone (default: the learner's).
     #[arg(long)]
     pub depth: Option<usize>,
@@ -140,6 +147,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     if let Some(v) = args.steps {
         cfg.steps = v;
     }
+    if let Some(v) = args.critic_steps {
+        cfg.critic_steps = v;
+    }
     if let Some(v) = args.trials {
         cfg.trials = v;
     }
@@ -180,6 +190,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     if args.potential_trunk {
         cfg.model.potential_coupling = foresight_policy::PotentialCoupling::Separate;
+    }
+    if args.baseline_at_stage_entry {
+        cfg.model.baseline_state = foresight_policy::BaselineState::StageEntry;
     }
     if let Some(v) = args.depth {
         cfg.model.depth = v;

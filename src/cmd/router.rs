@@ -57,7 +57,7 @@ impl ServiceConfig for RouterConfig {
             return Err(
                 "access_control.enabled is true but zenoh.tls is not set; the rules \
                  name certificate common names, so set zenoh.tls.ca, zenoh.tls.cert and \
-                 zenoh.tls.key (`foresight certs init DIR`) and listen on tls/..."
+                 zenoh.tls.key (`foresight certs init DIR`) and listen on quic/... or tls/..."
                     .into(),
             );
         }

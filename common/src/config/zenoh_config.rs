@@ -58,7 +58,8 @@ pub struct ZenohConfig {
     /// Maximum period between connection retries, in milliseconds.
     pub retry_period_max_ms: u64,
     /// TLS with mutual authentication (docs/security.md): the CA, this service's certificate
-    /// and its key, as `foresight certs init DIR` writes them. Endpoints are then `tls/...`.
+    /// and its key, as `foresight certs init DIR` writes them. Endpoints are then `quic/...` or
+    /// `tls/...` ([`SECURE_PROTOCOLS`]).
     pub tls: TlsConfig,
     /// A zenoh configuration file (zenoh's own JSON5 format) the session starts from, for
     /// any zenoh setting foresight has no key for. The keys of this section are applied on
@@ -69,6 +70,19 @@ pub struct ZenohConfig {
     /// nested table `[zenoh.raw.transport.link.tls]`; every leaf is set at its `/`-joined
     /// path with zenoh's `insert_json5`.
     pub raw: BTreeMap<String, serde_json::Value>,
+}
+
+/// The link protocols a service with `zenoh.tls` set speaks, both with mutual authentication
+/// from the same `transport/link/tls` settings: QUIC (quinn; the deploy default, since zenoh's
+/// TLS-over-TCP link reads and writes one rustls stream concurrently, eclipse-zenoh/zenoh#2557)
+/// and TLS over TCP.
+pub const SECURE_PROTOCOLS: [&str; 2] = ["quic", "tls"];
+
+/// Whether `endpoint` is one of [`SECURE_PROTOCOLS`].
+pub fn is_tls_endpoint(endpoint: &str) -> bool {
+    SECURE_PROTOCOLS
+        .iter()
+        .any(|p| endpoint.strip_prefix(p).is_some_and(|r| r.starts_with('/')))
 }
 
 /// `[zenoh.tls]`: the three PEM files of one service (`foresight certs init DIR` writes
@@ -213,11 +227,12 @@ impl ZenohConfig {
             ("zenoh.listen", &self.listen),
         ] {
             for ep in eps {
-                let tls = ep.starts_with("tls/");
+                let tls = is_tls_endpoint(ep);
                 if self.tls.enabled() && !tls {
                     return Err(format!(
                         "{key}: `{ep}` is not TLS but zenoh.tls is set, so it would be refused \
-                         (or bypass TLS); write it as `tls/<host>:<port>`"
+                         (or bypass TLS); write it as `quic/<host>:<port>` (QUIC, TLS 1.3) or \
+                         `tls/<host>:<port>`"
                     ));
                 }
                 if tls && !self.tls.enabled() && !passed_through {
@@ -312,7 +327,7 @@ impl ZenohConfig {
                 path(&self.tls.key),
             );
             for (k, v) in [
-                ("transport/link/protocols", json(&["tls"])),
+                ("transport/link/protocols", json(&SECURE_PROTOCOLS)),
                 ("transport/link/tls/root_ca_certificate", ca),
                 ("transport/link/tls/listen_certificate", cert.clone()),
                 ("transport/link/tls/listen_private_key", key.clone()),
@@ -419,7 +434,14 @@ mod tests {
                 .unwrap()
                 .contains("actor.pem")
         );
+        assert_eq!(
+            c.get_json("transport/link/protocols").unwrap(),
+            r#"["quic","tls"]"#
+        );
+        z.connect = vec!["quic/127.0.0.1:7447".into()];
+        z.validate().unwrap();
         z.connect = vec!["tcp/127.0.0.1:7447".into()];
         assert!(z.validate().unwrap_err().contains("not TLS"));
+        assert!(!is_tls_endpoint("quicx/127.0.0.1:7447"));
     }
 }

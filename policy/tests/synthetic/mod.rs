@@ -34,6 +34,7 @@ fn batch_of(
     let mut b = Batch {
         size,
         obs: vec![],
+        entry_obs: vec![],
         task: vec![],
         actions: vec![],
         y: vec![],

@@ -11,10 +11,11 @@ pub const INFO: TaskInfo = TaskInfo {
     build: |w, rng| Box::new(PickTrash::build(w, rng)),
 };
 
-/// Inner half-widths of the trash bin. Suite v8 calibration: 35 mm (v7: 40 mm, v6: 50 mm,
-/// v1-v5: 70 mm), a ball centre within 13 mm of the bin's: BC fine-tuned on v8's data
-/// completed pick_trash in 77 % with the v7 bin (docs/results.md, "What v8 is").
-const BIN_IN: [f32; 2] = [0.035, 0.035];
+/// Inner half-widths of the trash bin. Suite v10 calibration: 32 mm, a ball centre within 10
+/// mm of the bin's (v8-v9: 35 mm, v7: 40 mm, v6: 50 mm, v1-v5: 70 mm): BC fine-tuned on v9's
+/// data completed pick_trash in 74.4 % over 3 seeds, above rule 1's 70 % (docs/results.md,
+/// "What v10 is").
+const BIN_IN: [f32; 2] = [0.032, 0.032];
 const BIN_WALL: f32 = 0.10;
 const BIN_T: f32 = 0.008;
 const BALL_R: f32 = 0.022;
