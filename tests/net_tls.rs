@@ -4,7 +4,8 @@
 //! endpoint or with a certificate of another CA cannot connect; an actor's certificate cannot
 //! publish weights, acks or labeled episodes (nothing reaches the subscribers), while the
 //! legitimate flow (raw episode -> a real labeler process -> learner, weights put and get,
-//! acks) works through the same router.
+//! acks) works through the same router. The same holds on a QUIC router (`quic/`, the compose
+//! cluster's links).
 
 mod support;
 

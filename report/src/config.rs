@@ -22,9 +22,11 @@ pub struct ReproduceConfig {
     /// Gradient steps per method.
     pub steps: u64,
     /// Gradient steps of IDQL's critic and of FQL's student + critic (their flows train for
-    /// `steps`); 0: as many as `steps`.
+    /// `steps`); `None`: half of `steps`. IDQL's critic step costs 2.8x a flow step and FQL's
+    /// student step (the teacher's ODE inside) about 5x, so at half the steps six methods x 3
+    /// seeds fit in 90 minutes on 2 cores (docs/benchmarks.md).
     #[serde(default)]
-    pub critic_steps: u64,
+    pub critic_steps: Option<u64>,
     /// Training seeds per method: run i trains from init and sampling seed `model.seed + i`
     /// (PolicyConfig.seed) on the same data, and every run is evaluated on the same fixed trial
     /// seeds. SR is reported as the mean over seeds with a Wilson interval over trials x seeds.
@@ -111,7 +113,7 @@ impl ReproduceConfig {
             out_dir: PathBuf::from("reports/full"),
             methods: Method::ALL.to_vec(),
             steps: 6000,
-            critic_steps: 0,
+            critic_steps: None,
             seeds: 3,
             batch_size: learner.batch_size,
             model: learner.model,
@@ -155,13 +157,9 @@ impl ReproduceConfig {
         }
     }
 
-    /// Gradient steps of the separate critics (`critic_steps`, 0: `steps`).
-    pub fn critic_steps_or_steps(&self) -> u64 {
-        if self.critic_steps == 0 {
-            self.steps
-        } else {
-            self.critic_steps
-        }
+    /// Gradient steps of the separate critics (`critic_steps`, by default half of `steps`).
+    pub fn separate_critic_steps(&self) -> u64 {
+        self.critic_steps.unwrap_or(self.steps.div_ceil(2))
     }
 
     pub fn validate(&self) -> anyhow::Result<()> {
@@ -195,6 +193,10 @@ impl ReproduceConfig {
         anyhow::ensure!(
             self.steps > 0 && self.batch_size > 0,
             "steps and batch size must be >= 1"
+        );
+        anyhow::ensure!(
+            self.critic_steps != Some(0),
+            "critic_steps must be >= 1 (leave it out for half of `steps`)"
         );
         anyhow::ensure!(self.trials > 0 && self.k > 0, "trials and K must be >= 1");
         anyhow::ensure!(self.seeds >= 1, "seeds must be >= 1");

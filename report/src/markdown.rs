@@ -249,7 +249,7 @@ pub fn render(r: &Results, written: &[&str]) -> String {
         if c.methods.iter().any(|m| m.has_separate_critic()) {
             format!(
                 "; IDQL's critic and FQL's student + critic {} steps",
-                c.critic_steps_or_steps()
+                c.separate_critic_steps()
             )
         } else {
             String::new()
@@ -677,7 +677,11 @@ pub fn render(r: &Results, written: &[&str]) -> String {
             tr.method.name(),
             tr.seed,
             tr.policy_seed,
-            tr.steps,
+            if tr.critic_steps > 0 {
+                format!("{} + {} critic", tr.steps, tr.critic_steps)
+            } else {
+                tr.steps.to_string()
+            },
             tr.wall_s,
             tr.steps_per_s,
             tr.final_loss,

@@ -37,6 +37,10 @@ pub struct TrainRun {
     #[serde(default)]
     pub policy_seed: u64,
     pub steps: u64,
+    /// Steps of the separate critic (IDQL) or of the student + critic (FQL); 0 for the flow
+    /// methods.
+    #[serde(default)]
+    pub critic_steps: u64,
     pub wall_s: f64,
     pub steps_per_s: f64,
     /// Mean loss over the last 10 % of steps.
@@ -317,6 +321,7 @@ fn train_method(
         seed,
         policy_seed,
         steps: cfg.steps,
+        critic_steps: 0,
         wall_s,
         steps_per_s: cfg.steps as f64 / wall_s.max(1e-9),
         final_loss: tail_loss.iter().sum::<f64>() / tail_loss.len().max(1) as f64,
@@ -327,7 +332,7 @@ fn train_method(
 
 /// IDQL and FQL through the learner's `baselines::train_method` on the same data and
 /// backbone: the BC flow for `cfg.steps` (fine-tuned from the base when there is one), then the
-/// critic (IDQL) or the student and critic (FQL) for `cfg.critic_steps` (0: as many).
+/// critic (IDQL) or the student and critic (FQL) for `cfg.separate_critic_steps()`.
 #[allow(clippy::too_many_arguments)]
 fn train_separate_critic(
     method: Method,
@@ -340,7 +345,7 @@ fn train_separate_critic(
     hooks: &Hooks,
 ) -> anyhow::Result<(AnyPolicy, TrainRun)> {
     let label = train_label(cfg, method, seed);
-    let critic_steps = cfg.critic_steps_or_steps();
+    let critic_steps = cfg.separate_critic_steps();
     let total = cfg.steps + critic_steps;
     let mut done = 0u64;
     let trained = foresight_learner::baselines::train_method(
@@ -375,8 +380,9 @@ fn train_separate_critic(
         seed,
         policy_seed: base.seed,
         steps: cfg.steps,
+        critic_steps,
         wall_s,
-        steps_per_s: cfg.steps as f64 / wall_s.max(1e-9),
+        steps_per_s: (cfg.steps + critic_steps) as f64 / wall_s.max(1e-9),
         final_loss: trained
             .report
             .phases

@@ -29,6 +29,16 @@ fn idql_and_fql_join_the_reproduction() {
     let results = support::run(&cfg);
     let trained: Vec<Method> = results.training.iter().map(|t| t.method).collect();
     assert_eq!(trained, cfg.methods);
+    // The critics train half the flow's steps unless told otherwise.
+    assert_eq!(cfg.separate_critic_steps(), cfg.steps.div_ceil(2));
+    for t in &results.training {
+        let want = if t.method.has_separate_critic() {
+            cfg.separate_critic_steps()
+        } else {
+            0
+        };
+        assert_eq!(t.critic_steps, want, "{:?}", t.method);
+    }
     let plan: Vec<(Method, usize)> = results.evaluation.iter().map(|e| (e.method, e.k)).collect();
     assert_eq!(
         plan,

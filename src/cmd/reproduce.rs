@@ -22,7 +22,8 @@ pub struct ReproduceArgs {
     /// Gradient steps per method (default: 2000 quick, 6000 full).
     #[arg(long)]
     pub steps: Option<u64>,
-    /// Gradient steps of IDQL's critic and of FQL's student + critic (default: as `--steps`).
+    /// Gradient steps of IDQL's critic and of FQL's student + critic (default: half of
+    /// `--steps`).
     #[arg(long)]
     pub critic_steps: Option<u64>,
     /// Training seeds per method (default: 3): each trains from its own init and sampling seed
@@ -148,7 +149,7 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
         cfg.steps = v;
     }
     if let Some(v) = args.critic_steps {
-        cfg.critic_steps = v;
+        cfg.critic_steps = Some(v);
     }
     if let Some(v) = args.trials {
         cfg.trials = v;
