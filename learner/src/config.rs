@@ -183,8 +183,8 @@ pub struct LearnerConfig {
     /// Publish weights every this many steps.
     pub publish_every: u64,
     /// And at most once per this many seconds: a version is megabytes to every actor, and a
-    /// flood of them closes zenoh transports under congestion (docs/security.md, "Known
-    /// problems"). A step count that comes sooner waits for the interval (0: no floor).
+    /// flood of them closes zenoh transports under congestion. A step count that comes sooner
+    /// waits for the interval (0: no floor).
     pub publish_min_interval_s: f64,
     /// Checkpoint every this many steps.
     pub checkpoint_every: u64,
