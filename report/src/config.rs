@@ -40,6 +40,10 @@ pub struct ReproduceConfig {
     /// The peak learning rate of every method fine-tuning from the base (the learner's
     /// `fine_tune_learning_rate` unless overridden).
     pub fine_tune_learning_rate: f64,
+    /// IDQL's and FQL's settings (the learner's `[baselines]`; its `critic_steps` is not used
+    /// here, `critic_steps` above is).
+    #[serde(default)]
+    pub baselines: foresight_learner::config::BaselineSettings,
     /// The base policy every flow method fine-tunes from (`foresight pretrain`; ensured first:
     /// reused when its `base.json` matches, trained otherwise); `None` trains from scratch.
     /// With a base, the methods keep its normalizer.
@@ -118,6 +122,7 @@ impl ReproduceConfig {
             batch_size: learner.batch_size,
             model: learner.model,
             fine_tune_learning_rate: learner.fine_tune_learning_rate,
+            baselines: learner.baselines.clone(),
             base: Some(PathBuf::from(foresight_learner::pretrain::DEFAULT_BASE_DIR)),
             base_steps: default_base_steps(),
             base_experts: default_base_experts(),

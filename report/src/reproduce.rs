@@ -353,7 +353,7 @@ fn train_separate_critic(
         base,
         normalizer,
         episodes,
-        &foresight_learner::config::BaselineSettings::default(),
+        &cfg.baselines,
         cfg.steps,
         critic_steps,
         cfg.batch_size,

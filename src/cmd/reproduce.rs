@@ -80,6 +80,9 @@ pub struct ReproduceArgs {
     /// regression never moves the features the actions use.
     #[arg(long, conflicts_with = "potential_readout")]
     pub potential_trunk: bool,
+    /// FQL's distillation weight alpha (default: Table 13's 10; FQL's paper tunes it per task).
+    #[arg(long)]
+    pub fql_alpha_distill: Option<f64>,
     /// Read the one-step baseline of the ForesightFlow methods where each chunk's stage attempt
     /// began instead of at the chunk (`model.baseline_state = "stage_entry"`).
     #[arg(long)]
@@ -191,6 +194,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     if args.potential_trunk {
         cfg.model.potential_coupling = foresight_policy::PotentialCoupling::Separate;
+    }
+    if let Some(v) = args.fql_alpha_distill {
+        cfg.baselines.fql.alpha_distill = v;
     }
     if args.baseline_at_stage_entry {
         cfg.model.baseline_state = foresight_policy::BaselineState::StageEntry;
