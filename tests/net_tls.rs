@@ -114,6 +114,20 @@ fn with_cert(mut z: ZenohConfig, dir: &Path, role: &str) -> ZenohConfig {
     z
 }
 
+/// A client that trusts the cluster's CA but has no certificate of its own cannot open a
+/// session on `endpoint`.
+fn refused_without_a_certificate(endpoint: &str, ns: &str) {
+    let mut no_cert = bounded_client(endpoint, ns);
+    no_cert.raw.insert(
+        "transport/link/tls/root_ca_certificate".into(),
+        serde_json::json!(certs().join("ca.pem").display().to_string()),
+    );
+    let e = no_cert
+        .open()
+        .expect_err("a client without a certificate connected");
+    eprintln!("{endpoint}, no certificate: {e:#}");
+}
+
 fn session(endpoint: &str, ns: &str, role: &str) -> (zenoh::Session, Keys) {
     let z = with_cert(bounded_client(endpoint, ns), certs(), role);
     let s = z
@@ -159,15 +173,7 @@ fn without_a_certificate_of_the_ca_nothing_connects() {
     let start = Instant::now();
 
     // TLS that trusts the router but has no certificate of its own.
-    let mut no_cert = bounded_client(&endpoint, &ns);
-    no_cert.raw.insert(
-        "transport/link/tls/root_ca_certificate".into(),
-        serde_json::json!(certs().join("ca.pem").display().to_string()),
-    );
-    let e = no_cert
-        .open()
-        .expect_err("a client without a certificate connected");
-    eprintln!("no certificate: {e:#}");
+    refused_without_a_certificate(&endpoint, &ns);
 
     // Plain TCP on the TLS port.
     let port = endpoint.rsplit(':').next().unwrap();
@@ -204,15 +210,7 @@ fn quic_links_are_mutually_authenticated_and_obey_the_rules() {
     let (_router, endpoint, _) = secure_router(&ns, true, "quic", &[]);
     assert!(endpoint.starts_with("quic/"));
 
-    let mut no_cert = bounded_client(&endpoint, &ns);
-    no_cert.raw.insert(
-        "transport/link/tls/root_ca_certificate".into(),
-        serde_json::json!(certs().join("ca.pem").display().to_string()),
-    );
-    let e = no_cert
-        .open()
-        .expect_err("a QUIC client without a certificate connected");
-    eprintln!("quic, no certificate: {e:#}");
+    refused_without_a_certificate(&endpoint, &ns);
 
     let (actor, keys) = session(&endpoint, &ns, "actor");
     let (learner, _) = session(&endpoint, &ns, "learner");
