@@ -363,6 +363,7 @@ mod tests {
             ("backbone", _) => one("mlp".into()),
             ("objective", _) => one("bc".into()),
             ("potential_coupling", _) => one("separate".into()),
+            ("baseline_state", _) => one("stage_entry".into()),
             ("normalization", _) => one("mean_std".into()),
             ("baseline", _) => vec![
                 (var("__KIND"), "ema".into()),

@@ -137,6 +137,7 @@ impl BaseInfo {
             .with_clip_m(had.clip_m)
             .with_baseline(had.baseline)
             .with_baseline_nfe(had.baseline_nfe)
+            .with_baseline_state(had.baseline_state)
             .with_rollout_action_weight(had.rollout_action_weight)
             .with_demonstration_potential_weight(had.demonstration_potential_weight)
             .with_potential_trains_trunk(had.potential_trains_trunk)
@@ -427,9 +428,11 @@ mod tests {
         asked.model.demonstration_potential_weight = 0.0;
         asked.model.potential_trains_trunk = false;
         asked.model.potential_coupling = foresight_policy::PotentialCoupling::Readout;
+        asked.model.baseline_state = foresight_policy::BaselineState::StageEntry;
         assert!(
             base.matches(&asked),
-            "tau, clip, baseline, noise scale, source weights, potential gradient, coupling and width"
+            "tau, clip, baseline and where it is read, noise scale, source weights, potential \
+             gradient, coupling and width"
         );
         let mut asked = PretrainSettings::default();
         asked.model.learning_rate *= 2.0;
