@@ -61,6 +61,8 @@ pub(crate) struct ChunkLayout {
     tasks: Vec<String>,
     anchors: Vec<[usize; 2]>,
     normalizer: Normalizer,
+    /// Fill [`Batch::entry_obs`] (only `BaselineState::StageEntry` reads it).
+    entry_obs: bool,
 }
 
 impl ChunkLayout {
@@ -72,6 +74,7 @@ impl ChunkLayout {
             tasks: config.tasks.clone(),
             anchors: config.action_anchors.clone(),
             normalizer,
+            entry_obs: config.baseline_state == crate::config::BaselineState::StageEntry,
         }
     }
 
@@ -117,7 +120,7 @@ impl ChunkLayout {
         Batch {
             size: 0,
             obs: Vec::with_capacity(n * self.obs_dim),
-            entry_obs: Vec::with_capacity(n * self.obs_dim),
+            entry_obs: Vec::with_capacity(if self.entry_obs { n * self.obs_dim } else { 0 }),
             task: Vec::with_capacity(n),
             actions: Vec::with_capacity(n * self.horizon * self.action_dim),
             y: Vec::with_capacity(n),
@@ -133,9 +136,11 @@ impl ChunkLayout {
         let (h, da, dobs) = (self.horizon, self.action_dim, self.obs_dim);
         b.size += 1;
         b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
-        let e = ep.stage_entry[t] as usize;
-        b.entry_obs
-            .extend_from_slice(&ep.obs[e * dobs..(e + 1) * dobs]);
+        if self.entry_obs {
+            let e = ep.stage_entry[t] as usize;
+            b.entry_obs
+                .extend_from_slice(&ep.obs[e * dobs..(e + 1) * dobs]);
+        }
         b.task.push(ep.task);
         let start = b.actions.len();
         if t + h <= ep.len() {
@@ -308,9 +313,11 @@ impl Batch {
             success: vec![],
             demonstration: vec![],
         };
+        // Entry observations only where some part has them (a part without: its own obs).
+        let with_entry = parts.iter().any(|p| !p.entry_obs.is_empty());
         for p in parts {
             out.size += p.size;
-            if p.entry_obs.is_empty() {
+            if with_entry && p.entry_obs.is_empty() {
                 out.entry_obs.extend_from_slice(&p.obs);
             } else {
                 out.entry_obs.extend(p.entry_obs);

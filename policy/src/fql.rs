@@ -233,9 +233,16 @@ impl FqlTrainer {
         // `nd` chunks), BC anchor, Q.
         let z = self.noise(b * h * tok);
         let nd = self.config.distill_chunks(b);
-        let teacher_z = Tensor::<3>::from_data(TensorData::new(z.clone(), [b, h, tok]), &plain)
-            .narrow(0, 0, nd);
-        let teacher_ctx = context_tensors(&t.batch, &plain).head(nd);
+        let teacher_z = Tensor::<3>::from_data(
+            TensorData::new(z[..nd * h * tok].to_vec(), [nd, h, tok]),
+            &plain,
+        );
+        let obs_dim = self.policy_config.obs_dim;
+        let teacher_ctx = Context::from_host(
+            t.batch.obs[..nd * obs_dim].to_vec(),
+            t.batch.task[..nd].to_vec(),
+            &plain,
+        );
         let teacher_chunk = host_3(teacher_actions(
             &self.teacher,
             teacher_z,

@@ -335,9 +335,13 @@ fn the_schedule_drives_the_step_learning_rate() {
 
 #[test]
 fn each_chunk_carries_the_observation_where_its_stage_attempt_began() {
-    let config = anchored_config();
+    let config = anchored_config().with_baseline_state(BaselineState::StageEntry);
     let mut ep = episode(6);
     ep.labels.as_mut().unwrap().stage_of_step = vec![0, 0, 1, 1, 1, 2];
+    // The paper's baseline reads no entry observations, so none are copied.
+    let mut plain = ChunkDataset::new(&anchored_config(), normalizer());
+    plain.push(&ep).unwrap();
+    assert!(plain.batch(&[3]).entry_obs.is_empty());
     assert_eq!(
         foresight_policy::batch::stage_entries(&[0, 0, 1, 1, 1, 2]),
         vec![0, 0, 2, 2, 2, 5]
@@ -369,16 +373,15 @@ fn the_stage_entry_baseline_reads_the_entry_observation() {
             .unwrap()
     };
     batch.entry_obs = batch.obs.clone();
-    let (a, b) = (step(&chunk, &batch), step(&entry, &batch));
+    let (a0, b) = (step(&chunk, &batch), step(&entry, &batch));
     assert_eq!(
-        a.mean_weight, b.mean_weight,
+        a0.mean_weight, b.mean_weight,
         "entry = chunk: the same weights"
     );
     batch.entry_obs = batch.obs.iter().map(|c| 1.0 - c).collect();
     let (a, b) = (step(&chunk, &batch), step(&entry, &batch));
     assert_eq!(
-        a.mean_weight,
-        step(&chunk, &batch).mean_weight,
+        a.mean_weight, a0.mean_weight,
         "the chunk baseline ignores the entry observations"
     );
     assert_ne!(

@@ -79,7 +79,7 @@ pub struct ZenohConfig {
 pub const SECURE_PROTOCOLS: [&str; 2] = ["quic", "tls"];
 
 /// Whether `endpoint` is one of [`SECURE_PROTOCOLS`].
-pub fn is_tls_endpoint(endpoint: &str) -> bool {
+pub fn is_secure_endpoint(endpoint: &str) -> bool {
     SECURE_PROTOCOLS
         .iter()
         .any(|p| endpoint.strip_prefix(p).is_some_and(|r| r.starts_with('/')))
@@ -227,7 +227,7 @@ impl ZenohConfig {
             ("zenoh.listen", &self.listen),
         ] {
             for ep in eps {
-                let tls = is_tls_endpoint(ep);
+                let tls = is_secure_endpoint(ep);
                 if self.tls.enabled() && !tls {
                     return Err(format!(
                         "{key}: `{ep}` is not TLS but zenoh.tls is set, so it would be refused \
@@ -442,6 +442,6 @@ mod tests {
         z.validate().unwrap();
         z.connect = vec!["tcp/127.0.0.1:7447".into()];
         assert!(z.validate().unwrap_err().contains("not TLS"));
-        assert!(!is_tls_endpoint("quicx/127.0.0.1:7447"));
+        assert!(!is_secure_endpoint("quicx/127.0.0.1:7447"));
     }
 }

@@ -38,14 +38,6 @@ impl Context {
     pub fn batch_size(&self) -> usize {
         self.obs.dims()[0]
     }
-
-    /// The first `n` rows.
-    pub fn head(self, n: usize) -> Self {
-        Context {
-            obs: self.obs.narrow(0, 0, n),
-            task: self.task.narrow(0, 0, n),
-        }
-    }
 }
 
 #[derive(Module, Debug)]
