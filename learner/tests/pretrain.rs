@@ -229,6 +229,7 @@ fn the_learner_fine_tunes_from_an_init_checkpoint() {
             tasks: vec![TASK.into()],
             threads: 2,
             resume: false,
+            draw: 0,
         },
         |_, _| {},
     )

@@ -52,6 +52,19 @@ pub enum BaselineState {
     StageEntry,
 }
 
+/// How the AWR weights of one batch are scaled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WeightNormalization {
+    /// w = min(M, exp(A / tau)) as is (Eq. 15, the paper).
+    None,
+    /// w / Z(c) (Eq. 7's normalizer, `loss::awr_partition`): every context keeps the total
+    /// weight it has in BC, and only within a context are successes preferred to failures,
+    /// exp(1 / tau) to 1. Unnormalized, a context with V_hat near 0.3 weighs about 2.7x one near
+    /// 0.9 (tau 0.3), so the fit moves off the states the policy already masters.
+    Context,
+}
+
 /// How the potential coordinate enters the velocity field.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -147,6 +160,8 @@ pub struct PolicyConfig {
     pub baseline: BaselineSource,
     #[config(default = "BaselineState::Chunk")]
     pub baseline_state: BaselineState,
+    #[config(default = "WeightNormalization::None")]
+    pub weight_normalization: WeightNormalization,
     /// Euler steps of the baseline pass: 1 is the paper's one-step foresight; more is the
     /// compute ablation.
     #[config(default = 1)]
@@ -362,7 +377,11 @@ impl PolicyConfig {
     /// take their new names ([`rename_legacy_keys`]), and keys it did not know (burn's `Config`
     /// derive has no serde defaults) take their defaults.
     pub fn from_json(json: &[u8]) -> anyhow::Result<Self> {
-        let mut value: serde_json::Value = serde_json::from_slice(json)?;
+        Self::from_json_value(serde_json::from_slice(json)?)
+    }
+
+    /// [`PolicyConfig::from_json`] of an already parsed value.
+    pub fn from_json_value(mut value: serde_json::Value) -> anyhow::Result<Self> {
         rename_legacy_keys(&mut value);
         if let Some(obj) = value.as_object() {
             let get = |k: &str| obj.get(k).cloned().unwrap_or(serde_json::Value::Null);
@@ -407,15 +426,15 @@ pub fn rename_legacy_keys(value: &mut serde_json::Value) {
 }
 
 /// `#[serde(deserialize_with = "foresight_policy::config::deserialize_legacy")]`: a
-/// [`PolicyConfig`] as this or an older build wrote it, its renamed keys read under their new
-/// names ([`rename_legacy_keys`]); unlike [`PolicyConfig::from_json`] no key is defaulted.
+/// [`PolicyConfig`] as this or an older build wrote it ([`PolicyConfig::from_json`]: renamed
+/// keys under their new names, keys it did not know at their defaults), so a base or a report
+/// of an older build stays readable.
 pub fn deserialize_legacy<'de, D: serde::Deserializer<'de>>(
     d: D,
 ) -> Result<PolicyConfig, D::Error> {
     use serde::de::Error as _;
-    let mut value = serde_json::Value::deserialize(d)?;
-    rename_legacy_keys(&mut value);
-    serde_json::from_value(value).map_err(D::Error::custom)
+    let value = serde_json::Value::deserialize(d)?;
+    PolicyConfig::from_json_value(value).map_err(D::Error::custom)
 }
 
 /// Adds to the JSON object `value` every key of the object `defaults` it lacks (one level).
@@ -469,12 +488,22 @@ mod tests {
             "warmup_steps",
             "decay_steps",
             "min_lr_ratio",
+            "weight_normalization",
         ] {
             assert!(m.remove(key).is_some(), "{key}");
         }
         let bytes = serde_json::to_vec(&v).unwrap();
         assert!(serde_json::from_slice::<PolicyConfig>(&bytes).is_err());
         assert_eq!(PolicyConfig::from_json(&bytes).unwrap(), config());
+        // Inside a record (a base's base.json, a report's results.json) as well, so a base of
+        // an older build is still found in the cache.
+        #[derive(Deserialize)]
+        struct Record {
+            #[serde(deserialize_with = "deserialize_legacy")]
+            model: PolicyConfig,
+        }
+        let held: Record = serde_json::from_value(serde_json::json!({ "model": v })).unwrap();
+        assert_eq!(held.model, config());
     }
 
     #[test]

@@ -9,6 +9,17 @@ pub fn awr_weight(advantage: Tensor<1>, tau: f64, clip_m: f64) -> Tensor<1> {
     advantage.div_scalar(tau).exp().clamp_max(clip_m)
 }
 
+/// Z(c) = E_{y ~ Bernoulli(V_hat)}[min(M, exp((y - V_hat) / tau))], the normalizer of the
+/// reweighted policy (Eq. 7), in closed form for a binary outcome with P(y = 1 | c) = V_hat
+/// (Thm A.1): V_hat min(M, e^((1 - V_hat) / tau)) + (1 - V_hat) min(M, e^(-V_hat / tau)).
+/// V_hat is clamped to [0, 1] first (a finite network's estimate can leave it).
+pub fn awr_partition(v_hat: Tensor<1>, tau: f64, clip_m: f64) -> Tensor<1> {
+    let v = v_hat.clamp(0.0, 1.0);
+    let success = awr_weight(v.clone().neg().add_scalar(1.0), tau, clip_m);
+    let failure = awr_weight(v.clone().neg(), tau, clip_m);
+    v.clone() * success + v.neg().add_scalar(1.0) * failure
+}
+
 /// Fraction of weights at the clip M.
 pub fn clip_fraction(weights: &[f32], clip_m: f64) -> f32 {
     if weights.is_empty() {

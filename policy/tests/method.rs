@@ -540,3 +540,45 @@ fn a_fine_tunes_acting_average_starts_warm_and_stays_near_the_base() {
         "the acting average moved {off_averaged} against the raw weights' {off_raw}"
     );
 }
+
+#[test]
+fn the_context_normalized_weight_gives_every_context_the_total_weight_one() {
+    // Z(c) = E_{y ~ Bernoulli(V)}[w]: over the two outcomes, the normalized weights average 1
+    // at every V, and within a context success : failure stays exp(1 / tau).
+    let dev = cpu_device();
+    let (tau, m) = (0.3, 20.0);
+    let vs = [0.0f32, 0.05, 0.3, 0.5, 0.9, 1.0];
+    let v = Tensor::<1>::from_data(TensorData::new(vs.to_vec(), [vs.len()]), &dev);
+    let z = foresight_policy::loss::awr_partition(v.clone(), tau, m)
+        .into_data()
+        .to_vec::<f32>()
+        .unwrap();
+    let w_of = |y: f32| {
+        let y = Tensor::<1>::full([vs.len()], y, &dev);
+        awr_weight(advantage(y, v.clone()), tau, m)
+            .into_data()
+            .to_vec::<f32>()
+            .unwrap()
+    };
+    let (win, lose) = (w_of(1.0), w_of(0.0));
+    for i in 0..vs.len() {
+        let p = vs[i];
+        let mean = p * win[i] / z[i] + (1.0 - p) * lose[i] / z[i];
+        assert!((mean - 1.0).abs() < 1e-5, "V = {p}: E[w / Z] = {mean}");
+        let ratio = win[i] / lose[i];
+        let want = ((1.0 / tau).exp() as f32).min(m as f32 / lose[i]);
+        assert!(
+            (ratio - want).abs() / want < 1e-4,
+            "V = {p}: {ratio} vs {want}"
+        );
+    }
+    // Unnormalized, a hard context weighs more than an easy one: the shift Z removes.
+    assert!(z[2] > 2.5 * z[4], "Z(0.3) = {}, Z(0.9) = {}", z[2], z[4]);
+    // An estimate outside [0, 1] is read at the nearest bound.
+    let out = Tensor::<1>::from_data(TensorData::new(vec![-0.2f32, 1.3], [2]), &dev);
+    let z_out = foresight_policy::loss::awr_partition(out, tau, m)
+        .into_data()
+        .to_vec::<f32>()
+        .unwrap();
+    assert!((z_out[0] - z[0]).abs() < 1e-6 && (z_out[1] - z[5]).abs() < 1e-6);
+}

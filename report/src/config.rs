@@ -54,6 +54,11 @@ pub struct ReproduceConfig {
     pub base_steps: u64,
     #[serde(default = "default_base_experts")]
     pub base_experts: usize,
+    /// Which draw of base and data (`foresight_sim::dataset::DatasetConfig::draw`): draw `d`
+    /// shifts the seeds of the base's demonstrations, its init and the dataset's episodes, so
+    /// the calibration can be judged over several draws (docs/results.md); 0 is the default.
+    #[serde(default)]
+    pub draw: u64,
     /// Tasks evaluated (and analysed).
     pub eval_tasks: Vec<String>,
     /// Evaluation trials per task and setting.
@@ -126,6 +131,7 @@ impl ReproduceConfig {
             base: Some(PathBuf::from(foresight_learner::pretrain::DEFAULT_BASE_DIR)),
             base_steps: default_base_steps(),
             base_experts: default_base_experts(),
+            draw: 0,
             eval_tasks: foresight_sim::TASKS.iter().map(|t| t.to_string()).collect(),
             trials: 100,
             k: 5,
@@ -214,6 +220,7 @@ impl ReproduceConfig {
             "ranking needs K >= 2"
         );
         anyhow::ensure!(self.potential_samples >= 1 && self.curve_stride >= 1);
+        foresight_sim::dataset::draw_offset(self.draw)?;
         anyhow::ensure!(
             self.base.is_none() || (self.base_steps >= 1 && self.base_experts >= 1),
             "the base needs steps and experts >= 1 (or no base: --no-base)"
@@ -223,12 +230,15 @@ impl ReproduceConfig {
 
     /// What the base of this run is trained from: the run's model settings (with BC) and batch,
     /// `base_steps` steps on `base_experts` demonstrations of every task.
+    /// Draw `draw` shifts the demonstrations' seeds and the init seed.
     pub fn base_settings(&self) -> PretrainSettings {
+        let offset = self.draw * foresight_sim::dataset::DRAW_SEED_STRIDE;
         PretrainSettings {
             steps: self.base_steps,
             experts_per_task: self.base_experts,
+            seed_base: foresight_learner::pretrain::BASE_SEED_BASE + offset,
             batch_size: self.batch_size,
-            model: self.model.clone(),
+            model: self.model.clone().with_seed(self.model.seed + self.draw),
             threads: self.threads,
             ..PretrainSettings::default()
         }
@@ -255,5 +265,33 @@ impl Hooks<'_> {
             progress: &|_, _, _| {},
             log: &|_| {},
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_draw_moves_every_seed_of_base_and_data_and_draw_0_is_the_default() {
+        let mut cfg = ReproduceConfig::full(PathBuf::from("data/dataset"));
+        let default = cfg.base_settings();
+        assert_eq!(default.seed_base, PretrainSettings::default().seed_base);
+        assert_eq!(default.model.seed, cfg.model.seed);
+        cfg.draw = 2;
+        cfg.validate().unwrap();
+        let other = cfg.base_settings();
+        assert_eq!(
+            other.seed_base,
+            default.seed_base + 2 * foresight_sim::dataset::DRAW_SEED_STRIDE
+        );
+        assert_eq!(other.model.seed, cfg.model.seed + 2);
+        assert_ne!(
+            other, default,
+            "a base of another draw is another cache entry"
+        );
+        cfg.draw = foresight_sim::dataset::MAX_DRAWS;
+        let err = cfg.validate().unwrap_err().to_string();
+        assert!(err.contains("draw"), "{err}");
     }
 }

@@ -277,6 +277,17 @@ pub fn render(r: &Results, written: &[&str]) -> String {
     }
     let _ = writeln!(
         s,
+        "| draw | {}: the seeds of the base's demonstrations and init and of the dataset's episodes (`reproduce --draw`) |",
+        match c.draw {
+            0 => "0, the default".to_string(),
+            d => format!(
+                "{d}, shifted {} seeds from the default",
+                d * foresight_sim::dataset::DRAW_SEED_STRIDE
+            ),
+        }
+    );
+    let _ = writeln!(
+        s,
         "| evaluation | {} trials per task, setting and training seed ({} per task pooled), tasks {}, execute {} steps of each chunk; the same fixed trial seeds for every training seed |",
         c.trials,
         c.trials * c.seeds,

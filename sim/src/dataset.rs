@@ -11,6 +11,23 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 /// Seeds of autonomous episodes start here, so their scenes differ from the experts'.
 pub const AUTONOMOUS_SEED_BASE: u64 = 1_000_000;
 
+/// How far the seeds of one draw of the data sit from the previous draw's
+/// ([`DatasetConfig::draw`]): draw `d` shifts every seed range by `d` strides.
+pub const DRAW_SEED_STRIDE: u64 = 100_000;
+
+/// Draws 0..MAX_DRAWS keep each seed range clear of the next one (the experts' stay under
+/// [`AUTONOMOUS_SEED_BASE`]).
+pub const MAX_DRAWS: u64 = AUTONOMOUS_SEED_BASE / DRAW_SEED_STRIDE;
+
+/// The seed offset of draw `draw`, or an error naming the allowed range.
+pub fn draw_offset(draw: u64) -> anyhow::Result<u64> {
+    anyhow::ensure!(
+        draw < MAX_DRAWS,
+        "draw {draw} is out of range: draws 0..{MAX_DRAWS} keep their seeds apart"
+    );
+    Ok(draw * DRAW_SEED_STRIDE)
+}
+
 #[derive(Clone, Debug)]
 pub struct DatasetConfig {
     /// Expert episodes per task (seeds `0..expert`). Suite v6 calibration: 50 by default (v1-v5:
@@ -18,6 +35,9 @@ pub struct DatasetConfig {
     pub expert: usize,
     /// Autonomous episodes per task (seeds `AUTONOMOUS_SEED_BASE + 0..autonomous`).
     pub autonomous: usize,
+    /// Which draw of the data: every seed above is shifted by `draw_offset(draw)`, so draw 0 is
+    /// the default dataset and draws 1, 2, .. are other scenes from the same suite.
+    pub draw: u64,
     pub tasks: Vec<String>,
     /// Worker threads (0 = available parallelism).
     pub threads: usize,
@@ -30,6 +50,7 @@ impl Default for DatasetConfig {
         DatasetConfig {
             expert: 50,
             autonomous: 100,
+            draw: 0,
             tasks: TASKS.iter().map(|s| s.to_string()).collect(),
             threads: 0,
             resume: true,
@@ -278,10 +299,13 @@ pub fn generate_dataset(
         );
     }
     prepare_dataset_dir(dir)?;
+    let offset = draw_offset(cfg.draw)?;
     let mut jobs = Vec::new();
     for (ti, _) in cfg.tasks.iter().enumerate() {
-        jobs.extend((0..cfg.expert as u64).map(|s| Job::Expert(ti, s)));
-        jobs.extend((0..cfg.autonomous as u64).map(|s| Job::Auto(ti, AUTONOMOUS_SEED_BASE + s)));
+        jobs.extend((0..cfg.expert as u64).map(|s| Job::Expert(ti, offset + s)));
+        jobs.extend(
+            (0..cfg.autonomous as u64).map(|s| Job::Auto(ti, AUTONOMOUS_SEED_BASE + offset + s)),
+        );
     }
     let threads = if cfg.threads == 0 {
         std::thread::available_parallelism().map_or(1, |n| n.get())

@@ -70,6 +70,7 @@ fn generate_small_dataset_and_resume() {
         tasks: vec!["cube_stack".into(), "wipe_whiteboard".into()],
         threads: 2,
         resume: true,
+        draw: 0,
     };
     let calls = std::sync::atomic::AtomicUsize::new(0);
     let comp = generate_dataset(dir.path(), &cfg, |_, total| {
@@ -103,6 +104,32 @@ fn generate_small_dataset_and_resume() {
     assert_eq!(again.written, 1);
     assert_eq!(again.tasks, comp.tasks);
     assert!(read_episode(victim).is_ok());
+    // another draw is other scenes: the same counts, no episode of draw 0
+    let other = tempfile::tempdir().unwrap();
+    let draw1 = DatasetConfig {
+        draw: 1,
+        ..cfg.clone()
+    };
+    generate_dataset(other.path(), &draw1, |_, _| {}).unwrap();
+    let seeds = |dir: &std::path::Path| -> std::collections::BTreeSet<u64> {
+        list_episode_files(dir)
+            .unwrap()
+            .iter()
+            .map(|f| read_episode(f).unwrap().seed)
+            .collect()
+    };
+    let (seeds0, seeds1) = (seeds(dir.path()), seeds(other.path()));
+    assert_eq!(seeds1.len(), seeds0.len());
+    assert!(seeds0.is_disjoint(&seeds1), "{seeds0:?} {seeds1:?}");
+    assert!(seeds1.contains(&foresight_sim::dataset::DRAW_SEED_STRIDE));
+    let far = DatasetConfig {
+        draw: foresight_sim::dataset::MAX_DRAWS,
+        ..cfg.clone()
+    };
+    let err = generate_dataset(other.path(), &far, |_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("draw"), "{err}");
     // unknown task names are rejected
     let bad = DatasetConfig {
         tasks: vec!["nope".into()],

@@ -144,6 +144,7 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
                 tasks,
                 threads,
                 resume: !force,
+                draw: 0,
             };
             generate(&out, &cfg)
         }
@@ -155,7 +156,16 @@ pub fn run(command: DatasetCommand) -> anyhow::Result<()> {
             tasks,
             threads,
             noise_scale,
-        } => rollouts(&checkpoint, &out, episodes, k, noise_scale, tasks, threads),
+        } => rollouts(
+            &checkpoint,
+            &out,
+            episodes,
+            k,
+            noise_scale,
+            tasks,
+            threads,
+            ROLLOUT_SEED_BASE,
+        ),
         DatasetCommand::Inspect { path, events } => inspect(&path, events),
         DatasetCommand::Import {
             from: DatasetFormat::Lerobot,
@@ -354,21 +364,39 @@ pub const DEFAULT_ROLLOUTS: usize = 100;
 /// experience, the paper's fine-tuning data (the scripted failures of the generator taught BC
 /// behaviours the base never had, docs/results.md). Without a base (`--no-base`), 100
 /// scripted autonomous episodes per task instead.
-pub fn generate_default(out: &Path, base: Option<&Path>) -> anyhow::Result<()> {
+pub fn generate_default(out: &Path, base: Option<&Path>, draw: u64) -> anyhow::Result<()> {
     let Some(base) = base else {
-        return generate(out, &DatasetConfig::default());
+        return generate(
+            out,
+            &DatasetConfig {
+                draw,
+                ..DatasetConfig::default()
+            },
+        );
     };
     let experts = DatasetConfig {
         autonomous: 0,
+        draw,
         ..DatasetConfig::default()
     };
     generate(out, &experts)?;
-    rollouts(base, out, DEFAULT_ROLLOUTS, 1, None, Vec::new(), 0)
+    let seed_base = ROLLOUT_SEED_BASE + foresight_sim::dataset::draw_offset(draw)?;
+    rollouts(
+        base,
+        out,
+        DEFAULT_ROLLOUTS,
+        1,
+        None,
+        Vec::new(),
+        0,
+        seed_base,
+    )
 }
 
 /// Seeds of `dataset rollouts` start here.
 pub const ROLLOUT_SEED_BASE: u64 = 8_000_000;
 
+#[allow(clippy::too_many_arguments)]
 fn rollouts(
     checkpoint: &Path,
     out: &Path,
@@ -377,6 +405,7 @@ fn rollouts(
     noise_scale: Option<f64>,
     tasks: Vec<String>,
     threads: usize,
+    seed_base: u64,
 ) -> anyhow::Result<()> {
     anyhow::ensure!(episodes >= 1 && k >= 1, "--episodes and --k must be >= 1");
     let mut policy = foresight_policy::load_any_policy(checkpoint)
@@ -394,7 +423,7 @@ fn rollouts(
     let bar = super::eval::episode_bar(tasks.len() * episodes, "rollouts");
     let trials = foresight_actor::eval::Trials {
         per_task: episodes,
-        seed_base: ROLLOUT_SEED_BASE,
+        seed_base,
         kind: "rollout",
     };
     let settings = foresight_actor::rollout::RolloutSettings {

@@ -5,7 +5,7 @@ use foresight_policy::Method;
 use foresight_report::{Hooks, Provenance, ReproduceConfig};
 use indicatif::{MultiProgress, ProgressBar, ProgressStyle};
 use std::collections::HashMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 #[derive(clap::Args)]
@@ -87,6 +87,10 @@ pub struct ReproduceArgs {
     /// began instead of at the chunk (`model.baseline_state = "stage_entry"`).
     #[arg(long)]
     pub baseline_at_stage_entry: bool,
+    /// Divide each AWR weight by its context's normalizer Z(c) (Eq. 7), so every state keeps
+    /// BC's total weight (`model.weight_normalization = "context"`).
+    #[arg(long)]
+    pub normalize_weights: bool,
     /// Transformer blocks of the backbone (default: the learner's).
     #[arg(long)]
     pub depth: Option<usize>,
@@ -110,6 +114,11 @@ pub struct ReproduceArgs {
     /// Expert demonstrations per task of the base (default: `foresight pretrain`'s, 50).
     #[arg(long)]
     pub base_expert: Option<usize>,
+    /// Another draw of base and data (0..10): its seeds shift the base's demonstrations and
+    /// init and the dataset's episodes; the default paths become `data/dataset-draw<D>` and
+    /// `<base>-draw<D>`. The evaluation's trial seeds stay the same.
+    #[arg(long, default_value_t = 0)]
+    pub draw: u64,
 }
 
 fn git(args: &[&str]) -> Option<String> {
@@ -201,6 +210,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     if args.baseline_at_stage_entry {
         cfg.model.baseline_state = foresight_policy::BaselineState::StageEntry;
     }
+    if args.normalize_weights {
+        cfg.model.weight_normalization = foresight_policy::WeightNormalization::Context;
+    }
     if let Some(v) = args.depth {
         cfg.model.depth = v;
     }
@@ -213,7 +225,18 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     if let Some(v) = args.threads {
         cfg.threads = v.max(1);
     }
-    cfg.base = (!args.no_base).then(|| args.base.clone());
+    cfg.draw = args.draw;
+    let base_dir = match args.draw {
+        0 => args.base.clone(),
+        d if args.base == Path::new(foresight_learner::pretrain::DEFAULT_BASE_DIR) => {
+            PathBuf::from(format!("{}-draw{d}", args.base.display()))
+        }
+        _ => args.base.clone(),
+    };
+    if args.draw > 0 && cfg.dataset == Path::new("data/dataset") {
+        cfg.dataset = PathBuf::from(format!("data/dataset-draw{}", args.draw));
+    }
+    cfg.base = (!args.no_base).then_some(base_dir);
     if let Some(v) = args.base_steps {
         cfg.base_steps = v;
     }
@@ -231,7 +254,7 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
             "dataset {} absent: generating the default composition",
             cfg.dataset.display()
         );
-        super::dataset::generate_default(&cfg.dataset, cfg.base.as_deref())?;
+        super::dataset::generate_default(&cfg.dataset, cfg.base.as_deref(), cfg.draw)?;
     }
     // Before any training: a dataset of another suite version is refused.
     foresight_sim::dataset::check_suite_version(&cfg.dataset)?;

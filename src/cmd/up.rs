@@ -334,7 +334,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             args.dataset.display()
         );
         let base = (!args.no_base).then_some(args.base.as_path());
-        super::dataset::generate_default(&args.dataset, base)?;
+        super::dataset::generate_default(&args.dataset, base, 0)?;
     } else {
         // A dataset of another suite version has other actions and observations: refuse it.
         foresight_sim::dataset::check_suite_version(&args.dataset)?;

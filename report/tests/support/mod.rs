@@ -18,6 +18,7 @@ pub fn tiny_config(root: &Path, name: &str) -> ReproduceConfig {
             tasks: vec![task.into()],
             threads: 2,
             resume: false,
+            draw: 0,
         },
         |_, _| {},
     )
