@@ -63,6 +63,11 @@ pub enum WeightNormalization {
     /// exp(1 / tau) to 1. Unnormalized, a context with V_hat near 0.3 weighs about 2.7x one near
     /// 0.9 (tau 0.3), so the fit moves off the states the policy already masters.
     Context,
+    /// w V_hat / Z(c): as `Context` within a context, and each context's total weight is its
+    /// success potential V_hat instead of 1, so the states are weighted as in the successful
+    /// stage attempts (filtered BC's state distribution, at the stage level), and where failure
+    /// is near certain the failure's actions are not imitated at full weight.
+    Success,
 }
 
 /// How the potential coordinate enters the velocity field.
@@ -160,7 +165,8 @@ pub struct PolicyConfig {
     pub baseline: BaselineSource,
     #[config(default = "BaselineState::Chunk")]
     pub baseline_state: BaselineState,
-    #[config(default = "WeightNormalization::None")]
+    /// Default `Context`, measured on v10 (docs/results.md); `None` is the paper's Eq. 15.
+    #[config(default = "WeightNormalization::Context")]
     pub weight_normalization: WeightNormalization,
     /// Euler steps of the baseline pass: 1 is the paper's one-step foresight; more is the
     /// compute ablation.
@@ -392,6 +398,12 @@ impl PolicyConfig {
                 serde_json::from_value::<Vec<String>>(tasks),
             ) {
                 let defaults = serde_json::to_value(PolicyConfig::new(ad, od, tasks))?;
+                if let Some(obj) = value.as_object_mut() {
+                    for (key, older) in OLDER_BUILDS_BEHAVED {
+                        obj.entry(key)
+                            .or_insert(serde_json::Value::String(older.into()));
+                    }
+                }
                 fill_missing(&mut value, defaults);
             }
         }
@@ -436,6 +448,11 @@ pub fn deserialize_legacy<'de, D: serde::Deserializer<'de>>(
     let value = serde_json::Value::deserialize(d)?;
     PolicyConfig::from_json_value(value).map_err(D::Error::custom)
 }
+
+/// Keys whose default changed after older builds wrote configs without them: (key, what those
+/// builds did). A config that lacks one was trained that way, so it reads so, not as today's
+/// default.
+pub const OLDER_BUILDS_BEHAVED: [(&str, &str); 1] = [("weight_normalization", "none")];
 
 /// Adds to the JSON object `value` every key of the object `defaults` it lacks (one level).
 pub fn fill_missing(value: &mut serde_json::Value, defaults: serde_json::Value) {
@@ -488,7 +505,6 @@ mod tests {
             "warmup_steps",
             "decay_steps",
             "min_lr_ratio",
-            "weight_normalization",
         ] {
             assert!(m.remove(key).is_some(), "{key}");
         }
@@ -502,8 +518,15 @@ mod tests {
             #[serde(deserialize_with = "deserialize_legacy")]
             model: PolicyConfig,
         }
-        let held: Record = serde_json::from_value(serde_json::json!({ "model": v })).unwrap();
+        let held: Record =
+            serde_json::from_value(serde_json::json!({ "model": v.clone() })).unwrap();
         assert_eq!(held.model, config());
+        // A config of a build before the weights were normalized was trained with Eq. 15's
+        // weights as they are, and reads so.
+        v.as_object_mut().unwrap().remove("weight_normalization");
+        let old = PolicyConfig::from_json(&serde_json::to_vec(&v).unwrap()).unwrap();
+        assert_eq!(old.weight_normalization, WeightNormalization::None);
+        assert_eq!(config().weight_normalization, WeightNormalization::Context);
     }
 
     #[test]

@@ -267,6 +267,9 @@ impl Trainer {
             let w = match self.config.weight_normalization {
                 WeightNormalization::None => w,
                 WeightNormalization::Context => w / awr_partition(v_hat.clone(), tau, clip_m),
+                WeightNormalization::Success => {
+                    w * v_hat.clone().clamp(0.0, 1.0) / awr_partition(v_hat.clone(), tau, clip_m)
+                }
             };
             (
                 Some(w.into_data().try_into_vec::<f32>()?),

@@ -542,7 +542,7 @@ fn a_fine_tunes_acting_average_starts_warm_and_stays_near_the_base() {
 }
 
 #[test]
-fn the_context_normalized_weight_gives_every_context_the_total_weight_one() {
+fn the_normalized_weights_give_every_context_the_total_weight_one_or_its_potential() {
     // Z(c) = E_{y ~ Bernoulli(V)}[w]: over the two outcomes, the normalized weights average 1
     // at every V, and within a context success : failure stays exp(1 / tau).
     let dev = cpu_device();
@@ -565,6 +565,9 @@ fn the_context_normalized_weight_gives_every_context_the_total_weight_one() {
         let p = vs[i];
         let mean = p * win[i] / z[i] + (1.0 - p) * lose[i] / z[i];
         assert!((mean - 1.0).abs() < 1e-5, "V = {p}: E[w / Z] = {mean}");
+        // `Success` gives the context its success potential as its total weight instead.
+        let mass = p * (p * win[i] / z[i]) + (1.0 - p) * (p * lose[i] / z[i]);
+        assert!((mass - p).abs() < 1e-5, "V = {p}: E[w V / Z] = {mass}");
         let ratio = win[i] / lose[i];
         let want = ((1.0 / tau).exp() as f32).min(m as f32 / lose[i]);
         assert!(

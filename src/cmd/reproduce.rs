@@ -87,10 +87,10 @@ pub struct ReproduceArgs {
     /// began instead of at the chunk (`model.baseline_state = "stage_entry"`).
     #[arg(long)]
     pub baseline_at_stage_entry: bool,
-    /// Divide each AWR weight by its context's normalizer Z(c) (Eq. 7), so every state keeps
-    /// BC's total weight (`model.weight_normalization = "context"`).
-    #[arg(long)]
-    pub normalize_weights: bool,
+    /// How the AWR weights are normalized (`model.weight_normalization`): `none` (Eq. 15 as
+    /// the paper), `context` (divided by Z(c), Eq. 7), `success` (times V_hat / Z(c)).
+    #[arg(long, value_parser = ["none", "context", "success"])]
+    pub weight_normalization: Option<String>,
     /// Transformer blocks of the backbone (default: the learner's).
     #[arg(long)]
     pub depth: Option<usize>,
@@ -210,8 +210,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     if args.baseline_at_stage_entry {
         cfg.model.baseline_state = foresight_policy::BaselineState::StageEntry;
     }
-    if args.normalize_weights {
-        cfg.model.weight_normalization = foresight_policy::WeightNormalization::Context;
+    if let Some(v) = &args.weight_normalization {
+        cfg.model.weight_normalization =
+            serde_json::from_value(serde_json::Value::String(v.clone()))?;
     }
     if let Some(v) = args.depth {
         cfg.model.depth = v;
