@@ -551,13 +551,13 @@ fn the_normalized_weights_give_every_context_the_total_weight_one_or_its_potenti
     let v = Tensor::<1>::from_data(TensorData::new(vs.to_vec(), [vs.len()]), &dev);
     let z = foresight_policy::loss::awr_partition(v.clone(), tau, m)
         .into_data()
-        .to_vec::<f32>()
+        .try_into_vec::<f32>()
         .unwrap();
     let w_of = |y: f32| {
         let y = Tensor::<1>::full([vs.len()], y, &dev);
         awr_weight(advantage(y, v.clone()), tau, m)
             .into_data()
-            .to_vec::<f32>()
+            .try_into_vec::<f32>()
             .unwrap()
     };
     let (win, lose) = (w_of(1.0), w_of(0.0));
@@ -581,7 +581,7 @@ fn the_normalized_weights_give_every_context_the_total_weight_one_or_its_potenti
     let out = Tensor::<1>::from_data(TensorData::new(vec![-0.2f32, 1.3], [2]), &dev);
     let z_out = foresight_policy::loss::awr_partition(out, tau, m)
         .into_data()
-        .to_vec::<f32>()
+        .try_into_vec::<f32>()
         .unwrap();
     assert!((z_out[0] - z[0]).abs() < 1e-6 && (z_out[1] - z[5]).abs() < 1e-6);
 }
