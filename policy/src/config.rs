@@ -165,8 +165,9 @@ pub struct PolicyConfig {
     pub baseline: BaselineSource,
     #[config(default = "BaselineState::Chunk")]
     pub baseline_state: BaselineState,
-    /// Default `Context`, measured on v10 (docs/results.md); `None` is the paper's Eq. 15.
-    #[config(default = "WeightNormalization::Context")]
+    /// Default `Success`, measured on v10 over three seeds (docs/results.md); `None` is the
+    /// paper's Eq. 15 as is.
+    #[config(default = "WeightNormalization::Success")]
     pub weight_normalization: WeightNormalization,
     /// Euler steps of the baseline pass: 1 is the paper's one-step foresight; more is the
     /// compute ablation.
@@ -526,7 +527,7 @@ mod tests {
         v.as_object_mut().unwrap().remove("weight_normalization");
         let old = PolicyConfig::from_json(&serde_json::to_vec(&v).unwrap()).unwrap();
         assert_eq!(old.weight_normalization, WeightNormalization::None);
-        assert_eq!(config().weight_normalization, WeightNormalization::Context);
+        assert_eq!(config().weight_normalization, WeightNormalization::Success);
     }
 
     #[test]
