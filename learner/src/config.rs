@@ -364,6 +364,7 @@ mod tests {
             ("objective", _) => one("bc".into()),
             ("potential_coupling", _) => one("separate".into()),
             ("baseline_state", _) => one("stage_entry".into()),
+            ("weight_normalization", _) => one("context".into()),
             ("normalization", _) => one("mean_std".into()),
             ("baseline", _) => vec![
                 (var("__KIND"), "ema".into()),

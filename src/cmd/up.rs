@@ -68,7 +68,9 @@ pub struct UpArgs {
 /// offline (docs/results.md, "three design knobs, measured"): the potential in its own trunk, so the
 /// base's actions stay as they were and best-of-K ranks them; the actions learn from the
 /// demonstrations only (imitating the policy's own rollouts, even the successful ones,
-/// lowered SR); tau 10; a constant 1e-4. Written to `<run>/learner.toml` and given to the
+/// lowered SR); tau 10; Eq. 15's weights as they are (`weight_normalization = "none"`, as
+/// measured; the learner's default `success` is measured offline only, docs/results.md); a
+/// constant 1e-4. Written to `<run>/learner.toml` and given to the
 /// learner as its config file, so `FORESIGHT_LEARNER__*` variables still override each key;
 /// with `FORESIGHT_CONFIG` set, that file is used instead. The base itself is pretrained with
 /// the learner's defaults either way.
@@ -80,6 +82,7 @@ fine_tune_learning_rate = 1e-4
 potential_coupling = \"separate\"
 rollout_action_weight = 0.0
 tau = 10.0
+weight_normalization = \"none\"
 min_lr_ratio = 1.0
 ";
 
@@ -626,6 +629,30 @@ mod tests {
             stage_score: score,
             stage_completion: vec![],
         }
+    }
+
+    #[test]
+    fn the_fine_tune_recipe_loads_as_the_learner_config_it_was_measured_as() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("learner.toml");
+        std::fs::write(&path, FINE_TUNE_RECIPE).unwrap();
+        let args = foresight_common::config::ServiceArgs {
+            config: Some(path),
+            ..Default::default()
+        };
+        let cfg: foresight_learner::config::LearnerConfig =
+            foresight_common::config::load_from(&args, &[]).unwrap();
+        let m = &cfg.model;
+        assert_eq!(
+            m.potential_coupling,
+            foresight_policy::PotentialCoupling::Separate
+        );
+        assert_eq!(
+            m.weight_normalization,
+            foresight_policy::WeightNormalization::None
+        );
+        assert_eq!((m.tau, m.rollout_action_weight), (10.0, 0.0));
+        assert_eq!(cfg.fine_tune_learning_rate, 1e-4);
     }
 
     #[test]
