@@ -1,6 +1,7 @@
 //! The training objectives: the AWR weight (Eq. 15) and the decoupled loss (Eq. 16), with the
 //! coupled ablation and the BC references.
 
+use crate::config::WeightNormalization;
 use crate::methods::Method;
 use burn::prelude::*;
 
@@ -18,6 +19,25 @@ pub fn awr_partition(v_hat: Tensor<1>, tau: f64, clip_m: f64) -> Tensor<1> {
     let success = awr_weight(v.clone().neg().add_scalar(1.0), tau, clip_m);
     let failure = awr_weight(v.clone().neg(), tau, clip_m);
     v.clone() * success + v.neg().add_scalar(1.0) * failure
+}
+
+/// The weights `w` of contexts with one-step baselines `v_hat` scaled as `normalization` says
+/// (`WeightNormalization`): as they are (Eq. 15), w / Z(c), or w V_hat / Z(c).
+pub fn normalize_weights(
+    w: Tensor<1>,
+    v_hat: Tensor<1>,
+    normalization: WeightNormalization,
+    tau: f64,
+    clip_m: f64,
+) -> Tensor<1> {
+    match normalization {
+        WeightNormalization::None => w,
+        WeightNormalization::Context => w / awr_partition(v_hat, tau, clip_m),
+        WeightNormalization::Success => {
+            let z = awr_partition(v_hat.clone(), tau, clip_m);
+            w * v_hat.clamp(0.0, 1.0) / z
+        }
+    }
 }
 
 /// Fraction of weights at the clip M.

@@ -7,7 +7,8 @@ use crate::batch::Batch;
 use crate::config::{BaselineSource, PolicyConfig, TimeSampling, WeightNormalization};
 use crate::flow::{cfm_target, flow_start, interpolate};
 use crate::loss::{
-    awr_partition, awr_weight, clip_fraction, loss_for_objective, source_weights, velocity_errors,
+    awr_weight, clip_fraction, loss_for_objective, normalize_weights, source_weights,
+    velocity_errors,
 };
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
@@ -245,7 +246,7 @@ impl Trainer {
 
         // One-step baseline V_hat from x0 (Eq. 13, 14), advantage (Eq. 11), weight (Eq. 15):
         // computed without autodiff, so no gradient can flow through it.
-        let mut clipped = 0.0;
+        let mut clipped = None;
         let (weights, v_hat) = if mode.uses_baseline() {
             let plain = self.device.clone();
             let net = match &self.ema {
@@ -263,14 +264,19 @@ impl Trainer {
             let v_hat = baseline_value(boundary_estimate(&net, x0p, cond, baseline_nfe));
             let y = Tensor::<1>::from_data(TensorData::new(batch.y.clone(), [b]), &plain);
             let w = awr_weight(advantage(y, v_hat.clone()), tau, clip_m);
-            clipped = clip_fraction(&w.clone().into_data().try_into_vec::<f32>()?, clip_m);
-            let w = match self.config.weight_normalization {
-                WeightNormalization::None => w,
-                WeightNormalization::Context => w / awr_partition(v_hat.clone(), tau, clip_m),
-                WeightNormalization::Success => {
-                    w * v_hat.clone().clamp(0.0, 1.0) / awr_partition(v_hat.clone(), tau, clip_m)
-                }
-            };
+            // The clip fraction of the weights before normalization moves them off M (read
+            // back here only then; otherwise from the final weights below).
+            if self.config.weight_normalization != WeightNormalization::None {
+                let raw = w.clone().into_data().try_into_vec::<f32>()?;
+                clipped = Some(clip_fraction(&raw, clip_m));
+            }
+            let w = normalize_weights(
+                w,
+                v_hat.clone(),
+                self.config.weight_normalization,
+                tau,
+                clip_m,
+            );
             (
                 Some(w.into_data().try_into_vec::<f32>()?),
                 Some(v_hat.into_data().try_into_vec::<f32>()?),
@@ -346,7 +352,10 @@ impl Trainer {
             }
         };
         let (mean_weight, clip) = match &weights {
-            Some(w) => (mean_of(w, &|_| true), clipped),
+            Some(w) => (
+                mean_of(w, &|_| true),
+                clipped.unwrap_or_else(|| clip_fraction(w, clip_m)),
+            ),
             None => (1.0, 0.0),
         };
         let (pf, ps) = match &v_hat {

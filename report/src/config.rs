@@ -220,7 +220,7 @@ impl ReproduceConfig {
             "ranking needs K >= 2"
         );
         anyhow::ensure!(self.potential_samples >= 1 && self.curve_stride >= 1);
-        foresight_sim::dataset::draw_offset(self.draw)?;
+        foresight_sim::dataset::check_draw(self.draw)?;
         anyhow::ensure!(
             self.base.is_none() || (self.base_steps >= 1 && self.base_experts >= 1),
             "the base needs steps and experts >= 1 (or no base: --no-base)"
@@ -232,7 +232,7 @@ impl ReproduceConfig {
     /// `base_steps` steps on `base_experts` demonstrations of every task.
     /// Draw `draw` shifts the demonstrations' seeds and the init seed.
     pub fn base_settings(&self) -> PretrainSettings {
-        let offset = self.draw * foresight_sim::dataset::DRAW_SEED_STRIDE;
+        let offset = foresight_sim::dataset::draw_offset(self.draw);
         PretrainSettings {
             steps: self.base_steps,
             experts_per_task: self.base_experts,

@@ -282,7 +282,7 @@ pub fn render(r: &Results, written: &[&str]) -> String {
             0 => "0, the default".to_string(),
             d => format!(
                 "{d}, shifted {} seeds from the default",
-                d * foresight_sim::dataset::DRAW_SEED_STRIDE
+                foresight_sim::dataset::draw_offset(d)
             ),
         }
     );

@@ -19,13 +19,18 @@ pub const DRAW_SEED_STRIDE: u64 = 100_000;
 /// [`AUTONOMOUS_SEED_BASE`]).
 pub const MAX_DRAWS: u64 = AUTONOMOUS_SEED_BASE / DRAW_SEED_STRIDE;
 
-/// The seed offset of draw `draw`, or an error naming the allowed range.
-pub fn draw_offset(draw: u64) -> anyhow::Result<u64> {
+/// An error naming the allowed range when `draw` is past [`MAX_DRAWS`].
+pub fn check_draw(draw: u64) -> anyhow::Result<()> {
     anyhow::ensure!(
         draw < MAX_DRAWS,
         "draw {draw} is out of range: draws 0..{MAX_DRAWS} keep their seeds apart"
     );
-    Ok(draw * DRAW_SEED_STRIDE)
+    Ok(())
+}
+
+/// How far draw `draw` shifts every seed range ([`check_draw`] it first).
+pub const fn draw_offset(draw: u64) -> u64 {
+    draw * DRAW_SEED_STRIDE
 }
 
 #[derive(Clone, Debug)]
@@ -299,7 +304,8 @@ pub fn generate_dataset(
         );
     }
     prepare_dataset_dir(dir)?;
-    let offset = draw_offset(cfg.draw)?;
+    check_draw(cfg.draw)?;
+    let offset = draw_offset(cfg.draw);
     let mut jobs = Vec::new();
     for (ti, _) in cfg.tasks.iter().enumerate() {
         jobs.extend((0..cfg.expert as u64).map(|s| Job::Expert(ti, offset + s)));

@@ -380,7 +380,8 @@ pub fn generate_default(out: &Path, base: Option<&Path>, draw: u64) -> anyhow::R
         ..DatasetConfig::default()
     };
     generate(out, &experts)?;
-    let seed_base = ROLLOUT_SEED_BASE + foresight_sim::dataset::draw_offset(draw)?;
+    // `generate` has checked the draw.
+    let seed_base = ROLLOUT_SEED_BASE + foresight_sim::dataset::draw_offset(draw);
     rollouts(
         base,
         out,

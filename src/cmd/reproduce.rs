@@ -8,13 +8,16 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
+/// Where `reproduce` reads (and first makes) its dataset by default.
+const DEFAULT_DATASET: &str = "data/dataset";
+
 #[derive(clap::Args)]
 pub struct ReproduceArgs {
     /// The reduced run: fewer steps, trials and analysed observations (under 20 min on 2 cores).
     #[arg(long)]
     pub quick: bool,
     /// Dataset directory (generated with the default composition if absent).
-    #[arg(long, default_value = "data/dataset")]
+    #[arg(long, default_value = DEFAULT_DATASET)]
     pub dataset: PathBuf,
     /// Report name: output goes to `reports/<name>/` (default: `quick` or `full`).
     #[arg(long)]
@@ -227,15 +230,15 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
         cfg.threads = v.max(1);
     }
     cfg.draw = args.draw;
-    let base_dir = match args.draw {
-        0 => args.base.clone(),
-        d if args.base == Path::new(foresight_learner::pretrain::DEFAULT_BASE_DIR) => {
-            PathBuf::from(format!("{}-draw{d}", args.base.display()))
+    // Another draw's base and data live beside the default ones, unless paths were given.
+    let mut base_dir = args.base.clone();
+    if args.draw > 0 {
+        if base_dir == Path::new(foresight_learner::pretrain::DEFAULT_BASE_DIR) {
+            base_dir = PathBuf::from(format!("{}-draw{}", base_dir.display(), args.draw));
         }
-        _ => args.base.clone(),
-    };
-    if args.draw > 0 && cfg.dataset == Path::new("data/dataset") {
-        cfg.dataset = PathBuf::from(format!("data/dataset-draw{}", args.draw));
+        if cfg.dataset == Path::new(DEFAULT_DATASET) {
+            cfg.dataset = PathBuf::from(format!("{DEFAULT_DATASET}-draw{}", args.draw));
+        }
     }
     cfg.base = (!args.no_base).then_some(base_dir);
     if let Some(v) = args.base_steps {
