@@ -70,7 +70,7 @@ enum Command {
     /// ForesightFlow (coupled, decoupled), evaluate, analyse, write reports/<name>/report.md.
     Reproduce(cmd::reproduce::ReproduceArgs),
     /// Pretrain the base policy every method fine-tunes from: BC on a separate set of scripted
-    /// expert demonstrations, cached in --out (default data/base-v10) with base.json.
+    /// expert demonstrations, cached in --out (default data/base-v11) with base.json.
     Pretrain(cmd::pretrain::PretrainArgs),
     /// Train a policy offline on a dataset directory (the embedded suite's or an imported
     /// one): tasks and dimensions from the data; the checkpoint the learner, serve and eval use.

@@ -1,8 +1,8 @@
 //! Flow Q-learning (Park et al. 2025) on our backbone (appendix B.5): a BC flow teacher trained
-//! first and then frozen; a one-step student mu(c, z) = z + v_student(z, 0, c) (the same
-//! velocity-field network, initialized from the teacher, used with a single Euler step) trained
-//! with distillation towards the teacher's ODE solution from the same noise, Q maximization and
-//! a BC anchor on the dataset chunk; twin Q by TD with a target EMA.
+//! first and then frozen; a few-step student mu(c, z) (the same velocity-field network,
+//! initialized from the teacher, integrated from z with `student_steps` Euler steps; FQL's
+//! paper: one) trained with distillation towards the teacher's ODE solution from the same
+//! noise, Q maximization and a BC anchor on the dataset chunk; twin Q by TD with a target EMA.
 //!
 //! Weights are Table 13's: alpha_distill = 10, alpha_BC = 5, teacher ODE steps 20, target EMA
 //! 0.005, gamma 0.99. The Q term is divided by mean |Q| (FQL's Q-loss normalization) so its
@@ -10,7 +10,7 @@
 
 use crate::config::PolicyConfig;
 use crate::critic::{CriticConfig, TwinQ, mse, scalar, soft_update, td_target};
-use crate::flow::{integrate, zero_potential};
+use crate::flow::integrate;
 use crate::idql::{check_batch, critic_optimizer, host, mean};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
@@ -53,6 +53,13 @@ pub struct FqlConfig {
     /// Student learning rate (Table 13: 1e-4 at pi0.5 scale; ours is the policy's default).
     #[config(default = 3e-4)]
     pub student_learning_rate: f64,
+    /// Euler steps of the student from its noise (FQL's paper: 1). Default 4: the teacher it
+    /// starts as completes tasks at 4 steps as at 10 and hardly at 1 (the v11 base: cube_stack
+    /// 0 / 20 rollouts at 1 step, 6 / 20 at 4, 4 / 20 at 10; docs/results.md, "FQL's student"),
+    /// so a 4-step student starts precise and the Q term fine-tunes it instead of the
+    /// distillation having to teach a one-step map first. Gradients flow through every step.
+    #[config(default = 4)]
+    pub student_steps: usize,
 }
 
 impl FqlConfig {
@@ -81,14 +88,16 @@ pub struct FqlStats {
     pub mean_target: f32,
 }
 
-/// mu(c, z) = (z + v(z, 0, c))^(a): the one-step student's chunk, [B, H, d_a]. The student is a
-/// BC-style flow (no potential coordinate): the potential slot of `z` is zeroed first.
-pub fn student_actions(student: &VelocityField, z: Tensor<3>, context: &Context) -> Tensor<3> {
-    let z = zero_potential(z);
-    let [b, _, t] = z.dims();
-    let sigma = Tensor::<1>::zeros([b], &z.device());
-    let v = student.forward(z.clone(), sigma, context);
-    (z + v).narrow(2, 0, t - 1)
+/// mu(c, z): the student's chunk, [B, H, d_a], its flow integrated from `z` with `steps` Euler
+/// steps (with one, z + v(z, 0, c)). The student is a BC-style flow (no potential coordinate):
+/// the potential slot is held at 0.
+pub fn student_actions(
+    student: &VelocityField,
+    z: Tensor<3>,
+    context: &Context,
+    steps: usize,
+) -> Tensor<3> {
+    flow_chunk(student, z, context, steps)
 }
 
 /// The teacher's chunk from noise `z`: its ODE integrated with `nfe` Euler steps, [B, H, d_a],
@@ -99,9 +108,14 @@ pub fn teacher_actions(
     context: &Context,
     nfe: usize,
 ) -> Tensor<3> {
+    flow_chunk(teacher, z, context, nfe)
+}
+
+/// A BC-style flow's action chunk from `z` with `steps` Euler steps, [B, H, d_a].
+fn flow_chunk(model: &VelocityField, z: Tensor<3>, context: &Context, steps: usize) -> Tensor<3> {
     let t = z.dims()[2];
-    let cond = teacher.encode(context);
-    integrate(teacher, z, cond, nfe, false).narrow(2, 0, t - 1)
+    let cond = model.encode(context);
+    integrate(model, z, cond, steps, false).narrow(2, 0, t - 1)
 }
 
 /// A copy of `model` on `device` as a fresh trainable network (through its record).
@@ -128,7 +142,7 @@ pub struct FqlTrainer {
     pub normalizer: Normalizer,
     /// The frozen BC flow, on the plain device; never updated.
     pub teacher: VelocityField,
-    /// The one-step student, on the autodiff device.
+    /// The few-step student, on the autodiff device.
     pub student: VelocityField,
     /// Twin Q on the autodiff device, and its EMA target on the plain device.
     pub q: TwinQ,
@@ -154,6 +168,10 @@ impl FqlTrainer {
         anyhow::ensure!(
             config.teacher_nfe >= 1,
             "fql config: `teacher_nfe` must be >= 1"
+        );
+        anyhow::ensure!(
+            config.student_steps >= 1,
+            "fql config: `student_steps` must be >= 1"
         );
         let device = cpu_device();
         let ad = device.clone().autodiff();
@@ -204,6 +222,7 @@ impl FqlTrainer {
             &student_now,
             Tensor::from_data(TensorData::new(z_next, [b, h, tok]), &plain),
             &next_ctx,
+            self.config.student_steps,
         );
         let q_next = self.target.min(a_next, &next_ctx);
         let y = host(td_target(
@@ -253,6 +272,7 @@ impl FqlTrainer {
             &self.student,
             Tensor::from_data(TensorData::new(z, [b, h, tok]), &dev),
             &ctx,
+            self.config.student_steps,
         );
         let teacher_t = Tensor::<3>::from_data(TensorData::new(teacher_chunk, [nd, h, da]), &dev);
         let distill = (mu.clone().narrow(0, 0, nd) - teacher_t)
@@ -318,7 +338,7 @@ fn host_3(t: Tensor<3>) -> anyhow::Result<Vec<f32>> {
     Ok(t.into_data().try_into_vec::<f32>()?)
 }
 
-/// An FQL policy: the one-step student generates; with K > 1 the critic chooses.
+/// An FQL policy: the few-step student generates; with K > 1 the critic chooses.
 #[derive(Debug, Clone)]
 pub struct FqlPolicy {
     pub config: PolicyConfig,
@@ -351,10 +371,15 @@ impl FqlPolicy {
             ),
             &self.device,
         );
-        Ok(student_actions(&self.student, z, &ctx))
+        Ok(student_actions(
+            &self.student,
+            z,
+            &ctx,
+            self.fql.student_steps,
+        ))
     }
 
-    /// One decision (one student pass for all K); with K > 1 the chunk with the highest
+    /// One decision (one student integration for all K); with K > 1 the chunk with the highest
     /// min(Q1, Q2) is executed. With K = 1 the critic is not run and `scores` is empty.
     pub fn decide_with_noise(
         &self,

@@ -79,10 +79,11 @@ fn noise(rng: &mut ChaCha8Rng, n: usize, h: usize) -> Tensor<3> {
 }
 
 fn mean_student_action(policy: &FqlPolicy, z: Tensor<3>, ctx: &Context) -> f32 {
-    let a = foresight_policy::fql::student_actions(&policy.student, z, ctx)
-        .into_data()
-        .try_into_vec::<f32>()
-        .unwrap();
+    let a =
+        foresight_policy::fql::student_actions(&policy.student, z, ctx, policy.fql.student_steps)
+            .into_data()
+            .try_into_vec::<f32>()
+            .unwrap();
     a.iter().sum::<f32>() / a.len() as f32
 }
 
@@ -105,6 +106,7 @@ fn distillation_loss_falls_and_the_teacher_stays_frozen() {
     // a distillation term estimated on 16 of each batch's 64 chunks.
     let bc = teacher(1000, half_half);
     let config = FqlConfig::new(tiny_critic())
+        .with_student_steps(1)
         .with_distill_batch(16)
         .with_alpha_q(0.0)
         .with_alpha_bc(0.0)
@@ -139,7 +141,7 @@ fn distillation_loss_falls_and_the_teacher_stays_frozen() {
     let ctx = contexts(32);
     let z = noise(&mut rng, 32, h);
     let policy = fql.policy();
-    let student = foresight_policy::fql::student_actions(&policy.student, z.clone(), &ctx)
+    let student = foresight_policy::fql::student_actions(&policy.student, z.clone(), &ctx, 1)
         .into_data()
         .try_into_vec::<f32>()
         .unwrap();
@@ -154,6 +156,42 @@ fn distillation_loss_falls_and_the_teacher_stays_frozen() {
         .sum::<f32>()
         / student.len() as f32;
     assert!(gap < 0.5 * first, "held-out gap {gap} vs initial {first}");
+}
+
+#[test]
+fn a_few_step_student_starts_nearer_its_teacher_than_a_one_step_one() {
+    // The untrained student is the teacher's network: integrated with 4 Euler steps it lands
+    // near the teacher's 20-step chunks on the two modes +-1; with one step it lands near
+    // their mean 0, which is no action of either mode.
+    let bc = teacher(1000, half_half);
+    let fql = FqlTrainer::new(&bc.policy(), FqlConfig::new(tiny_critic())).unwrap();
+    assert_eq!(fql.config.student_steps, 4, "the default student");
+    let h = fql.policy_config.horizon;
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let ctx = contexts(64);
+    let z = noise(&mut rng, 64, h);
+    let host = |t: Tensor<3>| t.into_data().try_into_vec::<f32>().unwrap();
+    let teacher = host(teacher_actions(&fql.teacher, z.clone(), &ctx, 20));
+    let gap = |steps: usize| {
+        let student = host(foresight_policy::fql::student_actions(
+            &fql.policy().student,
+            z.clone(),
+            &ctx,
+            steps,
+        ));
+        student
+            .iter()
+            .zip(&teacher)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f32>()
+            / student.len() as f32
+    };
+    let (one, four) = (gap(1), gap(4));
+    println!("gap to the teacher: 1 step {one}, 4 steps {four}");
+    assert!(
+        four < 0.5 * one,
+        "4 steps should halve the 1-step gap: {one} -> {four}"
+    );
 }
 
 #[test]

@@ -86,6 +86,9 @@ pub struct ReproduceArgs {
     /// FQL's distillation weight alpha (default: Table 13's 10; FQL's paper tunes it per task).
     #[arg(long)]
     pub fql_alpha_distill: Option<f64>,
+    /// Euler steps of FQL's student (default 4; FQL's paper: 1).
+    #[arg(long)]
+    pub fql_student_steps: Option<usize>,
     /// Read the one-step baseline of the ForesightFlow methods where each chunk's stage attempt
     /// began instead of at the chunk (`model.baseline_state = "stage_entry"`).
     #[arg(long)]
@@ -209,6 +212,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     }
     if let Some(v) = args.fql_alpha_distill {
         cfg.baselines.fql.alpha_distill = v;
+    }
+    if let Some(v) = args.fql_student_steps {
+        cfg.baselines.fql.student_steps = v;
     }
     if args.baseline_at_stage_entry {
         cfg.model.baseline_state = foresight_policy::BaselineState::StageEntry;

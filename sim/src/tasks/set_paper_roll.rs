@@ -16,14 +16,15 @@ pub const INFO: TaskInfo = TaskInfo {
 const ROLL_IN: f32 = 0.045;
 const ROLL_T: f32 = 0.008;
 const ROLL_HH: f32 = 0.045;
-/// Half-width of the holder's post. Suite v8: 26 mm (v1-v7: 7 mm), so the roll clears it by
-/// 19 mm instead of 38: once every chunk was trained, the base set the roll on 95 % of trials
-/// and BC fine-tuned from a shorter base still on 80 % (docs/results.md, "What v8 is").
-const POST_H: f32 = 0.026;
+/// Half-width of the holder's post. Suite v11: 32 mm (v8-v10: 26 mm; v1-v7: 7 mm), so the roll
+/// clears it by 13 mm instead of 19: on v10 BC set the roll on 80 % of trials over three draws of
+/// base and data, above calibration rule 1's 70 %; at 32 mm the v10 base does on 65 % (77.5 % at
+/// 26 mm) and the expert on 200 of 200 seeds, at 33 mm on 192 (docs/results.md, "What v11 is").
+const POST_H: f32 = 0.032;
 const POST_TOP: f32 = 0.13;
 /// The roll is released within this distance (m) of its seat, horizontally and vertically:
-/// inside the clearance around the post (19 mm since v8), twice the policy's measured
-/// closed-loop offset.
+/// inside the clearance around the post (13 mm since v11, 19 mm in v8-v10), twice the
+/// policy's measured closed-loop offset.
 const ROLL_RELEASE: f32 = 0.012;
 const HOLDER_BASE: f32 = 0.01;
 
