@@ -5,6 +5,7 @@ pub mod config;
 pub mod durable;
 pub mod env;
 pub mod episode;
+pub mod foxglove_scene;
 pub mod mcap_episode;
 pub mod metrics;
 pub mod protocol;

@@ -10,12 +10,19 @@
 //! | `/foresight/stage_event` | one per stage event | its step's time |
 //! | `/foresight/decision` | one per best-of-K decision | its step's time |
 //! | `/foresight/labels` | zero or one: stage_of_step, y, source | 0 |
+//! | `/foresight/scene` | `foxglove.SceneUpdate` per step with the simulator's privileged layout | step / control_hz |
+//! | `/foresight/tf` | `foxglove.FrameTransforms` per such step: world -> base, gripper_left, gripper_right | step / control_hz |
+//!
+//! The last two ([`crate::foxglove_scene`]) give Foxglove's 3D panel the objects and grippers;
+//! an episode whose privileged vectors have another length (an imported dataset, a remote
+//! robot) has neither channel. [`decode_episode`] skips them: they are derived from the steps.
 //!
 //! Files are written to `<name>.partial` and renamed when complete, so a crash never leaves a
 //! file that looks complete; a file without its footer is reported as
 //! [`EpisodeFileError::Incomplete`], any other damage as [`EpisodeFileError::Corrupt`] with the
 //! byte offset of the offending record.
 
+use crate::foxglove_scene;
 use crate::episode::{ChunkDecision, Episode, EpisodeSource, EpisodeStep, StageEvent, StageLabels};
 use mcap::records::Record;
 use serde::{Deserialize, Serialize};
@@ -29,6 +36,10 @@ pub const TOPIC_STEP: &str = "/foresight/step";
 pub const TOPIC_STAGE_EVENT: &str = "/foresight/stage_event";
 pub const TOPIC_DECISION: &str = "/foresight/decision";
 pub const TOPIC_LABELS: &str = "/foresight/labels";
+/// Foxglove 3D scene (`foxglove.SceneUpdate`), derived from `privileged`; not read back.
+pub const TOPIC_SCENE: &str = "/foresight/scene";
+/// Foxglove transforms (`foxglove.FrameTransforms`), derived from `privileged`; not read back.
+pub const TOPIC_TF: &str = "/foresight/tf";
 /// MCAP profile string of episode files.
 pub const PROFILE: &str = "foresight.episode.v1";
 /// Suffix of files being written.
@@ -141,6 +152,28 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
             TOPIC_DECISION,
         )?;
         let c_lab = chan(&mut w, "foresight.StageLabels", SCHEMA_LABELS, TOPIC_LABELS)?;
+        let c_3d = if ep
+            .steps
+            .iter()
+            .any(|s| foxglove_scene::has_sim_layout(&s.privileged))
+        {
+            Some((
+                chan(
+                    &mut w,
+                    foxglove_scene::SCENE_SCHEMA_NAME,
+                    foxglove_scene::SCENE_UPDATE_SCHEMA.as_str(),
+                    TOPIC_SCENE,
+                )?,
+                chan(
+                    &mut w,
+                    foxglove_scene::TF_SCHEMA_NAME,
+                    foxglove_scene::FRAME_TRANSFORMS_SCHEMA.as_str(),
+                    TOPIC_TF,
+                )?,
+            ))
+        } else {
+            None
+        };
         let mut seq = 0u32;
         let mut put = |w: &mut mcap::Writer<_>, ch: u16, t: u64, data: &[u8]| {
             seq += 1;
@@ -184,6 +217,15 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
                 privileged: Cow::Borrowed(&s.privileged),
             };
             put(&mut w, c_step, t, &serde_json::to_vec(&m)?)?;
+            if let Some((c_scene, c_tf)) = c_3d
+                && let (Some(scene), Some(tf)) = (
+                    foxglove_scene::scene_update(&s.privileged, t),
+                    foxglove_scene::frame_transforms(&s.privileged, t),
+                )
+            {
+                put(&mut w, c_scene, t, &serde_json::to_vec(&scene)?)?;
+                put(&mut w, c_tf, t, &serde_json::to_vec(&tf)?)?;
+            }
             while ie < ep.stage_events.len() && ep.stage_events[ie].step <= i {
                 let e = &ep.stage_events[ie];
                 put(
@@ -294,7 +336,15 @@ pub fn decode_episode(path: &Path, b: &[u8]) -> Result<Episode, EpisodeFileError
         Record::Channel(c) => {
             channels.insert(c.id, c.topic);
         }
-        Record::Message { header, data } => msgs.push((at, header.channel_id, data.into_owned())),
+        Record::Message { header, data } => {
+            // the derived 3D topics are not part of the episode: skip them unparsed
+            let derived = channels
+                .get(&header.channel_id)
+                .is_some_and(|t| t == TOPIC_SCENE || t == TOPIC_TF);
+            if !derived {
+                msgs.push((at, header.channel_id, data.into_owned()))
+            }
+        }
         _ => {}
     };
     while pos < end {
