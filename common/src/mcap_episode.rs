@@ -22,8 +22,8 @@
 //! [`EpisodeFileError::Incomplete`], any other damage as [`EpisodeFileError::Corrupt`] with the
 //! byte offset of the offending record.
 
-use crate::foxglove_scene;
 use crate::episode::{ChunkDecision, Episode, EpisodeSource, EpisodeStep, StageEvent, StageLabels};
+use crate::foxglove_scene;
 use mcap::records::Record;
 use serde::{Deserialize, Serialize};
 use std::borrow::Cow;

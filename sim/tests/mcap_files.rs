@@ -4,15 +4,15 @@
 //! `/foresight/tf`) whose every message validates against its channel's schema; episodes of
 //! another privileged layout carry neither.
 
+use foresight_common::foxglove_scene;
 use foresight_common::mcap_episode::{
     EpisodeFileError, PARTIAL_SUFFIX, decode_episode, encode_episode, list_episode_files,
     read_episode, read_episode_dir, scan_episode_dir, write_episode,
 };
+use foresight_common::mcap_episode::{TOPIC_SCENE, TOPIC_STEP, TOPIC_TF};
 use foresight_common::{
     ChunkDecision, Episode, EpisodeSource, StageEvent, StageEventKind, StageLabels,
 };
-use foresight_common::foxglove_scene;
-use foresight_common::mcap_episode::{TOPIC_SCENE, TOPIC_STEP, TOPIC_TF};
 use foresight_sim::{MAX_OBJS, PRIVILEGED_DIM, autonomous_episode, expert_episode};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -269,7 +269,11 @@ fn messages(bytes: &[u8]) -> Vec<(String, String, Value, u64, Value)> {
         .unwrap()
         .map(|m| {
             let m = m.unwrap();
-            let schema = m.channel.schema.as_ref().expect("every channel has a schema");
+            let schema = m
+                .channel
+                .schema
+                .as_ref()
+                .expect("every channel has a schema");
             assert_eq!(schema.encoding, "jsonschema");
             assert_eq!(m.channel.message_encoding, "json");
             (
@@ -353,7 +357,10 @@ fn sim_privileged_layout_matches_common_constants() {
                 g[2] - base[2],
             ];
             for (a, b) in local.iter().zip(&s.obs[k * 6..k * 6 + 3]) {
-                assert!((a - *b as f64).abs() < 1e-4, "gripper {k}: {local:?} vs obs");
+                assert!(
+                    (a - *b as f64).abs() < 1e-4,
+                    "gripper {k}: {local:?} vs obs"
+                );
             }
         }
     }
@@ -405,10 +412,7 @@ fn sim_episodes_carry_foxglove_3d_topics_that_validate() {
         assert_eq!(count[TOPIC_TF], ep.len(), "{}", ep.id);
         // the scene and tf messages share their step's log times
         let times = |topic: &str| -> Vec<u64> {
-            msgs.iter()
-                .filter(|m| m.0 == topic)
-                .map(|m| m.3)
-                .collect()
+            msgs.iter().filter(|m| m.0 == topic).map(|m| m.3).collect()
         };
         assert_eq!(times(TOPIC_SCENE), step_times);
         assert_eq!(times(TOPIC_TF), step_times);
