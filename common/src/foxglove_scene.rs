@@ -12,6 +12,7 @@
 //! Foxglove's published JSON schemas are; they also list the fields our messages always carry
 //! as `required`.
 
+use serde::Serialize;
 use serde_json::{Value, json};
 use std::sync::LazyLock;
 
@@ -53,6 +54,7 @@ fn num(ty: &str) -> Value {
     json!({ "type": ty })
 }
 
+/// An object type whose every property is required.
 fn obj(title: &str, props: Value) -> Value {
     let required: Vec<String> = props
         .as_object()
@@ -61,6 +63,13 @@ fn obj(title: &str, props: Value) -> Value {
         .cloned()
         .collect();
     json!({ "title": title, "type": "object", "properties": props, "required": required })
+}
+
+/// An object type that requires only `required` (the fields our messages always carry).
+fn obj_requiring(title: &str, props: Value, required: &[&str]) -> Value {
+    let mut o = obj(title, props);
+    o["required"] = json!(required);
+    o
 }
 
 fn array(items: Value) -> Value {
@@ -119,7 +128,7 @@ fn color() -> Value {
 fn scene_entity() -> Value {
     let point = vector3("foxglove.Point3");
     let indices = array(json!({ "type": "integer", "minimum": 0 }));
-    obj(
+    obj_requiring(
         "foxglove.SceneEntity",
         json!({
             "timestamp": time(),
@@ -191,12 +200,14 @@ fn scene_entity() -> Value {
                 "data": { "type": "string", "contentEncoding": "base64" },
             }))),
         }),
+        // the primitive arrays (and metadata) an entity does not use are left out
+        &["timestamp", "frame_id", "id", "lifetime", "frame_locked"],
     )
 }
 
 /// JSON Schema of `foxglove.SceneUpdate`.
 pub static SCENE_UPDATE_SCHEMA: LazyLock<String> = LazyLock::new(|| {
-    let mut s = obj(
+    let mut s = obj_requiring(
         SCENE_SCHEMA_NAME,
         json!({
             "deletions": array(obj("foxglove.SceneEntityDeletion", json!({
@@ -206,6 +217,7 @@ pub static SCENE_UPDATE_SCHEMA: LazyLock<String> = LazyLock::new(|| {
             }))),
             "entities": array(scene_entity()),
         }),
+        &["entities"], // no deletions: every entity is re-sent each step
     );
     s["description"] = json!("An update to the entities displayed in a 3D scene");
     s.to_string()
@@ -229,25 +241,144 @@ pub static FRAME_TRANSFORMS_SCHEMA: LazyLock<String> = LazyLock::new(|| {
     s.to_string()
 });
 
-/// An f32 as the shortest decimal that reads back to it, so messages stay short.
-fn f(x: f32) -> f64 {
+/// Positions (m) and quaternion components are written to 1e-5 (0.01 mm; about 2e-5 rad),
+/// colours to 1e-3: the viewer needs no more, and shorter numbers compress better (writing
+/// shapes to 1e-4 instead saved under 1 % of a file more).
+const POS_SCALE: f64 = 1e5;
+const COLOR_SCALE: f64 = 1e3;
+
+/// `x` rounded to `1 / scale`; a non-finite value is written as 0 (JSON has no NaN).
+fn round(x: f64, scale: f64) -> f64 {
     if x.is_finite() {
-        x.to_string().parse().unwrap_or(x as f64)
+        (x * scale).round() / scale + 0.0 // + 0.0: no "-0.0"
     } else {
         0.0
     }
 }
 
-fn stamp(t_ns: u64) -> Value {
-    json!({ "sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000 })
+#[derive(Serialize)]
+struct Time {
+    sec: u64,
+    nsec: u64,
 }
 
-fn xyz(p: &[f32]) -> Value {
-    json!({ "x": f(p[0]), "y": f(p[1]), "z": f(p[2]) })
+impl Time {
+    fn ns(t_ns: u64) -> Time {
+        Time {
+            sec: t_ns / 1_000_000_000,
+            nsec: t_ns % 1_000_000_000,
+        }
+    }
 }
 
-fn quat(q: [f64; 4]) -> Value {
-    json!({ "x": q[0], "y": q[1], "z": q[2], "w": q[3] })
+#[derive(Serialize)]
+struct Xyz {
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+impl Xyz {
+    fn pos(p: &[f32]) -> Xyz {
+        Xyz {
+            x: round(p[0] as f64, POS_SCALE),
+            y: round(p[1] as f64, POS_SCALE),
+            z: round(p[2] as f64, POS_SCALE),
+        }
+    }
+    fn cube(edge: f64) -> Xyz {
+        Xyz {
+            x: edge,
+            y: edge,
+            z: edge,
+        }
+    }
+}
+
+#[derive(Serialize)]
+struct Quat {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+impl Quat {
+    fn new(q: [f64; 4]) -> Quat {
+        let [x, y, z, w] = q.map(|v| round(v, POS_SCALE));
+        Quat { x, y, z, w }
+    }
+}
+
+#[derive(Serialize)]
+struct Rgba {
+    r: f64,
+    g: f64,
+    b: f64,
+    a: f64,
+}
+
+impl Rgba {
+    fn new(r: f64, g: f64, b: f64, a: f64) -> Rgba {
+        let [r, g, b, a] = [r, g, b, a].map(|v| round(v, COLOR_SCALE));
+        Rgba { r, g, b, a }
+    }
+}
+
+#[derive(Serialize)]
+struct Pose {
+    position: Xyz,
+    orientation: Quat,
+}
+
+/// A `foxglove.CubePrimitive` or `foxglove.SpherePrimitive`.
+#[derive(Serialize)]
+struct Shape {
+    pose: Pose,
+    size: Xyz,
+    color: Rgba,
+}
+
+#[derive(Serialize)]
+struct KeyValue<'a> {
+    key: &'static str,
+    value: &'a str,
+}
+
+/// A `foxglove.SceneEntity`; the primitive arrays it does not use are left out (the schema does
+/// not require them and Foxglove reads a missing array as empty).
+#[derive(Serialize)]
+struct Entity<'a> {
+    timestamp: Time,
+    frame_id: &'static str,
+    id: &'a str,
+    lifetime: Time,
+    frame_locked: bool,
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    metadata: &'a [KeyValue<'a>],
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    cubes: &'a [Shape],
+    #[serde(skip_serializing_if = "<[_]>::is_empty")]
+    spheres: &'a [Shape],
+}
+
+#[derive(Serialize)]
+struct SceneUpdate<'a> {
+    entities: &'a [Entity<'a>],
+}
+
+#[derive(Serialize)]
+struct FrameTransform {
+    timestamp: Time,
+    parent_frame_id: &'static str,
+    child_frame_id: &'static str,
+    translation: Xyz,
+    rotation: Quat,
+}
+
+#[derive(Serialize)]
+struct FrameTransforms<'a> {
+    transforms: &'a [FrameTransform],
 }
 
 /// Rotation about z by `yaw`, then about the (rotated) x axis by `roll`: Rz(yaw) * Rx(roll).
@@ -255,10 +386,6 @@ fn yaw_roll(yaw: f32, roll: f32) -> [f64; 4] {
     let (sz, cz) = ((yaw as f64) / 2.0).sin_cos();
     let (sx, cx) = ((roll as f64) / 2.0).sin_cos();
     [cz * sx, sz * sx, cx * sz, cz * cx]
-}
-
-fn rgba(r: f64, g: f64, b: f64, a: f64) -> Value {
-    json!({ "r": r, "g": g, "b": b, "a": a })
 }
 
 /// Distinct colours for the object slots.
@@ -271,34 +398,27 @@ const PALETTE: [[f64; 3]; 6] = [
     [0.65, 0.34, 0.16],
 ];
 
-fn entity(t_ns: u64, id: String, metadata: Value, cubes: Value, spheres: Value) -> Value {
-    json!({
-        "timestamp": stamp(t_ns),
-        "frame_id": WORLD_FRAME,
-        "id": id,
-        "lifetime": { "sec": 0, "nsec": 0 },
-        "frame_locked": false,
-        "metadata": metadata,
-        "arrows": [],
-        "cubes": cubes,
-        "spheres": spheres,
-        "cylinders": [],
-        "lines": [],
-        "triangles": [],
-        "texts": [],
-        "models": [],
-    })
+/// Entity ids of the object slots (and `held` values).
+const SLOT_IDS: [&str; SIM_OBJECTS] =
+    ["0", "1", "2", "3", "4", "5", "6", "7", "8", "9", "10", "11"];
+
+fn gripper(privileged: &[f32], k: usize) -> &[f32] {
+    &privileged[SIM_GRIPPERS_AT + k * SIM_GRIPPER_STRIDE..][..SIM_GRIPPER_STRIDE]
 }
 
-/// The `foxglove.SceneUpdate` of one step at log time `t_ns`: entity `"<slot>"` (a cube at the
-/// object's pose) per object slot in use (unused slots are zero, so their quaternion is), and
-/// entities `gripper_left` / `gripper_right` (a sphere, green open .. red closed). `None` unless
-/// `privileged` has the simulator's layout.
-pub fn scene_update(privileged: &[f32], t_ns: u64) -> Option<Value> {
+/// Appends the JSON `foxglove.SceneUpdate` of one step at log time `t_ns` to `out`: entity
+/// `"<slot>"` (a cube at the object's pose) per object slot in use (unused slots are zero, so
+/// their quaternion is), and entities `gripper_left` / `gripper_right` (a sphere, green open ..
+/// red closed). Writes nothing and returns false unless `privileged` has the simulator's layout.
+pub fn write_scene_update(
+    out: &mut Vec<u8>,
+    privileged: &[f32],
+    t_ns: u64,
+) -> serde_json::Result<bool> {
     if !has_sim_layout(privileged) {
-        return None;
+        return Ok(false);
     }
-    let mut entities = Vec::new();
+    let mut cubes = Vec::with_capacity(SIM_OBJECTS);
     for i in 0..SIM_OBJECTS {
         let o = &privileged[i * SIM_OBJECT_STRIDE..(i + 1) * SIM_OBJECT_STRIDE];
         let q = &o[3..7];
@@ -307,79 +427,389 @@ pub fn scene_update(privileged: &[f32], t_ns: u64) -> Option<Value> {
             continue; // an unused slot
         }
         let [r, g, b] = PALETTE[i % PALETTE.len()];
-        let orientation = json!({
-            "x": f(q[0] / norm), "y": f(q[1] / norm), "z": f(q[2] / norm), "w": f(q[3] / norm),
-        });
-        let cube = json!({
-            "pose": { "position": xyz(&o[0..3]), "orientation": orientation },
-            "size": { "x": OBJECT_SIZE, "y": OBJECT_SIZE, "z": OBJECT_SIZE },
-            "color": rgba(r, g, b, 1.0),
-        });
-        entities.push(entity(
-            t_ns,
-            i.to_string(),
-            json!([]),
-            json!([cube]),
-            json!([]),
+        let q = [q[0], q[1], q[2], q[3]].map(|v| (v / norm) as f64);
+        cubes.push((
+            i,
+            Shape {
+                pose: Pose {
+                    position: Xyz::pos(&o[0..3]),
+                    orientation: Quat::new(q),
+                },
+                size: Xyz::cube(OBJECT_SIZE),
+                color: Rgba::new(r, g, b, 1.0),
+            },
         ));
     }
     let yaw = privileged[SIM_BASE_AT + 2];
-    for (k, name) in GRIPPER_FRAMES.iter().enumerate() {
-        let g = &privileged[SIM_GRIPPERS_AT + k * SIM_GRIPPER_STRIDE..][..SIM_GRIPPER_STRIDE];
-        let grip = f(g[4]).clamp(0.0, 1.0);
+    let grippers = [0, 1].map(|k| {
+        let g = gripper(privileged, k);
+        let grip = if g[4].is_finite() {
+            (g[4] as f64).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         let held = g[5].round() as i64 - 1;
-        let sphere = json!({
-            "pose": { "position": xyz(&g[0..3]), "orientation": quat(yaw_roll(yaw, g[3])) },
-            "size": { "x": GRIPPER_SIZE, "y": GRIPPER_SIZE, "z": GRIPPER_SIZE },
-            "color": rgba(grip, 1.0 - grip, 0.1, 0.9),
-        });
-        let metadata = json!([
-            { "key": "grip", "value": format!("{grip:.2}") },
-            { "key": "held", "value": if held >= 0 { held.to_string() } else { "none".into() } },
-        ]);
+        let sphere = Shape {
+            pose: Pose {
+                position: Xyz::pos(&g[0..3]),
+                orientation: Quat::new(yaw_roll(yaw, g[3])),
+            },
+            size: Xyz::cube(GRIPPER_SIZE),
+            color: Rgba::new(grip, 1.0 - grip, 0.1, 0.9),
+        };
+        let held = match usize::try_from(held) {
+            Ok(h) if h < SIM_OBJECTS => SLOT_IDS[h].to_string(),
+            Ok(h) => h.to_string(),
+            Err(_) => "none".to_string(),
+        };
+        (sphere, format!("{grip:.2}"), held)
+    });
+    let metadata = grippers.each_ref().map(|(_, grip, held)| {
+        [
+            KeyValue {
+                key: "grip",
+                value: grip,
+            },
+            KeyValue {
+                key: "held",
+                value: held,
+            },
+        ]
+    });
+    let entity = |id, metadata, cubes, spheres| Entity {
+        timestamp: Time::ns(t_ns),
+        frame_id: WORLD_FRAME,
+        id,
+        lifetime: Time { sec: 0, nsec: 0 },
+        frame_locked: false,
+        metadata,
+        cubes,
+        spheres,
+    };
+    let mut entities = Vec::with_capacity(cubes.len() + 2);
+    for (i, cube) in &cubes {
+        entities.push(entity(SLOT_IDS[*i], &[], std::slice::from_ref(cube), &[]));
+    }
+    for (k, name) in GRIPPER_FRAMES.iter().enumerate() {
         entities.push(entity(
-            t_ns,
-            (*name).to_string(),
-            metadata,
-            json!([]),
-            json!([sphere]),
+            name,
+            &metadata[k],
+            &[],
+            std::slice::from_ref(&grippers[k].0),
         ));
     }
-    Some(json!({ "deletions": [], "entities": entities }))
+    serde_json::to_writer(
+        out,
+        &SceneUpdate {
+            entities: &entities,
+        },
+    )?;
+    Ok(true)
 }
 
-/// The `foxglove.FrameTransforms` of one step at log time `t_ns`: world -> base (base x, y at
-/// z 0, yaw) and world -> gripper_left / gripper_right (TCP position; base yaw, then wrist roll).
-/// `None` unless `privileged` has the simulator's layout.
-pub fn frame_transforms(privileged: &[f32], t_ns: u64) -> Option<Value> {
+/// Appends the JSON `foxglove.FrameTransforms` of one step at log time `t_ns` to `out`: world ->
+/// base (base x, y at z 0, yaw) and world -> gripper_left / gripper_right (TCP position; base
+/// yaw, then wrist roll). Writes nothing and returns false unless `privileged` has the
+/// simulator's layout.
+pub fn write_frame_transforms(
+    out: &mut Vec<u8>,
+    privileged: &[f32],
+    t_ns: u64,
+) -> serde_json::Result<bool> {
     if !has_sim_layout(privileged) {
-        return None;
+        return Ok(false);
     }
     let b = &privileged[SIM_BASE_AT..SIM_BASE_AT + 3];
-    let tf = |child: &str, translation: Value, rotation: [f64; 4]| {
-        json!({
-            "timestamp": stamp(t_ns),
-            "parent_frame_id": WORLD_FRAME,
-            "child_frame_id": child,
-            "translation": translation,
-            "rotation": quat(rotation),
-        })
+    let tf = |child, translation, rotation| FrameTransform {
+        timestamp: Time::ns(t_ns),
+        parent_frame_id: WORLD_FRAME,
+        child_frame_id: child,
+        translation,
+        rotation: Quat::new(rotation),
     };
-    let mut transforms = vec![tf(
-        BASE_FRAME,
-        json!({ "x": f(b[0]), "y": f(b[1]), "z": 0.0 }),
-        yaw_roll(b[2], 0.0),
-    )];
-    for (k, name) in GRIPPER_FRAMES.iter().enumerate() {
-        let g = &privileged[SIM_GRIPPERS_AT + k * SIM_GRIPPER_STRIDE..][..SIM_GRIPPER_STRIDE];
-        transforms.push(tf(name, xyz(&g[0..3]), yaw_roll(b[2], g[3])));
-    }
-    Some(json!({ "transforms": transforms }))
+    let [l, r] = [0, 1].map(|k| {
+        let g = gripper(privileged, k);
+        tf(GRIPPER_FRAMES[k], Xyz::pos(&g[0..3]), yaw_roll(b[2], g[3]))
+    });
+    let transforms = [
+        tf(
+            BASE_FRAME,
+            Xyz::pos(&[b[0], b[1], 0.0]),
+            yaw_roll(b[2], 0.0),
+        ),
+        l,
+        r,
+    ];
+    serde_json::to_writer(
+        out,
+        &FrameTransforms {
+            transforms: &transforms,
+        },
+    )?;
+    Ok(true)
+}
+
+fn to_value(
+    write: fn(&mut Vec<u8>, &[f32], u64) -> serde_json::Result<bool>,
+    privileged: &[f32],
+    t_ns: u64,
+) -> Option<Value> {
+    let mut buf = Vec::new();
+    write(&mut buf, privileged, t_ns)
+        .expect("serializes")
+        .then(|| serde_json::from_slice(&buf).expect("our JSON parses"))
+}
+
+/// [`write_scene_update`]'s message as a JSON value (for inspection and tests).
+pub fn scene_update(privileged: &[f32], t_ns: u64) -> Option<Value> {
+    to_value(write_scene_update, privileged, t_ns)
+}
+
+/// [`write_frame_transforms`]'s message as a JSON value (for inspection and tests).
+pub fn frame_transforms(privileged: &[f32], t_ns: u64) -> Option<Value> {
+    to_value(write_frame_transforms, privileged, t_ns)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The Value-based builders these typed ones replaced (foxglove-3d, 68fc7a0), kept to show
+    /// the typed messages equal them field for field.
+    mod old {
+        use super::super::*;
+        /// An f32 as the shortest decimal that reads back to it, so messages stay short.
+        fn f(x: f32) -> f64 {
+            if x.is_finite() {
+                x.to_string().parse().unwrap_or(x as f64)
+            } else {
+                0.0
+            }
+        }
+
+        fn stamp(t_ns: u64) -> Value {
+            json!({ "sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000 })
+        }
+
+        fn xyz(p: &[f32]) -> Value {
+            json!({ "x": f(p[0]), "y": f(p[1]), "z": f(p[2]) })
+        }
+
+        fn quat(q: [f64; 4]) -> Value {
+            json!({ "x": q[0], "y": q[1], "z": q[2], "w": q[3] })
+        }
+
+        /// Rotation about z by `yaw`, then about the (rotated) x axis by `roll`: Rz(yaw) * Rx(roll).
+        fn yaw_roll(yaw: f32, roll: f32) -> [f64; 4] {
+            let (sz, cz) = ((yaw as f64) / 2.0).sin_cos();
+            let (sx, cx) = ((roll as f64) / 2.0).sin_cos();
+            [cz * sx, sz * sx, cx * sz, cz * cx]
+        }
+
+        fn rgba(r: f64, g: f64, b: f64, a: f64) -> Value {
+            json!({ "r": r, "g": g, "b": b, "a": a })
+        }
+
+        /// Distinct colours for the object slots.
+        const PALETTE: [[f64; 3]; 6] = [
+            [0.89, 0.10, 0.11],
+            [1.00, 0.50, 0.00],
+            [0.60, 0.31, 0.64],
+            [0.22, 0.49, 0.72],
+            [0.30, 0.69, 0.29],
+            [0.65, 0.34, 0.16],
+        ];
+
+        fn entity(t_ns: u64, id: String, metadata: Value, cubes: Value, spheres: Value) -> Value {
+            json!({
+                "timestamp": stamp(t_ns),
+                "frame_id": WORLD_FRAME,
+                "id": id,
+                "lifetime": { "sec": 0, "nsec": 0 },
+                "frame_locked": false,
+                "metadata": metadata,
+                "arrows": [],
+                "cubes": cubes,
+                "spheres": spheres,
+                "cylinders": [],
+                "lines": [],
+                "triangles": [],
+                "texts": [],
+                "models": [],
+            })
+        }
+
+        /// The `foxglove.SceneUpdate` of one step at log time `t_ns`: entity `"<slot>"` (a cube at the
+        /// object's pose) per object slot in use (unused slots are zero, so their quaternion is), and
+        /// entities `gripper_left` / `gripper_right` (a sphere, green open .. red closed). `None` unless
+        /// `privileged` has the simulator's layout.
+        pub(super) fn scene_update(privileged: &[f32], t_ns: u64) -> Option<Value> {
+            if !has_sim_layout(privileged) {
+                return None;
+            }
+            let mut entities = Vec::new();
+            for i in 0..SIM_OBJECTS {
+                let o = &privileged[i * SIM_OBJECT_STRIDE..(i + 1) * SIM_OBJECT_STRIDE];
+                let q = &o[3..7];
+                let norm = q.iter().map(|v| v * v).sum::<f32>().sqrt();
+                if norm.is_nan() || norm <= 0.5 {
+                    continue; // an unused slot
+                }
+                let [r, g, b] = PALETTE[i % PALETTE.len()];
+                let orientation = json!({
+                    "x": f(q[0] / norm), "y": f(q[1] / norm), "z": f(q[2] / norm), "w": f(q[3] / norm),
+                });
+                let cube = json!({
+                    "pose": { "position": xyz(&o[0..3]), "orientation": orientation },
+                    "size": { "x": OBJECT_SIZE, "y": OBJECT_SIZE, "z": OBJECT_SIZE },
+                    "color": rgba(r, g, b, 1.0),
+                });
+                entities.push(entity(
+                    t_ns,
+                    i.to_string(),
+                    json!([]),
+                    json!([cube]),
+                    json!([]),
+                ));
+            }
+            let yaw = privileged[SIM_BASE_AT + 2];
+            for (k, name) in GRIPPER_FRAMES.iter().enumerate() {
+                let g =
+                    &privileged[SIM_GRIPPERS_AT + k * SIM_GRIPPER_STRIDE..][..SIM_GRIPPER_STRIDE];
+                let grip = f(g[4]).clamp(0.0, 1.0);
+                let held = g[5].round() as i64 - 1;
+                let sphere = json!({
+                    "pose": { "position": xyz(&g[0..3]), "orientation": quat(yaw_roll(yaw, g[3])) },
+                    "size": { "x": GRIPPER_SIZE, "y": GRIPPER_SIZE, "z": GRIPPER_SIZE },
+                    "color": rgba(grip, 1.0 - grip, 0.1, 0.9),
+                });
+                let metadata = json!([
+                    { "key": "grip", "value": format!("{grip:.2}") },
+                    { "key": "held", "value": if held >= 0 { held.to_string() } else { "none".into() } },
+                ]);
+                entities.push(entity(
+                    t_ns,
+                    (*name).to_string(),
+                    metadata,
+                    json!([]),
+                    json!([sphere]),
+                ));
+            }
+            Some(json!({ "deletions": [], "entities": entities }))
+        }
+
+        /// The `foxglove.FrameTransforms` of one step at log time `t_ns`: world -> base (base x, y at
+        /// z 0, yaw) and world -> gripper_left / gripper_right (TCP position; base yaw, then wrist roll).
+        /// `None` unless `privileged` has the simulator's layout.
+        pub(super) fn frame_transforms(privileged: &[f32], t_ns: u64) -> Option<Value> {
+            if !has_sim_layout(privileged) {
+                return None;
+            }
+            let b = &privileged[SIM_BASE_AT..SIM_BASE_AT + 3];
+            let tf = |child: &str, translation: Value, rotation: [f64; 4]| {
+                json!({
+                    "timestamp": stamp(t_ns),
+                    "parent_frame_id": WORLD_FRAME,
+                    "child_frame_id": child,
+                    "translation": translation,
+                    "rotation": quat(rotation),
+                })
+            };
+            let mut transforms = vec![tf(
+                BASE_FRAME,
+                json!({ "x": f(b[0]), "y": f(b[1]), "z": 0.0 }),
+                yaw_roll(b[2], 0.0),
+            )];
+            for (k, name) in GRIPPER_FRAMES.iter().enumerate() {
+                let g =
+                    &privileged[SIM_GRIPPERS_AT + k * SIM_GRIPPER_STRIDE..][..SIM_GRIPPER_STRIDE];
+                transforms.push(tf(name, xyz(&g[0..3]), yaw_roll(b[2], g[3])));
+            }
+            Some(json!({ "transforms": transforms }))
+        }
+    }
+
+    /// `new` equals `old` field for field, numbers to within the rounding (1e-5; colours 1e-3),
+    /// except that `new` leaves out the arrays that are empty in `old`.
+    fn same_fields(new: &Value, old: &Value, at: &str) {
+        match (new, old) {
+            (Value::Object(n), Value::Object(o)) => {
+                for (k, ov) in o {
+                    match n.get(k) {
+                        Some(nv) => same_fields(nv, ov, &format!("{at}.{k}")),
+                        None => assert_eq!(ov, &json!([]), "{at}.{k} left out but not empty"),
+                    }
+                }
+                for k in n.keys() {
+                    assert!(o.contains_key(k), "{at}.{k} is new");
+                }
+            }
+            (Value::Array(n), Value::Array(o)) => {
+                assert_eq!(n.len(), o.len(), "{at}");
+                for (i, (nv, ov)) in n.iter().zip(o).enumerate() {
+                    same_fields(nv, ov, &format!("{at}[{i}]"));
+                }
+            }
+            (Value::Number(n), Value::Number(o)) if o.is_f64() => {
+                let tol = if at.contains(".color.") { 6e-4 } else { 6e-6 };
+                let (n, o) = (n.as_f64().unwrap(), o.as_f64().unwrap());
+                assert!((n - o).abs() <= tol, "{at}: {n} vs {o}");
+            }
+            _ => assert_eq!(new, old, "{at}"),
+        }
+    }
+
+    #[test]
+    fn mcap_typed_scene_equals_the_value_based_one() {
+        // a pseudo-random privileged vector with the sim layout: 5 slots in use
+        let mut state = 0x2545_f491_4f6c_dd1du64;
+        let mut rnd = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0
+        };
+        let mut p: Vec<f32> = (0..SIM_PRIVILEGED_DIM).map(|_| rnd()).collect();
+        for i in 5..SIM_OBJECTS {
+            p[i * SIM_OBJECT_STRIDE..(i + 1) * SIM_OBJECT_STRIDE].fill(0.0);
+        }
+        for k in 0..2 {
+            let g = SIM_GRIPPERS_AT + k * SIM_GRIPPER_STRIDE;
+            p[g + 4] = [0.25, 0.75][k];
+            p[g + 5] = [0.0, 3.0][k];
+        }
+        for t in [0, 1_500_000_000, 123_456_789_012] {
+            let new = scene_update(&p, t).unwrap();
+            let old = old::scene_update(&p, t).unwrap();
+            assert_eq!(new["entities"].as_array().unwrap().len(), 7);
+            same_fields(&new, &old, "scene");
+            same_fields(
+                &frame_transforms(&p, t).unwrap(),
+                &old::frame_transforms(&p, t).unwrap(),
+                "tf",
+            );
+        }
+        // positions carry 0.01 mm, not f32 noise
+        let text = {
+            let mut b = Vec::new();
+            write_scene_update(&mut b, &p, 0).unwrap();
+            String::from_utf8(b).unwrap()
+        };
+        assert!(
+            !text.contains("\"arrows\"") && !text.contains("\"deletions\""),
+            "{text}"
+        );
+        let x = new_x(&text);
+        assert!(x.len() <= 8, "{x}");
+    }
+
+    /// The first cube's position x as written.
+    fn new_x(text: &str) -> &str {
+        let key = "\"position\":{\"x\":";
+        let at = text.find(key).unwrap() + key.len();
+        let end = text[at..].find(',').unwrap();
+        &text[at..at + end]
+    }
 
     #[test]
     fn mcap_scene_only_for_the_sim_layout() {

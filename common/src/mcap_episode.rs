@@ -201,9 +201,16 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
             num_decisions: ep.decisions.len() as u64,
             has_labels: ep.labels.is_some(),
         };
-        put(&mut w, c_meta, 0, &serde_json::to_vec(&meta)?)?;
+        // every message is serialized into one reused buffer
+        let mut msg: Vec<u8> = Vec::with_capacity(4096);
+        fn json<'b>(msg: &'b mut Vec<u8>, v: &impl Serialize) -> serde_json::Result<&'b [u8]> {
+            msg.clear();
+            serde_json::to_writer(&mut *msg, v)?;
+            Ok(msg)
+        }
+        put(&mut w, c_meta, 0, json(&mut msg, &meta)?)?;
         if let Some(l) = &ep.labels {
-            put(&mut w, c_lab, 0, &serde_json::to_vec(l)?)?;
+            put(&mut w, c_lab, 0, json(&mut msg, l)?)?;
         }
         // messages in log-time order: events and decisions after the step they belong to
         let (mut ie, mut id) = (0, 0);
@@ -216,15 +223,15 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
                 action: Cow::Borrowed(&s.action),
                 privileged: Cow::Borrowed(&s.privileged),
             };
-            put(&mut w, c_step, t, &serde_json::to_vec(&m)?)?;
-            if let Some((c_scene, c_tf)) = c_3d
-                && let (Some(scene), Some(tf)) = (
-                    foxglove_scene::scene_update(&s.privileged, t),
-                    foxglove_scene::frame_transforms(&s.privileged, t),
-                )
-            {
-                put(&mut w, c_scene, t, &serde_json::to_vec(&scene)?)?;
-                put(&mut w, c_tf, t, &serde_json::to_vec(&tf)?)?;
+            put(&mut w, c_step, t, json(&mut msg, &m)?)?;
+            if let Some((c_scene, c_tf)) = c_3d {
+                msg.clear();
+                if foxglove_scene::write_scene_update(&mut msg, &s.privileged, t)? {
+                    put(&mut w, c_scene, t, &msg)?;
+                    msg.clear();
+                    foxglove_scene::write_frame_transforms(&mut msg, &s.privileged, t)?;
+                    put(&mut w, c_tf, t, &msg)?;
+                }
             }
             while ie < ep.stage_events.len() && ep.stage_events[ie].step <= i {
                 let e = &ep.stage_events[ie];
@@ -232,7 +239,7 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
                     &mut w,
                     c_ev,
                     step_time_ns(e.step, ep.control_hz),
-                    &serde_json::to_vec(e)?,
+                    json(&mut msg, e)?,
                 )?;
                 ie += 1;
             }
@@ -242,7 +249,7 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
                     &mut w,
                     c_dec,
                     step_time_ns(d.step, ep.control_hz),
-                    &serde_json::to_vec(d)?,
+                    json(&mut msg, d)?,
                 )?;
                 id += 1;
             }
@@ -252,7 +259,7 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
                 &mut w,
                 c_ev,
                 step_time_ns(e.step, ep.control_hz),
-                &serde_json::to_vec(e)?,
+                json(&mut msg, e)?,
             )?;
         }
         for d in &ep.decisions[id..] {
@@ -260,7 +267,7 @@ pub fn encode_episode(ep: &Episode) -> anyhow::Result<Vec<u8>> {
                 &mut w,
                 c_dec,
                 step_time_ns(d.step, ep.control_hz),
-                &serde_json::to_vec(d)?,
+                json(&mut msg, d)?,
             )?;
         }
         w.finish()?;
