@@ -88,31 +88,15 @@ pub struct FqlStats {
     pub mean_target: f32,
 }
 
-/// mu(c, z): the student's chunk, [B, H, d_a], its flow integrated from `z` with `steps` Euler
-/// steps (with one, z + v(z, 0, c)). The student is a BC-style flow (no potential coordinate):
-/// the potential slot is held at 0.
-pub fn student_actions(
-    student: &VelocityField,
+/// A BC-style flow's action chunk from noise `z`, [B, H, d_a]: its ODE integrated with `steps`
+/// Euler steps, the potential slot held at 0. The student's mu(c, z) with `student_steps`
+/// (with one step, z + v(z, 0, c)); the teacher's chunk with `teacher_nfe`.
+pub fn flow_chunk(
+    model: &VelocityField,
     z: Tensor<3>,
     context: &Context,
     steps: usize,
 ) -> Tensor<3> {
-    flow_chunk(student, z, context, steps)
-}
-
-/// The teacher's chunk from noise `z`: its ODE integrated with `nfe` Euler steps, [B, H, d_a],
-/// the potential slot held at 0 (the teacher is a BC flow).
-pub fn teacher_actions(
-    teacher: &VelocityField,
-    z: Tensor<3>,
-    context: &Context,
-    nfe: usize,
-) -> Tensor<3> {
-    flow_chunk(teacher, z, context, nfe)
-}
-
-/// A BC-style flow's action chunk from `z` with `steps` Euler steps, [B, H, d_a].
-fn flow_chunk(model: &VelocityField, z: Tensor<3>, context: &Context, steps: usize) -> Tensor<3> {
     let t = z.dims()[2];
     let cond = model.encode(context);
     integrate(model, z, cond, steps, false).narrow(2, 0, t - 1)
@@ -218,7 +202,7 @@ impl FqlTrainer {
         let z_next = self.noise(b * h * tok);
         let next_ctx = t.next_context(&plain);
         let student_now = self.student.valid();
-        let a_next = student_actions(
+        let a_next = flow_chunk(
             &student_now,
             Tensor::from_data(TensorData::new(z_next, [b, h, tok]), &plain),
             &next_ctx,
@@ -262,13 +246,13 @@ impl FqlTrainer {
             t.batch.task[..nd].to_vec(),
             &plain,
         );
-        let teacher_chunk = host_3(teacher_actions(
+        let teacher_chunk = host_3(flow_chunk(
             &self.teacher,
             teacher_z,
             &teacher_ctx,
             self.config.teacher_nfe,
         ))?;
-        let mu = student_actions(
+        let mu = flow_chunk(
             &self.student,
             Tensor::from_data(TensorData::new(z, [b, h, tok]), &dev),
             &ctx,
@@ -371,12 +355,7 @@ impl FqlPolicy {
             ),
             &self.device,
         );
-        Ok(student_actions(
-            &self.student,
-            z,
-            &ctx,
-            self.fql.student_steps,
-        ))
+        Ok(flow_chunk(&self.student, z, &ctx, self.fql.student_steps))
     }
 
     /// One decision (one student integration for all K); with K > 1 the chunk with the highest

@@ -7,7 +7,7 @@ mod synthetic;
 use burn::prelude::*;
 use foresight_policy::any_policy::{ChunkPolicy, latency_side_by_side, save_fql};
 use foresight_policy::critic::{CriticConfig, parameters_of};
-use foresight_policy::fql::{FqlConfig, FqlPolicy, FqlTrainer, teacher_actions};
+use foresight_policy::fql::{FqlConfig, FqlPolicy, FqlTrainer, flow_chunk};
 use foresight_policy::model::Context;
 use foresight_policy::sampler::select_best;
 use foresight_policy::trainer::cpu_device;
@@ -79,11 +79,10 @@ fn noise(rng: &mut ChaCha8Rng, n: usize, h: usize) -> Tensor<3> {
 }
 
 fn mean_student_action(policy: &FqlPolicy, z: Tensor<3>, ctx: &Context) -> f32 {
-    let a =
-        foresight_policy::fql::student_actions(&policy.student, z, ctx, policy.fql.student_steps)
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap();
+    let a = flow_chunk(&policy.student, z, ctx, policy.fql.student_steps)
+        .into_data()
+        .try_into_vec::<f32>()
+        .unwrap();
     a.iter().sum::<f32>() / a.len() as f32
 }
 
@@ -141,11 +140,11 @@ fn distillation_loss_falls_and_the_teacher_stays_frozen() {
     let ctx = contexts(32);
     let z = noise(&mut rng, 32, h);
     let policy = fql.policy();
-    let student = foresight_policy::fql::student_actions(&policy.student, z.clone(), &ctx, 1)
+    let student = flow_chunk(&policy.student, z.clone(), &ctx, 1)
         .into_data()
         .try_into_vec::<f32>()
         .unwrap();
-    let teacher = teacher_actions(&fql.teacher, z, &ctx, 20)
+    let teacher = flow_chunk(&fql.teacher, z, &ctx, 20)
         .into_data()
         .try_into_vec::<f32>()
         .unwrap();
@@ -171,14 +170,9 @@ fn a_few_step_student_starts_nearer_its_teacher_than_a_one_step_one() {
     let ctx = contexts(64);
     let z = noise(&mut rng, 64, h);
     let host = |t: Tensor<3>| t.into_data().try_into_vec::<f32>().unwrap();
-    let teacher = host(teacher_actions(&fql.teacher, z.clone(), &ctx, 20));
+    let teacher = host(flow_chunk(&fql.teacher, z.clone(), &ctx, 20));
     let gap = |steps: usize| {
-        let student = host(foresight_policy::fql::student_actions(
-            &fql.policy().student,
-            z.clone(),
-            &ctx,
-            steps,
-        ));
+        let student = host(flow_chunk(&fql.policy().student, z.clone(), &ctx, steps));
         student
             .iter()
             .zip(&teacher)
