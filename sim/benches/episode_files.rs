@@ -2,7 +2,7 @@
 //! episodes with the Foxglove 3D topics (the simulator's privileged layout) and without them
 //! (privileged vectors one float longer, so no scene / tf channel is written).
 //!
-//! `cargo bench -p foresight-sim --bench episode_files` (FORESIGHT_BENCH_ROUNDS, default 5:
+//! `cargo bench --workspace --bench episode_files` (FORESIGHT_BENCH_ROUNDS, default 5:
 //! rounds over the episodes; each figure is the median over rounds).
 
 use foresight_common::mcap_episode::{decode_episode, encode_episode};
