@@ -208,15 +208,15 @@ fn carry_roll_to(sim: &mut Sim, roll: usize, centre: [f32; 3], steps: usize) -> 
 
 #[test]
 fn a_held_object_stops_on_fixed_furniture_instead_of_passing_through() {
-    // lowered 1 cm off the post's axis (clear of the post: 19 mm of clearance since suite v8),
-    // the roll's wall lands on the holder's 10 mm base; before suite v6 it went through it down
-    // to the table
+    // lowered on the post's axis (13 mm of clearance around the post since suite v11, less where
+    // the roll sits turned on it), the roll's wall lands on the holder's 10 mm base; before suite
+    // v6 it went through it down to the table
     let (mut sim, roll) = left_holding_the_roll();
     let holder = sim
         .world()
         .unwrap()
         .pos(sim.world().unwrap().find("holder").unwrap());
-    let (x, y) = (holder.x + 0.01, holder.y);
+    let (x, y) = (holder.x, holder.y);
     carry_roll_to(&mut sim, roll, [x, y, 0.25], 25);
     let bottom = carry_roll_to(&mut sim, roll, [x, y, -0.2], 25);
     assert!(
