@@ -1,6 +1,6 @@
 //! Flow Q-learning (Park et al. 2025) on our backbone (appendix B.5): a BC flow teacher trained
-//! first and then frozen; a few-step student mu(c, z) (the same velocity-field network,
-//! initialized from the teacher, integrated from z with `student_steps` Euler steps; FQL's
+//! first and then frozen; a student mu(c, z) (the same velocity-field network, initialized
+//! from the teacher, integrated from z with `student_steps` Euler steps; the default and FQL's
 //! paper: one) trained with distillation towards the teacher's ODE solution from the same
 //! noise, Q maximization and a BC anchor on the dataset chunk; twin Q by TD with a target EMA.
 //!
@@ -53,12 +53,12 @@ pub struct FqlConfig {
     /// Student learning rate (Table 13: 1e-4 at pi0.5 scale; ours is the policy's default).
     #[config(default = 3e-4)]
     pub student_learning_rate: f64,
-    /// Euler steps of the student from its noise (FQL's paper: 1). Default 4: the teacher it
-    /// starts as completes tasks at 4 steps as at 10 and hardly at 1 (the v11 base: cube_stack
-    /// 0 / 20 rollouts at 1 step, 6 / 20 at 4, 4 / 20 at 10; docs/results.md, "FQL's student"),
-    /// so a 4-step student starts precise and the Q term fine-tunes it instead of the
-    /// distillation having to teach a one-step map first. Gradients flow through every step.
-    #[config(default = 4)]
+    /// Euler steps of the student from its noise (FQL's paper and the default: 1). The teacher
+    /// it starts as completes tasks at 4 steps as at 10 and hardly at 1 (the v11 base: cube_stack
+    /// 0 / 20 rollouts at 1 step, 6 / 20 at 4, 4 / 20 at 10), but at Table 13's weights a 4-step
+    /// student still failed (0.7 % on v11: the Q term outweighs the rest), so the default stays
+    /// the paper's (docs/results.md, "FQL's student"). Gradients flow through every step.
+    #[config(default = 1)]
     pub student_steps: usize,
 }
 
@@ -126,7 +126,7 @@ pub struct FqlTrainer {
     pub normalizer: Normalizer,
     /// The frozen BC flow, on the plain device; never updated.
     pub teacher: VelocityField,
-    /// The few-step student, on the autodiff device.
+    /// The student, on the autodiff device.
     pub student: VelocityField,
     /// Twin Q on the autodiff device, and its EMA target on the plain device.
     pub q: TwinQ,

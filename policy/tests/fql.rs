@@ -105,7 +105,6 @@ fn distillation_loss_falls_and_the_teacher_stays_frozen() {
     // a distillation term estimated on 16 of each batch's 64 chunks.
     let bc = teacher(1000, half_half);
     let config = FqlConfig::new(tiny_critic())
-        .with_student_steps(1)
         .with_distill_batch(16)
         .with_alpha_q(0.0)
         .with_alpha_bc(0.0)
@@ -164,7 +163,10 @@ fn a_few_step_student_starts_nearer_its_teacher_than_a_one_step_one() {
     // their mean 0, which is no action of either mode.
     let bc = teacher(1000, half_half);
     let fql = FqlTrainer::new(&bc.policy(), FqlConfig::new(tiny_critic())).unwrap();
-    assert_eq!(fql.config.student_steps, 4, "the default student");
+    assert_eq!(
+        fql.config.student_steps, 1,
+        "the default student: FQL's one step"
+    );
     let h = fql.policy_config.horizon;
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     let ctx = contexts(64);

@@ -86,7 +86,7 @@ pub struct ReproduceArgs {
     /// FQL's distillation weight alpha (default: Table 13's 10; FQL's paper tunes it per task).
     #[arg(long)]
     pub fql_alpha_distill: Option<f64>,
-    /// Euler steps of FQL's student (default 4; FQL's paper: 1).
+    /// Euler steps of FQL's student (default 1, FQL's paper).
     #[arg(long)]
     pub fql_student_steps: Option<usize>,
     /// Read the one-step baseline of the ForesightFlow methods where each chunk's stage attempt
