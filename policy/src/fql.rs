@@ -322,7 +322,7 @@ fn host_3(t: Tensor<3>) -> anyhow::Result<Vec<f32>> {
     Ok(t.into_data().try_into_vec::<f32>()?)
 }
 
-/// An FQL policy: the few-step student generates; with K > 1 the critic chooses.
+/// An FQL policy: the student generates; with K > 1 the critic chooses.
 #[derive(Debug, Clone)]
 pub struct FqlPolicy {
     pub config: PolicyConfig,

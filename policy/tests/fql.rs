@@ -139,7 +139,7 @@ fn distillation_loss_falls_and_the_teacher_stays_frozen() {
     let ctx = contexts(32);
     let z = noise(&mut rng, 32, h);
     let policy = fql.policy();
-    let student = flow_chunk(&policy.student, z.clone(), &ctx, 1)
+    let student = flow_chunk(&policy.student, z.clone(), &ctx, policy.fql.student_steps)
         .into_data()
         .try_into_vec::<f32>()
         .unwrap();
