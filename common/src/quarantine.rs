@@ -78,7 +78,13 @@ impl Quarantine {
     /// unless the cap is reached or it is already there. Returns the payload's file when it
     /// is on disk.
     pub fn put(&self, key: &str, reason: &str, detail: &str, payload: &[u8]) -> Option<PathBuf> {
+        let kept = self.write(key, reason, detail, payload);
+        // counted after the write, so a scrape that shows it finds the file on disk
         self.quarantined.with_label_values(&[reason]).inc();
+        kept
+    }
+
+    fn write(&self, key: &str, reason: &str, detail: &str, payload: &[u8]) -> Option<PathBuf> {
         let name = hex(&sha256(payload));
         let bin = self.dir.join(format!("{name}.bin"));
         if bin.exists() {
