@@ -5,9 +5,9 @@
 //! its own rollouts reach that state.
 //!
 //! ```sh
-//! CHECKPOINT=data/base-v11 TASK=set_paper_roll cargo run --release --example grip_diag
+//! CHECKPOINT=data/base-v12 TASK=set_paper_roll cargo run --release --example grip_diag
 //! ```
-//! Variables (defaults): CHECKPOINT (data/base-v11), TASK (set_paper_roll), EPISODES (4 held-out
+//! Variables (defaults): CHECKPOINT (data/base-v12), TASK (set_paper_roll), EPISODES (4 held-out
 //! expert seeds 500,000+), EXEC (8: the executed steps of a chunk), ROLLOUTS (0: then also the
 //! policy's own rollouts, K = 1, seeds 900,000+, the same plans on their states while the arm
 //! holds within ZMAX (0.08 m) of the destination's height).
@@ -18,7 +18,7 @@ mod support;
 use support::{env, load_flow_policy, rollout};
 
 fn main() -> anyhow::Result<()> {
-    let dir: String = env("CHECKPOINT", "data/base-v11".to_string());
+    let dir: String = env("CHECKPOINT", "data/base-v12".to_string());
     let task: String = env("TASK", "set_paper_roll".to_string());
     let episodes: u64 = env("EPISODES", 4);
     let exec: usize = env("EXEC", 8);

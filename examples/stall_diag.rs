@@ -7,7 +7,7 @@
 //! ```sh
 //! CHECKPOINT=reports/NAME/checkpoints/bc TASK=wipe_whiteboard cargo run --release --example stall_diag
 //! ```
-//! Variables (defaults): CHECKPOINT (data/base-v11), TASK (wipe_whiteboard), ROLLOUTS (20, seeds
+//! Variables (defaults): CHECKPOINT (data/base-v12), TASK (wipe_whiteboard), ROLLOUTS (20, seeds
 //! 900,000+), K (1), EXEC (4: executed steps of a chunk), TRACE (0: also print the state every
 //! TRACE steps).
 use foresight_common::StageEventKind;
@@ -24,7 +24,7 @@ const DEST_REL: usize = 123;
 const DONE: usize = 126;
 
 fn main() -> anyhow::Result<()> {
-    let dir: String = env("CHECKPOINT", "data/base-v11".to_string());
+    let dir: String = env("CHECKPOINT", "data/base-v12".to_string());
     let task: String = env("TASK", "wipe_whiteboard".to_string());
     let rollouts: u64 = env("ROLLOUTS", 20);
     let k: usize = env("K", 1);

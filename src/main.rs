@@ -68,9 +68,9 @@ enum Command {
     Eval(cmd::eval::EvalArgs),
     /// Reproduce the paper's tables and figures on the embedded suite: train BC, filtered BC and
     /// ForesightFlow (coupled, decoupled), evaluate, analyse, write reports/<name>/report.md.
-    Reproduce(cmd::reproduce::ReproduceArgs),
+    Reproduce(Box<cmd::reproduce::ReproduceArgs>),
     /// Pretrain the base policy every method fine-tunes from: BC on a separate set of scripted
-    /// expert demonstrations, cached in --out (default data/base-v11) with base.json.
+    /// expert demonstrations, cached in --out (default data/base-v12) with base.json.
     Pretrain(cmd::pretrain::PretrainArgs),
     /// Train a policy offline on a dataset directory (the embedded suite's or an imported
     /// one): tasks and dimensions from the data; the checkpoint the learner, serve and eval use.
@@ -112,7 +112,7 @@ fn main() -> anyhow::Result<()> {
     match cli.command {
         Command::Up(a) => cmd::up::run(a),
         Command::Eval(a) => cmd::eval::run(a),
-        Command::Reproduce(a) => cmd::reproduce::run(a),
+        Command::Reproduce(a) => cmd::reproduce::run(*a),
         Command::Pretrain(a) => cmd::pretrain::run(a),
         Command::Train(a) => cmd::train::run(a),
         Command::Dataset(c) => cmd::dataset::run(c),

@@ -28,7 +28,7 @@ use std::time::Instant;
 pub const BASE_SEED_BASE: u64 = 3_000_000;
 /// Where `foresight pretrain`, `reproduce` and `up` keep the base by default: named after
 /// [`foresight_sim::SUITE_VERSION`] (a test holds the two together; clap's defaults need a literal).
-pub const DEFAULT_BASE_DIR: &str = "data/base-v11";
+pub const DEFAULT_BASE_DIR: &str = "data/base-v12";
 /// Gradient steps of the default base. Suite v8: 8,000 (v6-v7: 12,000, v5: 24,000), about 21
 /// passes over its 48,188 chunks: trained on every chunk, the 12,000-step base succeeded on
 /// 65 % of its rollouts and BC fine-tuned from it on 62 %, above calibration rule 1

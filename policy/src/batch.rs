@@ -2,7 +2,7 @@
 //! targets y_{i,t} (Eq. 10). Anchored action dimensions are made relative to the chunk's first
 //! observation before normalization (`anchors.rs`).
 
-use crate::config::PolicyConfig;
+use crate::config::{PolicyConfig, TargetLevel};
 use crate::normalize::Normalizer;
 use foresight_common::{Episode, EpisodeSource, StageLabels};
 use rand::Rng;
@@ -63,6 +63,7 @@ pub(crate) struct ChunkLayout {
     normalizer: Normalizer,
     /// Fill [`Batch::entry_obs`] (only `BaselineState::StageEntry` reads it).
     entry_obs: bool,
+    targets: TargetLevel,
 }
 
 impl ChunkLayout {
@@ -75,6 +76,7 @@ impl ChunkLayout {
             anchors: config.action_anchors.clone(),
             normalizer,
             entry_obs: config.baseline_state == crate::config::BaselineState::StageEntry,
+            targets: config.targets,
         }
     }
 
@@ -102,14 +104,19 @@ impl ChunkLayout {
             &self.anchors,
             &self.normalizer,
         )?;
+        let success = episode.is_success();
+        let y = match self.targets {
+            TargetLevel::Stage => labels.y.clone(),
+            TargetLevel::Episode => vec![if success { 1.0 } else { 0.0 }; t_len],
+        };
         let prepared = PreparedEpisode {
             task,
             obs,
             actions,
             anchor_obs,
-            y: labels.y.clone(),
+            y,
             stage_entry: stage_entries(&labels.stage_of_step),
-            success: episode.is_success(),
+            success,
             demonstration: matches!(episode.source, EpisodeSource::Expert),
         };
         Ok((labels, prepared))

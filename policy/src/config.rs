@@ -70,6 +70,17 @@ pub enum WeightNormalization {
     Success,
 }
 
+/// What the potential's target y of a chunk says (Eq. 11).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetLevel {
+    /// 1 when the stage the chunk attempts is completed in its episode (Eq. 11, the paper).
+    Stage,
+    /// 1 when its episode completes every stage: the sparse episode outcome the paper's stage
+    /// targets replace, kept as the ablation that tells what the stage credit adds.
+    Episode,
+}
+
 /// How the potential coordinate enters the velocity field.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -165,6 +176,9 @@ pub struct PolicyConfig {
     pub baseline: BaselineSource,
     #[config(default = "BaselineState::Chunk")]
     pub baseline_state: BaselineState,
+    /// Stage-level targets (the paper) or the episode's outcome on every chunk (the ablation).
+    #[config(default = "TargetLevel::Stage")]
+    pub targets: TargetLevel,
     /// Default `Success`, measured on v10 over three seeds (docs/results.md); `None` is the
     /// paper's Eq. 15 as is.
     #[config(default = "WeightNormalization::Success")]

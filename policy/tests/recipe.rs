@@ -5,7 +5,9 @@
 mod synthetic;
 
 use burn::prelude::*;
-use foresight_common::{Episode, EpisodeSource, EpisodeStep, StageLabels};
+use foresight_common::{
+    Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind, StageLabels,
+};
 use foresight_policy::critic::parameters_of;
 use foresight_policy::normalize::Stats;
 use foresight_policy::sampler::Decision;
@@ -13,7 +15,7 @@ use foresight_policy::trainer::ema_decay_at;
 use foresight_policy::transitions::TransitionDataset;
 use foresight_policy::{
     BaselineState, Batch, ChunkDataset, Method, NormalizationMode, Normalizer, Policy,
-    PolicyConfig, Trainer, load_policy, load_trainer, save_checkpoint,
+    PolicyConfig, TargetLevel, Trainer, load_policy, load_trainer, save_checkpoint,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -388,4 +390,36 @@ fn the_stage_entry_baseline_reads_the_entry_observation() {
         a.mean_weight, b.mean_weight,
         "the stage-entry baseline reads them"
     );
+}
+
+/// `targets = episode` gives every chunk its episode's outcome, `stage` (the paper) the stage
+/// label: a failed episode's completed first stage keeps y = 1 only under `stage`.
+#[test]
+fn episode_targets_replace_the_stage_credit_with_the_outcome() {
+    let completed = |stage, step| StageEvent {
+        step,
+        stage,
+        kind: StageEventKind::Completed,
+    };
+    let mut failed = episode(6);
+    failed.num_stages = 2;
+    failed.stage_events = vec![completed(0, 2)];
+    let labels = failed.labels.as_mut().unwrap();
+    labels.stage_of_step = vec![0, 0, 0, 1, 1, 1];
+    labels.y = vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0];
+    let mut succeeded = failed.clone();
+    succeeded.stage_events.push(completed(1, 5));
+    succeeded.labels.as_mut().unwrap().y = vec![1.0; 6];
+    let y_of = |targets, ep: &Episode| {
+        let mut data = ChunkDataset::new(&anchored_config().with_targets(targets), normalizer());
+        data.push(ep).unwrap();
+        data.batch(&[0, 1, 2, 3, 4, 5]).y
+    };
+    assert_eq!(
+        y_of(TargetLevel::Stage, &failed),
+        vec![1.0, 1.0, 1.0, 0.0, 0.0, 0.0]
+    );
+    assert_eq!(y_of(TargetLevel::Episode, &failed), vec![0.0; 6]);
+    assert_eq!(y_of(TargetLevel::Stage, &succeeded), vec![1.0; 6]);
+    assert_eq!(y_of(TargetLevel::Episode, &succeeded), vec![1.0; 6]);
 }

@@ -82,7 +82,7 @@ pub const OBS_DIM: usize =
     12 + TASKS.len() + 4 * MAX_SLOTS + 2 * 3 * MAX_SLOTS + 9 + MAX_STAGES + 2;
 /// The version of the embedded task suite: its action and observation interface, the experts
 /// and the tolerances. Recorded in dataset metadata and every report.
-pub const SUITE_VERSION: u32 = 11;
+pub const SUITE_VERSION: u32 = 12;
 /// `[action, observation]` index pairs: the TCP position and wrist targets of each arm and the
 /// observed TCP position and wrist angle they are absolute values of.
 pub const ACTION_ANCHORS: [[usize; 2]; 8] = [

@@ -142,8 +142,10 @@ fn the_wiping_expert_stops_where_the_stage_is_done() {
         }
         let unwiped_then = after[UNWIPED];
         let unwiped_end = ep.steps.last().unwrap().obs[UNWIPED];
+        // the eraser slides home over the board, so it may sweep the marks on its way (up to
+        // two since v12, whose stage is done with five or more left), but it seeks no more
         assert!(
-            unwiped_then > 0.0 && unwiped_end >= unwiped_then - 1.5 / 15.0,
+            unwiped_then > 0.0 && unwiped_end >= unwiped_then - 2.5 / 15.0,
             "seed {seed}: {unwiped_then} of the marks left at the stage's end, {unwiped_end} at \
              the episode's: the expert wiped on"
         );

@@ -37,7 +37,7 @@ pub enum DatasetCommand {
     /// scripted ones. Ids are `rollout-<task>-<i>`, seeds 8,000,000 + i (apart from the
     /// dataset's, the base's and the evaluation's).
     Rollouts {
-        /// Policy checkpoint (e.g. the base, data/base-v11).
+        /// Policy checkpoint (e.g. the base, data/base-v12).
         #[arg(long)]
         checkpoint: PathBuf,
         /// Dataset directory the episodes are added to.

@@ -22,7 +22,7 @@ pub enum ExportFormat {
 
 #[derive(Args)]
 pub struct ExportArgs {
-    /// A ForesightFlow policy checkpoint (e.g. data/base-v11).
+    /// A ForesightFlow policy checkpoint (e.g. data/base-v12).
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Target format.

@@ -97,6 +97,10 @@ pub struct ReproduceArgs {
     /// the paper), `context` (divided by Z(c), Eq. 7), `success` (times V_hat / Z(c)).
     #[arg(long, value_parser = ["none", "context", "success"])]
     pub weight_normalization: Option<String>,
+    /// The potential's targets (`model.targets`): `stage` (Eq. 11, the paper) or `episode`
+    /// (every chunk gets its episode's outcome: the ablation of the stage credit).
+    #[arg(long, value_parser = ["stage", "episode"])]
+    pub targets: Option<String>,
     /// Transformer blocks of the backbone (default: the learner's).
     #[arg(long)]
     pub depth: Option<usize>,
@@ -222,6 +226,9 @@ pub fn run(args: ReproduceArgs) -> anyhow::Result<()> {
     if let Some(v) = &args.weight_normalization {
         cfg.model.weight_normalization =
             serde_json::from_value(serde_json::Value::String(v.clone()))?;
+    }
+    if let Some(v) = &args.targets {
+        cfg.model.targets = serde_json::from_value(serde_json::Value::String(v.clone()))?;
     }
     if let Some(v) = args.depth {
         cfg.model.depth = v;

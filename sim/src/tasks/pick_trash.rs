@@ -11,11 +11,12 @@ pub const INFO: TaskInfo = TaskInfo {
     build: |w, rng| Box::new(PickTrash::build(w, rng)),
 };
 
-/// Inner half-widths of the trash bin. Suite v10 calibration: 32 mm, a ball centre within 10
-/// mm of the bin's (v8-v9: 35 mm, v7: 40 mm, v6: 50 mm, v1-v5: 70 mm): BC fine-tuned on v9's
-/// data completed pick_trash in 74.4 % over 3 seeds, above rule 1's 70 % (docs/results.md,
-/// "What v10 is").
-const BIN_IN: [f32; 2] = [0.032, 0.032];
+/// Inner half-widths of the trash bin. Suite v12 calibration: 30 mm, a ball centre within 8 mm
+/// of the bin's (v10-v11: 32 mm, v8-v9: 35 mm, v7: 40 mm, v6: 50 mm, v1-v5: 70 mm): BC
+/// fine-tuned on v11's data completed pick_trash in 70.4 % over three draws, above rule 1's 70 %;
+/// the v11 base completes it in 57.5 % of 40 rollouts at 30 mm (72 % at 32), the expert in 40
+/// of 40 (docs/results.md, "What v12 is").
+const BIN_IN: [f32; 2] = [0.030, 0.030];
 const BIN_WALL: f32 = 0.10;
 const BIN_T: f32 = 0.008;
 const BALL_R: f32 = 0.022;

@@ -22,9 +22,12 @@ const ERASER_GRASP_TOL: f32 = 0.03;
 const WIPE_HEIGHT: f32 = 0.008;
 pub const MARK_ROWS: usize = 3;
 pub const MARK_COLS: usize = 5;
-/// Marks that must be wiped for the wiping stage. Suite v5 calibration: 12 of the 15 (v1-v4:
-/// all 15; docs/results.md, "Suite changelog").
-pub const WIPED_FOR_DONE: usize = 12;
+/// Marks that must be wiped for the wiping stage. Suite v12 calibration: 10 of the 15 (v5-v11:
+/// 12, v1-v4: all 15): BC fine-tuned on v11's data completed the whiteboard in 4.8 % over three
+/// draws, under rule 1's 5 %, its rollouts stalling at the wiping stage after 7-11 marks; the v11
+/// base completes it in 57.5 % of 40 rollouts at 10 (12 % at 12), the expert in 40 of 40
+/// (docs/results.md, "What v12 is").
+pub const WIPED_FOR_DONE: usize = 10;
 /// The plate is back when its centre is within this horizontal distance (m) of its place.
 /// Suite v8: 35 mm (v1-v7: 25 mm), about twice the base's median error putting it back (16 mm
 /// on v7), since BC fine-tuned on v8's data completed the whiteboard in 0 % (docs/results.md,
