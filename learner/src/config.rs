@@ -365,6 +365,7 @@ mod tests {
             ("potential_coupling", _) => one("separate".into()),
             ("baseline_state", _) => one("stage_entry".into()),
             ("weight_normalization", _) => one("context".into()),
+            ("targets", _) => one("episode".into()),
             ("normalization", _) => one("mean_std".into()),
             ("baseline", _) => vec![
                 (var("__KIND"), "ema".into()),
