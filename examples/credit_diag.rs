@@ -34,9 +34,11 @@ fn main() -> anyhow::Result<()> {
         let (mut y1_succ, mut y1_fail, mut y0) = (0usize, 0usize, 0usize);
         for e in eps.iter_mut() {
             foresight_labeler::label::label_in_place(e, None)?;
-            let labels = e.labels.as_ref().expect("sim episodes have stage events");
+            let labels = e.labels.as_ref().ok_or_else(|| {
+                anyhow::anyhow!("episode {} has no stage events to label it from", e.id)
+            })?;
             let points = e.stage_points();
-            let success = points.iter().all(|&p| p >= 1.0);
+            let success = e.is_success();
             succ += success as usize;
             if !success && e.len() >= max_steps as usize {
                 at_horizon += 1;
