@@ -351,3 +351,139 @@ fn a_policy_trained_on_imported_data_evaluates_on_a_served_gymnasium_env() {
     assert_eq!(results[0]["task"], "pick_up_the_red_cube");
     assert_eq!(results[0]["trials"], 3);
 }
+
+/// `foresight up --env remote:...`: the whole loop over the bridge. A policy trained on the
+/// imported two-task LeRobotDataset, two gymnasium servers (one per task, as the adapter serves
+/// one), an actor on each: the evaluation before and after runs on the servers, the actors
+/// accept the learner's two-task weights (`policy_tasks`) and their episodes reach the learner.
+#[test]
+fn up_runs_the_loop_over_served_gymnasium_envs() {
+    let Some(python) = python_with_gymnasium() else {
+        return;
+    };
+    let tmp = TempDir::new("gym-up");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
+    let data = tmp.path().join("imported");
+    let out = Proc::foresight_command(&[
+        "dataset",
+        "import",
+        "--from",
+        "lerobot",
+        fixture.to_str().unwrap(),
+        "--out",
+        data.to_str().unwrap(),
+    ])
+    .output()
+    .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let ns = namespace("gymup");
+    let (_router, endpoint) = Proc::router(&ns);
+    let arm = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/examples/python/byo_arm_env.py"
+    );
+    let serve = |name: &str, kind: &str, task: &str| {
+        let kwargs = format!(r#"{{"task": "{kind}"}}"#);
+        adapter(
+            &python,
+            &endpoint,
+            &ns,
+            name,
+            &[
+                "--import",
+                arm,
+                "--env",
+                "ByoArm-v0",
+                "--env-kwargs",
+                &kwargs,
+                "--task",
+                task,
+                "--no-pace",
+            ],
+        )
+    };
+    let _pick = serve("arm-pick", "pick", "pick_up_the_red_cube");
+    let _drawer = serve("arm-drawer", "drawer", "open_the_drawer");
+    let run = tmp.path().join("up");
+    let up = |extra: &[&str]| {
+        let mut args = vec![
+            "up",
+            "--router",
+            &endpoint,
+            "--namespace",
+            &ns,
+            "--dataset",
+            data.to_str().unwrap(),
+            "--run-dir",
+            run.to_str().unwrap(),
+            "--eval-trials",
+            "3",
+            "--k",
+            "2",
+            "--execute-steps",
+            "2",
+        ];
+        args.extend_from_slice(extra);
+        let out = Proc::foresight_command(&args)
+            .env("FORESIGHT_LEARNER__MODEL__HORIZON", "4")
+            .env("FORESIGHT_LEARNER__MODEL__D_MODEL", "32")
+            .env("FORESIGHT_LEARNER__BATCH_SIZE", "16")
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            format!(
+                "{}{}",
+                String::from_utf8_lossy(&out.stdout),
+                String::from_utf8_lossy(&out.stderr)
+            ),
+        )
+    };
+    // Without steps or a base there is nothing to start from: a clear refusal.
+    let (ok, out) = up(&["--env", "remote:arm-pick,arm-drawer"]);
+    assert!(!ok, "{out}");
+    assert!(out.contains("--offline-steps 2000"), "{out}");
+
+    let (ok, out) = up(&[
+        "--env",
+        "remote:arm-pick,arm-drawer",
+        "--offline-steps",
+        "30",
+        "--minutes",
+        "0.5",
+    ]);
+    assert!(ok, "{out}");
+    let report = std::fs::read_to_string(run.join("report.md")).unwrap();
+    assert!(
+        report.contains("Remote environments `arm-pick`, `arm-drawer`"),
+        "{report}"
+    );
+    for task in ["pick_up_the_red_cube", "open_the_drawer"] {
+        assert!(report.contains(&format!("| {task} | 3 / 3 |")), "{report}");
+    }
+    // Each actor ran the learner's weights on its own server and its episodes were stored.
+    let learner = std::fs::read_to_string(run.join("metrics/learner.prom")).unwrap();
+    for task in ["pick_up_the_red_cube", "open_the_drawer"] {
+        let stored: f64 = learner
+            .lines()
+            .filter(|l| {
+                l.starts_with("foresight_learner_episodes_total")
+                    && l.contains(&format!("task=\"{task}\""))
+            })
+            .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+            .sum();
+        assert!(
+            stored >= 1.0,
+            "no online episode of {task} stored:\n{learner}"
+        );
+    }
+    for actor in ["actor-0", "actor-1"] {
+        let text = std::fs::read_to_string(run.join(format!("metrics/{actor}.prom"))).unwrap();
+        let accepted = text
+            .lines()
+            .find(|l| l.starts_with("foresight_actor_weights_accepted_total"))
+            .and_then(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
+            .unwrap_or(0.0);
+        assert!(accepted >= 1.0, "{actor} accepted no weights:\n{text}");
+    }
+}

@@ -18,6 +18,11 @@ pub struct ActorConfig {
     pub remote_timeout_s: f64,
     /// Tasks to roll out, in turn; empty means every task of the environment.
     pub tasks: Vec<String>,
+    /// The policy's task list, in the learner's order, when the policy holds tasks this
+    /// environment does not serve (one gymnasium adapter per task of a multi-task policy);
+    /// empty means the environment's own tasks. Part of the interface weights are checked
+    /// against, so it must equal the learner's list.
+    pub policy_tasks: Vec<String>,
     /// Best-of-K candidates per decision.
     pub k: usize,
     /// Steps of each chosen chunk executed before the next decision (receding horizon).
@@ -48,6 +53,7 @@ impl Default for ActorConfig {
             env: "sim".into(),
             remote_timeout_s: 10.0,
             tasks: Vec::new(),
+            policy_tasks: Vec::new(),
             k: 5,
             execute_steps: crate::rollout::DEFAULT_EXECUTE_STEPS,
             spool_dir: PathBuf::from("runs/actor/spool"),

@@ -147,6 +147,55 @@ fn spool_durably(
     }
 }
 
+/// The interface weights must match: the environment's dimensions and anchors, and the
+/// policy's task list (`policy_tasks`, or the environment's tasks), which must hold every task
+/// this actor rolls out and be served by the environment.
+fn actor_interface(
+    cfg: &ActorConfig,
+    env: &dyn Environment,
+    tasks: &[String],
+) -> anyhow::Result<Interface> {
+    let served = env.tasks();
+    let policy_tasks = if cfg.policy_tasks.is_empty() {
+        served.clone()
+    } else {
+        cfg.policy_tasks.clone()
+    };
+    for t in tasks {
+        anyhow::ensure!(
+            served.contains(t),
+            "task `{t}` is not served by the environment `{}` (it serves {served:?}); set \
+             `tasks` to some of those",
+            cfg.env
+        );
+        anyhow::ensure!(
+            policy_tasks.contains(t),
+            "task `{t}` is not among policy_tasks {policy_tasks:?}; list the learner's tasks \
+             there, in its order"
+        );
+    }
+    let spec = env.spec(&tasks[0])?;
+    for t in &tasks[1..] {
+        let other = env.spec(t)?;
+        anyhow::ensure!(
+            (other.obs_dim, other.action_dim) == (spec.obs_dim, spec.action_dim),
+            "the environment's tasks `{}` and `{t}` have different dimensions (obs {} / action \
+             {} against {} / {}); one policy takes one interface",
+            tasks[0],
+            spec.obs_dim,
+            spec.action_dim,
+            other.obs_dim,
+            other.action_dim
+        );
+    }
+    Ok(Interface {
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+        tasks: policy_tasks,
+        action_anchors: spec.action_anchors.clone(),
+    })
+}
+
 /// Runs the actor until `stop` is set or `max_episodes` are done; returns how many episodes it
 /// finished (each is stored by the learner or still in the spool).
 pub fn run(
@@ -164,13 +213,7 @@ pub fn run(
         cfg.tasks.clone()
     };
     anyhow::ensure!(!tasks.is_empty(), "the environment serves no tasks");
-    let spec = env.spec(&tasks[0])?;
-    let interface = Interface {
-        obs_dim: spec.obs_dim,
-        action_dim: spec.action_dim,
-        tasks: env.tasks(),
-        action_anchors: spec.action_anchors.clone(),
-    };
+    let interface = actor_interface(&cfg, env, &tasks)?;
     let learner = foresight_common::signing::load_verifier(
         cfg.learner_public_key.as_deref(),
         "actor.learner_public_key",

@@ -183,7 +183,9 @@ impl<D: WeightsDecoder> WeightsReceiver<D> {
                 "config_hash",
                 format!(
                     "weights version {} on `{key}` are for model config {}, this actor runs {want}; \
-                     start the actor with the learner's model config",
+                     start the actor with the learner's interface (the same observation and \
+                     action dimensions; `policy_tasks` = the learner's task list when the \
+                     policy has tasks this environment does not serve)",
                     msg.version, msg.model_config_hash
                 ),
             );

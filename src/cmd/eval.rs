@@ -141,12 +141,20 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
             "eval",
         )?;
         (results, String::new())
-    } else if let Some(name) = args.env.strip_prefix("remote:").filter(|n| !n.is_empty()) {
-        let results = eval_remote(&args, name, &policy, settings)?;
-        (results, format!(", remote environment `{name}`"))
+    } else if let Some(names) = remote_names(&args.env) {
+        let line = format!(
+            ", remote environment{} {}",
+            if names.len() > 1 { "s" } else { "" },
+            names
+                .iter()
+                .map(|n| format!("`{n}`"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        (eval_remote(&args, names, &policy, settings)?, line)
     } else {
         anyhow::bail!(
-            "--env is `{}`; use `sim` or `remote:NAME` (docs/env-bridge.md)",
+            "--env is `{}`; use `sim` or `remote:NAME[,NAME...]` (docs/env-bridge.md)",
             args.env
         );
     };
@@ -175,31 +183,161 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The policy's task index per task of a remote environment and its dimensions, checked
-/// against the environment's specs; the tasks are `--task` or every task the environment serves.
-fn remote_tasks(
-    env: &impl Environment,
-    policy: &foresight_policy::AnyPolicy,
-    asked: &[String],
-    name: &str,
-) -> anyhow::Result<Vec<String>> {
-    let served = env.tasks();
-    anyhow::ensure!(
-        !served.is_empty(),
-        "remote environment `{name}` lists no tasks (or did not answer its `tasks` query); is \
-         its server running in this namespace?"
-    );
-    let tasks = if asked.is_empty() {
-        served.clone()
-    } else {
-        asked.to_vec()
-    };
-    let c = policy.config();
-    for t in &tasks {
+/// The environment names of `--env remote:NAME[,NAME...]`; `None` for any other value.
+pub fn remote_names(env: &str) -> Option<Vec<String>> {
+    let names: Vec<String> = env
+        .strip_prefix("remote:")?
+        .split(',')
+        .map(|n| n.trim().to_string())
+        .collect();
+    (!names.iter().any(|n| n.is_empty())).then_some(names)
+}
+
+/// Environment servers over the bridge, one episode at a time each: the trials of a task run
+/// on the servers that serve it, one worker per server.
+pub struct RemoteEnvs {
+    pub session: zenoh::Session,
+    pub namespace: String,
+    pub names: Vec<String>,
+    pub timeout: std::time::Duration,
+}
+
+/// Tasks and the servers that serve exactly those tasks.
+pub type RemotePlan = Vec<(Vec<String>, Vec<String>)>;
+
+impl RemoteEnvs {
+    pub fn env(&self, name: &str) -> RemoteEnv {
+        RemoteEnv::new(self.session.clone(), &self.namespace, name, self.timeout)
+    }
+
+    /// Which tasks run on which servers: servers grouped by the tasks they serve (restricted
+    /// to `asked` when given), every task checked against each server's spec and the policy
+    /// before any trial, each task on one group only.
+    pub fn plan(
+        &self,
+        policy: &foresight_policy::PolicyConfig,
+        asked: &[String],
+    ) -> anyhow::Result<RemotePlan> {
+        let mut plan: RemotePlan = Vec::new();
+        for name in &self.names {
+            let env = self.env(name);
+            let served = env.tasks();
+            anyhow::ensure!(
+                !served.is_empty(),
+                "remote environment `{name}` lists no tasks (or did not answer its `tasks` query); \
+                 is its server running in namespace `{}`?",
+                self.namespace
+            );
+            let tasks: Vec<String> = if asked.is_empty() {
+                served.clone()
+            } else {
+                asked
+                    .iter()
+                    .filter(|t| served.contains(t))
+                    .cloned()
+                    .collect()
+            };
+            if tasks.is_empty() {
+                continue;
+            }
+            check_remote_tasks(&env, policy, &tasks, name)?;
+            match plan.iter_mut().find(|(t, _)| *t == tasks) {
+                Some((_, names)) => names.push(name.clone()),
+                None => {
+                    for (other, names) in &plan {
+                        if let Some(t) = tasks.iter().find(|t| other.contains(t)) {
+                            anyhow::bail!(
+                                "task `{t}` is served by `{name}` (tasks {tasks:?}) and by `{}` \
+                                 (tasks {other:?}); servers that share a task must serve the \
+                                 same tasks",
+                                names[0]
+                            );
+                        }
+                    }
+                    plan.push((tasks, vec![name.clone()]));
+                }
+            }
+        }
+        for t in asked {
+            anyhow::ensure!(
+                plan.iter().any(|(tasks, _)| tasks.contains(t)),
+                "no remote environment of {:?} serves task `{t}`",
+                self.names
+            );
+        }
         anyhow::ensure!(
-            served.contains(t),
-            "remote environment `{name}` does not serve task `{t}`; it serves {served:?}"
+            !plan.is_empty(),
+            "the remote environments {:?} serve none of the tasks asked for",
+            self.names
         );
+        Ok(plan)
+    }
+
+    /// The suite's evaluation over the bridge: [`evaluate`]'s trials and report, each group's
+    /// tasks spread over its servers, the groups at the same time.
+    pub fn evaluate<P: ChunkPolicy + Clone + Send + Sync>(
+        &self,
+        policy: &P,
+        plan: &RemotePlan,
+        trials: usize,
+        settings: RolloutSettings,
+        label: &str,
+    ) -> anyhow::Result<Vec<foresight_actor::eval::TaskResult>> {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let total = plan.iter().map(|(t, _)| t.len()).sum::<usize>() * trials;
+        let bar = episode_bar(total, label);
+        let done: Vec<AtomicUsize> = plan.iter().map(|_| AtomicUsize::new(0)).collect();
+        let per_group = std::thread::scope(|s| {
+            let handles: Vec<_> = plan
+                .iter()
+                .enumerate()
+                .map(|(g, (tasks, names))| {
+                    let (bar, done) = (&bar, &done);
+                    s.spawn(move || {
+                        let next = AtomicUsize::new(0);
+                        let make_env = || {
+                            let i = next.fetch_add(1, Ordering::Relaxed);
+                            self.env(&names[i % names.len()])
+                        };
+                        evaluate(
+                            policy,
+                            tasks,
+                            trials,
+                            settings,
+                            names.len(),
+                            &make_env,
+                            &|d, _| {
+                                done[g].store(d, Ordering::Relaxed);
+                                let all: usize =
+                                    done.iter().map(|d| d.load(Ordering::Relaxed)).sum();
+                                bar.set_position(all as u64);
+                            },
+                        )
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("an evaluation worker panicked"))
+                .collect::<Vec<_>>()
+        });
+        bar.finish();
+        let mut results = Vec::new();
+        for group in per_group {
+            results.extend(group?);
+        }
+        Ok(results)
+    }
+}
+
+/// Checks `tasks` of the remote environment `name` against its specs and the policy.
+fn check_remote_tasks(
+    env: &impl Environment,
+    c: &foresight_policy::PolicyConfig,
+    tasks: &[String],
+    name: &str,
+) -> anyhow::Result<()> {
+    for t in tasks {
         anyhow::ensure!(
             c.tasks.contains(t),
             "the policy has no task `{t}` (its tasks: {:?}); evaluate it on its own tasks with \
@@ -217,19 +355,19 @@ fn remote_tasks(
             c.action_dim
         );
     }
-    Ok(tasks)
+    Ok(())
 }
 
-/// `eval --env remote:NAME`: the same trials and report as on the embedded suite, over the
-/// bridge; one episode at a time (one environment server serves one episode).
-fn eval_remote(
-    args: &EvalArgs,
-    name: &str,
-    policy: &foresight_policy::AnyPolicy,
-    settings: RolloutSettings,
-) -> anyhow::Result<Vec<foresight_actor::eval::TaskResult>> {
+/// The zenoh settings of a bridge client: a `[zenoh]` table from `file` (TLS included), its
+/// endpoints overridden by `routers` (client mode) or `peers` (peer mode).
+pub fn bridge_zenoh(
+    file: Option<&std::path::Path>,
+    routers: &[String],
+    peers: &[String],
+    namespace: &str,
+) -> anyhow::Result<foresight_common::config::ZenohConfig> {
     use foresight_common::config::{ZenohConfig, ZenohMode};
-    let mut z = match &args.zenoh_config {
+    let mut z = match file {
         Some(path) => {
             #[derive(serde::Deserialize)]
             struct File {
@@ -248,40 +386,57 @@ fn eval_remote(
         }
         None => ZenohConfig::default(),
     };
-    if !args.router.is_empty() {
+    if !routers.is_empty() {
         z.mode = ZenohMode::Client;
-        z.connect = args.router.clone();
-    } else if !args.peers.is_empty() {
+        z.connect = routers.to_vec();
+    } else if !peers.is_empty() {
         z.mode = ZenohMode::Peer;
-        z.connect = args.peers.clone();
+        z.connect = peers.to_vec();
     }
-    z.namespace = args.namespace.clone();
-    let session = z.open()?;
-    let timeout = std::time::Duration::from_secs_f64(args.remote_timeout_s);
-    let make_env = || RemoteEnv::new(session.clone(), &args.namespace, name, timeout);
-    let tasks = remote_tasks(&make_env(), policy, &args.tasks, name)?;
+    z.namespace = namespace.to_string();
+    Ok(z)
+}
+
+/// `eval --env remote:NAME[,NAME...]`: the same trials and report as on the embedded suite,
+/// over the bridge; one episode at a time per server, the servers in parallel.
+fn eval_remote(
+    args: &EvalArgs,
+    names: Vec<String>,
+    policy: &foresight_policy::AnyPolicy,
+    settings: RolloutSettings,
+) -> anyhow::Result<Vec<foresight_actor::eval::TaskResult>> {
+    let z = bridge_zenoh(
+        args.zenoh_config.as_deref(),
+        &args.router,
+        &args.peers,
+        &args.namespace,
+    )?;
+    let envs = RemoteEnvs {
+        session: z.open()?,
+        namespace: args.namespace.clone(),
+        names,
+        timeout: std::time::Duration::from_secs_f64(args.remote_timeout_s),
+    };
+    let plan = envs.plan(policy.config(), &args.tasks)?;
     if args.threads.is_some_and(|t| t > 1) {
         println!(
             "--threads ignored: a remote environment serves one episode at a time, so trials run \
-             one after another"
+             one after another on each server"
         );
     }
-    println!(
-        "evaluating on remote environment `{name}` ({}/env/{name}): tasks {tasks:?}",
-        args.namespace
-    );
-    let bar = episode_bar(tasks.len() * args.trials, "eval");
-    let results = evaluate(
-        policy,
-        &tasks,
-        args.trials,
-        settings,
-        1,
-        &make_env,
-        &|d, _| bar.set_position(d as u64),
-    )?;
-    bar.finish();
+    for (tasks, names) in &plan {
+        println!(
+            "evaluating on remote environment{} {}: tasks {tasks:?}",
+            if names.len() > 1 { "s" } else { "" },
+            names
+                .iter()
+                .map(|n| format!("`{n}` ({}/env/{n})", args.namespace))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let results = envs.evaluate(policy, &plan, args.trials, settings, "eval")?;
     use zenoh::Wait;
-    let _ = session.close().wait();
+    let _ = envs.session.close().wait();
     Ok(results)
 }

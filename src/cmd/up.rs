@@ -2,8 +2,11 @@
 //! pretrains, evaluates, then runs a labeler, a learner and N actors as separate processes,
 //! Zenoh peers on loopback (a cluster puts a router between the same services), improves
 //! online for a bounded time, evaluates again and prints success rates before and after.
+//! With `--env remote:NAME[,NAME...]` the same loop runs on environments served over the bridge
+//! (docs/env-bridge.md): the first policy is trained on `--dataset` (an imported LeRobotDataset),
+//! every service is a client of `--router`, and each server gets an actor of its own.
 
-use super::eval::{all_tasks, default_threads, run_eval};
+use super::eval::{RemoteEnvs, all_tasks, default_threads, remote_names, run_eval};
 use foresight_actor::eval::{TaskResult, markdown, pooled_success};
 use foresight_actor::rollout::RolloutSettings;
 use foresight_common::metrics::sample_value;
@@ -17,9 +20,26 @@ use std::time::{Duration, Instant};
 #[derive(clap::Args)]
 pub struct UpArgs {
     /// Number of actor processes (2 on this 2-core default: with 4 the learner, which shares
-    /// the cores, made 1,170 steps in 8 minutes while the actors stored 918 episodes).
+    /// the cores, made 1,170 steps in 8 minutes while the actors stored 918 episodes). With
+    /// `--env remote:...`, one actor per environment server instead.
     #[arg(long, default_value_t = 2)]
     pub actors: usize,
+    /// The environment: `sim` (the embedded suite) or `remote:NAME[,NAME...]`, environment
+    /// servers over the Zenoh bridge (docs/env-bridge.md; examples/python/gym_env.py serves a
+    /// gymnasium environment), reached through `--router`. Servers that serve the same tasks
+    /// share the evaluation trials; each gets one actor.
+    #[arg(long, default_value = "sim")]
+    pub env: String,
+    /// With `--env remote:...`: the Zenoh router the environment servers are clients of; every
+    /// service of the loop becomes a client of it too.
+    #[arg(long, value_name = "ENDPOINT", value_delimiter = ',')]
+    pub router: Vec<String>,
+    /// With `--env remote:...`: the key-expression namespace of the bridge and the services.
+    #[arg(long, default_value = "foresight")]
+    pub namespace: String,
+    /// With `--env remote:...`: seconds an environment may take to answer one query.
+    #[arg(long, default_value_t = 10.0)]
+    pub remote_timeout_s: f64,
     /// Minutes of online improvement.
     #[arg(long, default_value_t = 8.0)]
     pub minutes: f64,
@@ -30,7 +50,8 @@ pub struct UpArgs {
     /// paper's joint flow reads it and must learn to first.
     #[arg(long, default_value_t = 0)]
     pub offline_steps: u64,
-    /// Restrict to these tasks (repeatable; default: all five).
+    /// Restrict to these tasks (repeatable; default: all five, or every task the remote
+    /// environments serve).
     #[arg(long = "task")]
     pub tasks: Vec<String>,
     /// Evaluation trials per task, before and after (SR is shown with its 95 % Wilson interval;
@@ -43,16 +64,19 @@ pub struct UpArgs {
     /// Steps of each chosen chunk executed before the next decision (actors and evaluation).
     #[arg(long, default_value_t = foresight_actor::rollout::DEFAULT_EXECUTE_STEPS)]
     pub execute_steps: usize,
-    /// Dataset directory (generated with the default composition if absent).
+    /// Dataset directory (generated with the default composition if absent; with `--env
+    /// remote:...` it must exist: `foresight dataset import --from lerobot`).
     #[arg(long, default_value = "data/dataset")]
     pub dataset: PathBuf,
     /// Run directory (default: runs/up-<unix time>).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
-    /// The base policy the offline phase fine-tunes from (`foresight pretrain`; pretrained
-    /// first when absent or made with other settings, reused otherwise).
-    #[arg(long, default_value = foresight_learner::pretrain::DEFAULT_BASE_DIR)]
-    pub base: PathBuf,
+    /// The base policy the offline phase fine-tunes from (default data/base-v<suite>,
+    /// `foresight pretrain`'s: pretrained first when absent or made with other settings, reused
+    /// otherwise). With `--env remote:...` a checkpoint of your own, used as it is; without
+    /// one the offline phase trains from scratch on the dataset.
+    #[arg(long)]
+    pub base: Option<PathBuf>,
     /// Train the offline policy from scratch instead of fine-tuning from the base.
     #[arg(long, conflicts_with = "base")]
     pub no_base: bool,
@@ -266,6 +290,41 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         !(args.no_base && args.offline_steps == 0),
         "--no-base trains the first policy from scratch: give it --offline-steps N (say 3000)"
     );
+    let remote = match remote_names(&args.env) {
+        Some(names) => Some(names),
+        None if args.env == "sim" => None,
+        None => anyhow::bail!(
+            "--env is `{}`; use `sim` or `remote:NAME[,NAME...]` (docs/env-bridge.md)",
+            args.env
+        ),
+    };
+    if remote.is_some() {
+        anyhow::ensure!(
+            !args.router.is_empty(),
+            "--env {} needs --router ENDPOINT: the Zenoh router its environment servers are \
+             clients of (`foresight router --listen tcp/127.0.0.1:7447`)",
+            args.env
+        );
+        anyhow::ensure!(
+            args.dataset.is_dir(),
+            "--env {} trains its first policy on --dataset, and there is none at {}: import \
+             one with `foresight dataset import --from lerobot PATH --out {}`",
+            args.env,
+            args.dataset.display(),
+            args.dataset.display()
+        );
+        anyhow::ensure!(
+            args.offline_steps > 0 || args.base.is_some(),
+            "--env {} has no embedded experts to pretrain a base from: give the offline phase \
+             steps on the dataset (--offline-steps 2000) or a checkpoint (--base DIR)",
+            args.env
+        );
+    }
+    let no_base = args.no_base || (remote.is_some() && args.base.is_none());
+    let base_dir = args
+        .base
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(foresight_learner::pretrain::DEFAULT_BASE_DIR));
     let mut phases = Phases::start();
     let run_dir = args.run_dir.clone().unwrap_or_else(|| {
         PathBuf::from(format!(
@@ -275,11 +334,6 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     });
     let logs = run_dir.join("logs");
     std::fs::create_dir_all(&logs)?;
-    let tasks = if args.tasks.is_empty() {
-        all_tasks()
-    } else {
-        args.tasks.clone()
-    };
     println!("foresight up: run directory {}", run_dir.display());
 
     // 1. The base policy (`foresight pretrain`, cached), then the offline dataset, which holds
@@ -314,10 +368,14 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
          give it an offline phase (--offline-steps 3000) or a coupling that leaves the base's \
          actions as they are (FORESIGHT_LEARNER__MODEL__POTENTIAL_COUPLING=separate, up's recipe)"
     );
-    let base_line = if args.no_base {
-        "none (trained from scratch, `--no-base`)".to_string()
+    let base_line = if no_base {
+        "none (trained from scratch)".to_string()
+    } else if remote.is_some() {
+        println!("\n[1/6] base policy {} (used as it is)", base_dir.display());
+        learner_cfg.init_checkpoint = Some(base_dir.clone());
+        format!("`{}`", base_dir.display())
     } else {
-        println!("\n[1/6] base policy {}", args.base.display());
+        println!("\n[1/6] base policy {}", base_dir.display());
         let settings = foresight_learner::pretrain::PretrainSettings {
             steps: args.base_steps,
             experts_per_task: args.base_expert,
@@ -325,26 +383,26 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             model: base_cfg.model.clone(),
             ..Default::default()
         };
-        let base = super::pretrain::with_bars(&args.base, &settings, false)?;
+        let base = super::pretrain::with_bars(&base_dir, &settings, false)?;
         println!("base: {}", base.summary());
-        learner_cfg.init_checkpoint = Some(args.base.clone());
-        format!("`{}`, {}", args.base.display(), base.summary())
+        learner_cfg.init_checkpoint = Some(base_dir.clone());
+        format!("`{}`, {}", base_dir.display(), base.summary())
     };
     phases.end("base policy (cached or pretrained)");
-    if !args.dataset.exists() {
+    if remote.is_some() {
+        println!("\n[2/6] dataset {} present", args.dataset.display());
+    } else if !args.dataset.exists() {
         println!(
             "\n[2/6] generating the default dataset in {}",
             args.dataset.display()
         );
-        let base = (!args.no_base).then_some(args.base.as_path());
+        let base = (!no_base).then_some(base_dir.as_path());
         super::dataset::generate_default(&args.dataset, base, 0)?;
     } else {
         // A dataset of another suite version has other actions and observations: refuse it.
         foresight_sim::dataset::check_suite_version(&args.dataset)?;
         println!("\n[2/6] dataset {} present", args.dataset.display());
     }
-    let dataset_suite = foresight_sim::dataset::dataset_suite_version(&args.dataset)?
-        .map_or("unknown".to_string(), |v| format!("v{v}"));
     phases.end("dataset (cached or generated)");
 
     if args.offline_steps == 0 {
@@ -352,7 +410,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     } else {
         println!(
             "\n[3/6] offline {} ({} steps, batch {})",
-            if args.no_base {
+            if no_base {
                 "pretraining"
             } else {
                 "fine-tuning from the base"
@@ -371,7 +429,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     bar.set_message("pretrain");
     let (trainer, _) = foresight_learner::service::prepare(
         &learner_cfg,
-        &super::sim_interface()?,
+        &super::learner_interface(&args.dataset)?,
         None,
         &mut |s| {
             bar.set_position(s.step);
@@ -396,18 +454,48 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         k: args.k,
         execute_steps: args.execute_steps,
     };
+    // The environment servers, and which of them serve which tasks, checked before any trial.
+    let bridge = match &remote {
+        Some(names) => {
+            let mut z = foresight_common::config::ZenohConfig::client(
+                &args.router.iter().map(|r| r.as_str()).collect::<Vec<_>>(),
+            );
+            z.namespace = args.namespace.clone();
+            let envs = RemoteEnvs {
+                session: z.open()?,
+                namespace: args.namespace.clone(),
+                names: names.clone(),
+                timeout: Duration::from_secs_f64(args.remote_timeout_s),
+            };
+            let plan = envs.plan(&offline_policy.config, &args.tasks)?;
+            for (tasks, names) in &plan {
+                println!("remote environments {names:?} serve tasks {tasks:?}");
+            }
+            Some((envs, plan))
+        }
+        None => None,
+    };
+    let tasks: Vec<String> = match &bridge {
+        Some((_, plan)) => plan.iter().flat_map(|(t, _)| t.clone()).collect(),
+        None if args.tasks.is_empty() => all_tasks(),
+        None => args.tasks.clone(),
+    };
+    let evaluate = |policy: &foresight_policy::Policy, label: &str| match &bridge {
+        Some((envs, plan)) => envs.evaluate(policy, plan, args.eval_trials, settings, label),
+        None => run_eval(
+            policy,
+            &tasks,
+            args.eval_trials,
+            settings,
+            default_threads(),
+            label,
+        ),
+    };
     println!(
         "\n[4/6] evaluating the policy the actors start from ({} trials per task, K = {})",
         args.eval_trials, args.k
     );
-    let before = run_eval(
-        &offline_policy,
-        &tasks,
-        args.eval_trials,
-        settings,
-        default_threads(),
-        "before",
-    )?;
+    let before = evaluate(&offline_policy, "before")?;
     std::fs::write(
         run_dir.join("eval-before.json"),
         serde_json::to_vec_pretty(&before)?,
@@ -417,9 +505,22 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     // 4. The services, as processes over Zenoh on loopback: peers in a full mesh, with no
     // router. Each listens on its own port and connects to every service started before it
     // (a peer retries in the background, so the order of start-up does not matter).
+    let actor_envs: Vec<Option<(String, Vec<String>)>> = match &bridge {
+        Some((_, plan)) => plan
+            .iter()
+            .flat_map(|(tasks, names)| names.iter().map(|n| Some((n.clone(), tasks.clone()))))
+            .collect(),
+        None => vec![None; args.actors],
+    };
     println!(
-        "\n[5/6] online improvement: labeler, learner, {} actors as Zenoh peers for {} min",
-        args.actors, args.minutes
+        "\n[5/6] online improvement: labeler, learner, {} actors as Zenoh {} for {} min",
+        actor_envs.len(),
+        if bridge.is_some() {
+            format!("clients of {}", args.router.join(","))
+        } else {
+            "peers".to_string()
+        },
+        args.minutes
     );
     let s = |v: &str| v.to_string();
     // Fresh signing keys for this run: weights, acks and labeled episodes are signed end to end
@@ -429,16 +530,32 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         foresight_common::signing::init_keys(&key_dir, false).map_err(anyhow::Error::msg)?;
     }
     println!(
-        "signing keys in {}; the loopback transport is plain TCP (no TLS, no ACL)",
-        key_dir.display()
+        "signing keys in {}; {}",
+        key_dir.display(),
+        if bridge.is_some() {
+            "the transport is the router's (plain unless its endpoints are tls/)"
+        } else {
+            "the loopback transport is plain TCP (no TLS, no ACL)"
+        }
     );
     let mut endpoints: Vec<String> = Vec::new();
     let mut services: Vec<Service> = Vec::new();
+    let via_router = bridge.is_some();
     let mut start_peer = |name: &str, role: &str, extra: Vec<String>| -> anyhow::Result<()> {
         let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
-        let mut v = vec![s(role), s("--listen"), endpoint.clone()];
-        if !endpoints.is_empty() {
-            v.extend([s("--peer"), endpoints.join(",")]);
+        let mut v = vec![s(role)];
+        if via_router {
+            v.extend([
+                s("--router"),
+                args.router.join(","),
+                s("--namespace"),
+                args.namespace.clone(),
+            ]);
+        } else {
+            v.extend([s("--listen"), endpoint.clone()]);
+            if !endpoints.is_empty() {
+                v.extend([s("--peer"), endpoints.join(",")]);
+            }
         }
         v.extend(super::keys::set_flags(role, &key_dir));
         v.extend(extra);
@@ -477,7 +594,11 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         ]);
     }
     start_peer("learner", "learner", learner_args)?;
-    for i in 0..args.actors {
+    let list = |tasks: &[String]| {
+        let quoted: Vec<String> = tasks.iter().map(|t| super::toml_string(t)).collect();
+        format!("[{}]", quoted.join(","))
+    };
+    for (i, remote_env) in actor_envs.iter().enumerate() {
         let mut extra = vec![
             s("--instance"),
             format!("actor-{i}"),
@@ -491,9 +612,21 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
                 .display()
                 .to_string(),
         ];
-        if !args.tasks.is_empty() {
-            let list: Vec<String> = args.tasks.iter().map(|t| super::toml_string(t)).collect();
-            extra.extend([s("--set"), format!("tasks=[{}]", list.join(","))]);
+        match remote_env {
+            Some((name, served)) => extra.extend([
+                s("--set"),
+                format!("env={}", super::toml_string(&format!("remote:{name}"))),
+                s("--set"),
+                format!("tasks={}", list(served)),
+                s("--set"),
+                format!("policy_tasks={}", list(&offline_policy.config.tasks)),
+                s("--set"),
+                format!("remote_timeout_s={}", args.remote_timeout_s),
+            ]),
+            None if !args.tasks.is_empty() => {
+                extra.extend([s("--set"), format!("tasks={}", list(&args.tasks))])
+            }
+            None => {}
         }
         start_peer(&format!("actor-{i}"), "actor", extra)?;
     }
@@ -561,14 +694,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         "\n[6/6] evaluating the improved policy ({})",
         ckpt.display()
     );
-    let after = run_eval(
-        &improved,
-        &tasks,
-        args.eval_trials,
-        settings,
-        default_threads(),
-        "after",
-    )?;
+    let after = evaluate(&improved, "after")?;
     std::fs::write(
         run_dir.join("eval-after.json"),
         serde_json::to_vec_pretty(&after)?,
@@ -576,17 +702,35 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     phases.end("evaluation after");
 
     let table = comparison(&before, &after);
+    let env_line = match &bridge {
+        Some((envs, _)) => format!(
+            "Remote environments {} (namespace `{}`, through {}), dataset {}",
+            envs.names
+                .iter()
+                .map(|n| format!("`{n}`"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            args.namespace,
+            args.router.join(","),
+            args.dataset.display()
+        ),
+        None => format!(
+            "Embedded suite v{}, dataset {} suite {}",
+            foresight_sim::SUITE_VERSION,
+            args.dataset.display(),
+            foresight_sim::dataset::dataset_suite_version(&args.dataset)?
+                .map_or("unknown".to_string(), |v| format!("v{v}"))
+        ),
+    };
     let report = format!(
-        "# foresight up\n\nEmbedded suite v{}, dataset {} suite {dataset_suite}; base policy \
+        "# foresight up\n\n{env_line}; base policy \
          {base_line}; offline phase {} steps{}; learner settings {}; {} evaluation trials per \
          task before and after, K = {}, {} steps of each chunk executed, the same trial seeds \
          before and after.\n\n\
          before (the policy the actors start from):\n\n{}\nafter {} min online with {} actors:\n\n{}\nchange:\n\n{}\n\
          wall time:\n\n{}",
-        foresight_sim::SUITE_VERSION,
-        args.dataset.display(),
         args.offline_steps,
-        if args.no_base {
+        if no_base {
             " from scratch"
         } else {
             " fine-tuned from the base (its weights and normalizer)"
@@ -602,7 +746,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         args.execute_steps,
         markdown(&before),
         args.minutes,
-        args.actors,
+        actor_envs.len(),
         markdown(&after),
         table,
         phases.markdown()
