@@ -2,6 +2,8 @@
 //! sigma x1, u = x1 - x0, integrated sigma: 0 -> 1 with Euler steps.
 
 use crate::model::VelocityField;
+// The potential slot belongs to the token layout, the model's; the flows reach it from here.
+pub use crate::model::{zero_potential, zero_potential_host};
 use burn::prelude::*;
 
 /// x_sigma = (1 - sigma) x0 + sigma x1 (Eq. 3). `sigma`: [B], `x0`, `x1`: [B, H, T].
@@ -57,22 +59,5 @@ pub fn flow_start(model: &VelocityField, x0: Tensor<3>, with_potential: bool) ->
         x0
     } else {
         zero_potential(x0)
-    }
-}
-
-/// `x` ([B, H, d_a + 1]) with its potential coordinate (the last of every token) set to 0.
-pub fn zero_potential(x: Tensor<3>) -> Tensor<3> {
-    let [b, h, t] = x.dims();
-    let device = x.device();
-    Tensor::cat(
-        vec![x.narrow(2, 0, t - 1), Tensor::zeros([b, h, 1], &device)],
-        2,
-    )
-}
-
-/// Zeroes the potential coordinate of every token of a flat [.., H, d_a + 1] host buffer.
-pub fn zero_potential_host(x: &mut [f32], token_dim: usize) {
-    for token in x.chunks_mut(token_dim) {
-        token[token_dim - 1] = 0.0;
     }
 }

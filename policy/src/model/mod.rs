@@ -136,7 +136,7 @@ impl VelocityField {
     /// action velocity in the first d_a coordinates and the potential velocity last.
     pub fn forward_encoded(&self, x: Tensor<3>, sigma: Tensor<1>, cond: Tensor<2>) -> Tensor<3> {
         let x = if self.potential_readout {
-            crate::flow::zero_potential(x)
+            zero_potential(x)
         } else {
             x
         };
@@ -180,4 +180,21 @@ pub fn sigma_embedding(sigma: Tensor<1>, dim: usize) -> Tensor<2> {
         Tensor::<1>::from_data(TensorData::new(freqs, [half]), &device).unsqueeze_dim::<2>(0);
     let angles = sigma.unsqueeze_dim::<2>(1).matmul(freqs);
     Tensor::cat(vec![angles.clone().sin(), angles.cos()], 1)
+}
+
+/// `x` ([B, H, d_a + 1]) with its potential coordinate (the last of every token) set to 0.
+pub fn zero_potential(x: Tensor<3>) -> Tensor<3> {
+    let [b, h, t] = x.dims();
+    let device = x.device();
+    Tensor::cat(
+        vec![x.narrow(2, 0, t - 1), Tensor::zeros([b, h, 1], &device)],
+        2,
+    )
+}
+
+/// Zeroes the potential coordinate of every token of a flat [.., H, d_a + 1] host buffer.
+pub fn zero_potential_host(x: &mut [f32], token_dim: usize) {
+    for token in x.chunks_mut(token_dim) {
+        token[token_dim - 1] = 0.0;
+    }
 }
