@@ -15,7 +15,6 @@
 mod support;
 
 use foresight_actor::{Backoff, Spool, SpoolMetrics, SpoolSender};
-use foresight_common::config::ZenohConfig;
 use foresight_common::metrics::ServiceMetrics;
 use foresight_common::tls::{CertOptions, init_certs};
 use std::path::Path;
@@ -37,50 +36,15 @@ struct Figures {
 
 const ROUNDS: usize = 3;
 
-fn with_cert(mut z: ZenohConfig, certs: &Path, role: &str) -> ZenohConfig {
-    z.tls.ca = Some(certs.join("ca.pem"));
-    z.tls.cert = Some(certs.join(format!("{role}.pem")));
-    z.tls.key = Some(certs.join(format!("{role}.key")));
-    z
-}
-
 fn run(tls: Option<&Path>, tag: &str) -> Figures {
     let ns = namespace(tag);
-    let scheme = if tls.is_some() { "tls" } else { "tcp" };
-    let endpoint = format!("{scheme}/127.0.0.1:{}", free_port());
-    let tls_env = |cmd: &mut std::process::Command, role: &str| {
-        if let Some(dir) = tls {
-            let f = |n: String| dir.join(n).display().to_string();
-            cmd.env("FORESIGHT_ZENOH__TLS__CA", f("ca.pem".into()))
-                .env("FORESIGHT_ZENOH__TLS__CERT", f(format!("{role}.pem")))
-                .env("FORESIGHT_ZENOH__TLS__KEY", f(format!("{role}.key")));
-        }
-    };
-    let mut cmd = Proc::foresight_command(&[
-        "router",
-        "--listen",
-        &endpoint,
-        "--metrics",
-        "127.0.0.1:0",
-        "--namespace",
-        &ns,
-    ]);
-    tls_env(&mut cmd, "router");
-    let router = Proc::spawn("router", cmd);
-    router.metrics_addr();
+    let (_router, endpoint) = Proc::router_over(tls, &ns);
     let dir = TempDir::new(&format!("bench-{tag}"));
     let mut cmd = Proc::labeler_command(&endpoint, &ns, &dir.path().join("hold"), &[]);
-    tls_env(&mut cmd, "labeler");
+    tls_env(&mut cmd, tls, "labeler");
     let labeler = Proc::spawn("labeler", cmd);
     labeler.metrics_addr();
-    let session = |role: &str| {
-        let mut z = ZenohConfig::client(&[endpoint.as_str()]);
-        z.namespace = ns.clone();
-        if let Some(d) = tls {
-            z = with_cert(z, d, role);
-        }
-        (z.open().unwrap(), z.keys().unwrap())
-    };
+    let session = |role: &str| client_over(&endpoint, &ns, tls, role);
     let (learner, keys) = session("learner");
     let lbase = ServiceMetrics::new("learner");
     let (_store, _ingest, _) = learner_ingest(

@@ -137,6 +137,65 @@ fn versions_reach_actors_and_late_actor_gets_latest_at_once() {
     );
 }
 
+/// A publication an actor never saw (lost on the way, as a TLS hop under a burst can lose one)
+/// is made up by the listener's catch-up poll (`latest?after=<its version>`), which the learner
+/// answers only when it has something newer.
+#[test]
+fn an_actor_that_missed_a_publication_catches_up_within_seconds() {
+    let ns = namespace("wcatch");
+    let (_router, endpoint) = Proc::router(&ns);
+    let mut z = ZenohConfig::client(&[&endpoint]);
+    z.namespace = ns;
+    let keys = z.keys().unwrap();
+    let learner = z.open().unwrap();
+    let publisher = WeightsPublisher::start(&learner, &keys, 3).unwrap();
+    publisher.publish(&weights(1, 1.0)).unwrap();
+
+    // Nothing newer than 1 yet: the poll gets no reply at all, so it costs no payload.
+    let probe = z.open().unwrap();
+    let poll = |after: u64| {
+        probe
+            .get(keys.weights_newer_than(after))
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .unwrap()
+            .into_iter()
+            .count()
+    };
+    let answered = wait_for(Duration::from_secs(10), || (poll(0) == 1).then_some(()));
+    assert!(answered.is_some(), "the queryable never answered");
+    assert_eq!(poll(1), 0, "a poll at the newest version must get no reply");
+
+    // An actor that holds version 1 and subscribes only after version 2 was put: version 2
+    // never reaches it by the subscription.
+    let receiver = Arc::new(WeightsReceiver::new(
+        Floats,
+        WeightsMetrics::new(&ServiceMetrics::new("actor")),
+        learner_verifier(),
+    ));
+    assert!(matches!(
+        receiver.offer(&keys.weights_latest(), &weights(1, 1.0)),
+        Offer::Accepted { version: 1, .. }
+    ));
+    publisher.publish(&weights(2, 2.0)).unwrap();
+    assert_eq!(poll(1), 1);
+    let actor = z.open().unwrap();
+    let started = Instant::now();
+    let _listener =
+        WeightsListener::start(&actor, &keys, receiver.clone(), Duration::from_millis(100))
+            .unwrap();
+    assert!(
+        wait_version(&receiver, 2, Duration::from_secs(10)),
+        "the actor never caught up with version 2 (has {:?})",
+        receiver.version()
+    );
+    eprintln!(
+        "caught up with the missed version after {:?}",
+        started.elapsed()
+    );
+    assert_eq!(receiver.current().unwrap().model[0], 2.0);
+}
+
 #[test]
 fn bad_config_key_is_named_and_the_service_exits() {
     let out = Command::new(env!("CARGO_BIN_EXE_foresight"))

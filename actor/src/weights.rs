@@ -237,6 +237,9 @@ impl<D: WeightsDecoder> WeightsReceiver<D> {
 /// Keeps a receiver fed over Zenoh: subscribes to `<ns>/weights/latest`, and asks the
 /// learner's queryable for the latest version at start and every `requery` until some version
 /// is in use (so an actor that joins late has the current weights at once).
+/// How often an actor holding weights asks the learner for a newer version than its own.
+pub const CATCH_UP_PERIOD: Duration = Duration::from_secs(2);
+
 pub struct WeightsListener {
     _sub: zenoh::pubsub::Subscriber<()>,
     stop: Arc<std::sync::atomic::AtomicBool>,
@@ -253,6 +256,10 @@ impl WeightsListener {
         use std::sync::atomic::{AtomicBool, Ordering};
         use zenoh::Wait;
         let latest = keys.weights_latest();
+        let keys_newer = {
+            let keys = keys.clone();
+            move |v: u64| keys.weights_newer_than(v)
+        };
         let sub = {
             let receiver = receiver.clone();
             session
@@ -272,9 +279,18 @@ impl WeightsListener {
             std::thread::Builder::new()
                 .name("weights-query".into())
                 .spawn(move || {
+                    let mut last_poll: Option<Instant> = None;
                     while !stop.load(Ordering::Relaxed) {
-                        if receiver.version().is_none() {
-                            query_latest(&session, &latest, &receiver);
+                        match receiver.version() {
+                            None => query_latest(&session, &latest, &receiver),
+                            // A publication can be lost on the way (a TLS hop under a burst
+                            // drops some, docs/benchmarks.md): ask for anything newer, now and
+                            // then, so this actor never waits for the next one to catch up.
+                            Some(v) if last_poll.is_none_or(|t| t.elapsed() >= CATCH_UP_PERIOD) => {
+                                last_poll = Some(Instant::now());
+                                query_latest(&session, &keys_newer(v), &receiver);
+                            }
+                            Some(_) => {}
                         }
                         let end = Instant::now() + requery;
                         while Instant::now() < end && !stop.load(Ordering::Relaxed) {

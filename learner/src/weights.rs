@@ -1,6 +1,7 @@
 //! Publishing weight versions: each new version is put on `<ns>/weights/latest`, and a
 //! queryable on `<ns>/weights/**` answers `latest` (an actor that joins late gets it at once)
-//! and `v/<n>` for the last `keep` versions.
+//! and `v/<n>` for the last `keep` versions; `latest?after=<n>` answers only a version newer
+//! than n (the actors poll it, so a publication lost on the way is made up within seconds).
 
 use foresight_common::protocol::{Keys, WeightsMsg, WireMessage};
 use std::collections::BTreeMap;
@@ -27,11 +28,18 @@ impl WeightsPublisher {
                 .declare_queryable(keys.weights_all())
                 .callback(move |query| {
                     let key = query.key_expr().as_str().to_string();
+                    // `latest?after=N`, an actor's catch-up poll, is answered only with a newer
+                    // version, so polling costs a few bytes until one exists.
+                    let after: Option<u64> = query
+                        .parameters()
+                        .get(foresight_common::protocol::WEIGHTS_AFTER_PARAMETER)
+                        .and_then(|v| v.parse().ok());
                     let found = match keys.parse_weights_query(&key) {
                         Ok(None) => versions
                             .lock()
                             .expect("weights lock")
                             .last_key_value()
+                            .filter(|(v, _)| after.is_none_or(|a| **v > a))
                             .map(|(_, b)| b.clone()),
                         Ok(Some(v)) => versions.lock().expect("weights lock").get(&v).cloned(),
                         Err(e) => {

@@ -241,6 +241,27 @@ impl Proc {
         (router, endpoint)
     }
 
+    /// A router as [`Proc::router`], over `tls/` with the router's certificate from `certs`
+    /// (made by `foresight certs init`) when given, plain `tcp/` otherwise; access control off,
+    /// so only the transport differs.
+    pub fn router_over(certs: Option<&Path>, ns: &str) -> (Proc, String) {
+        let scheme = if certs.is_some() { "tls" } else { "tcp" };
+        let endpoint = format!("{scheme}/127.0.0.1:{}", free_port());
+        let mut cmd = Proc::foresight_command(&[
+            "router",
+            "--listen",
+            &endpoint,
+            "--metrics",
+            "127.0.0.1:0",
+            "--namespace",
+            ns,
+        ]);
+        tls_env(&mut cmd, certs, "router");
+        let router = Proc::spawn("router", cmd);
+        router.metrics_addr();
+        (router, endpoint)
+    }
+
     /// Waits for a stdout line containing `needle`; returns it.
     pub fn wait_line(&self, needle: &str, timeout: Duration) -> String {
         let end = Instant::now() + timeout;
@@ -503,4 +524,32 @@ pub fn learner_args(endpoint: &str, ns: &str, d: &std::path::Path, extra: &[&str
     v.extend(tiny_learner_sets());
     v.extend(extra.iter().map(|s| s.to_string()));
     v
+}
+
+/// A service command's `FORESIGHT_ZENOH__TLS__*` for `role`'s certificate in `certs`.
+pub fn tls_env(cmd: &mut Command, certs: Option<&Path>, role: &str) {
+    if let Some(dir) = certs {
+        let f = |n: String| dir.join(n).display().to_string();
+        cmd.env("FORESIGHT_ZENOH__TLS__CA", f("ca.pem".into()))
+            .env("FORESIGHT_ZENOH__TLS__CERT", f(format!("{role}.pem")))
+            .env("FORESIGHT_ZENOH__TLS__KEY", f(format!("{role}.key")));
+    }
+}
+
+/// A client session through `endpoint` in `ns`, with `role`'s certificate from `certs` when
+/// given, and its keys.
+pub fn client_over(
+    endpoint: &str,
+    ns: &str,
+    certs: Option<&Path>,
+    role: &str,
+) -> (zenoh::Session, foresight_common::protocol::Keys) {
+    let mut z = foresight_common::config::ZenohConfig::client(&[endpoint]);
+    z.namespace = ns.to_string();
+    if let Some(dir) = certs {
+        z.tls.ca = Some(dir.join("ca.pem"));
+        z.tls.cert = Some(dir.join(format!("{role}.pem")));
+        z.tls.key = Some(dir.join(format!("{role}.key")));
+    }
+    (z.open().unwrap(), z.keys().unwrap())
 }

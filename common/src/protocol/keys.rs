@@ -21,6 +21,9 @@ pub fn validate_key_chunk(what: &str, value: &str) -> Result<(), String> {
     Ok(())
 }
 
+/// The selector parameter of [`Keys::weights_newer_than`].
+pub const WEIGHTS_AFTER_PARAMETER: &str = "after";
+
 /// The key expressions of one deployment, all under `namespace` (default `foresight`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Keys {
@@ -69,6 +72,15 @@ impl Keys {
     /// answers a get on it with the newest version.
     pub fn weights_latest(&self) -> String {
         format!("{}/weights/latest", self.namespace)
+    }
+    /// `<ns>/weights/latest?after=<version>`: a get here returns the newest version only when it
+    /// is newer than `version` (nothing otherwise): how an actor polls for a publication it
+    /// may have missed.
+    pub fn weights_newer_than(&self, version: u64) -> String {
+        format!(
+            "{}?{WEIGHTS_AFTER_PARAMETER}={version}",
+            self.weights_latest()
+        )
     }
     /// `<ns>/weights/v/<version>`: a get here returns that version, if the learner keeps it.
     pub fn weights_version(&self, version: u64) -> String {
