@@ -127,42 +127,33 @@ fn tls_vs_tcp_on_the_episode_path() {
         .len();
     println!("episode: {STEPS} steps, {size} bytes raw");
     let mut ratios = Vec::new();
-    for round in 0..ROUNDS {
-        // Alternate the order, so neither mode always runs on a warmer machine.
-        let (tcp, tls) = if round % 2 == 0 {
-            let tcp = run(None, &format!("btcp{round}"));
-            (tcp, run(Some(certs.path()), &format!("btls{round}")))
-        } else {
-            let tls = run(Some(certs.path()), &format!("btls{round}"));
-            (run(None, &format!("btcp{round}")), tls)
-        };
-        for (name, f) in [("tcp", &tcp), ("tls", &tls)] {
+    for (round, (tcp, tls)) in tcp_tls_rounds(ROUNDS, certs.path(), "b", run)
+        .iter()
+        .enumerate()
+    {
+        for (name, f) in [("tcp", tcp), ("tls", tls)] {
             println!(
                 "round {round} {name}: publish->ack p50 {:.2} ms p90 {:.2} ms; {:.1} episodes/s \
                  ({THROUGHPUT_EPISODES} at once, {} resent)",
                 f.p50_ms, f.p90_ms, f.episodes_per_s, f.resends
             );
         }
-        let r = (
+        let r = [
             tls.p50_ms / tcp.p50_ms,
             tls.p90_ms / tcp.p90_ms,
             tls.episodes_per_s / tcp.episodes_per_s,
-        );
+        ];
         println!(
             "round {round} tls/tcp: latency p50 x{:.3}, p90 x{:.3}; throughput x{:.3}",
-            r.0, r.1, r.2
+            r[0], r[1], r[2]
         );
         ratios.push(r);
     }
-    let median = |f: &dyn Fn(&(f64, f64, f64)) -> f64| {
-        let mut v: Vec<f64> = ratios.iter().map(f).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    let m = |i: usize| median(ratios.iter().map(|r| r[i]).collect());
     println!(
         "median of {ROUNDS} rounds, tls/tcp: latency p50 x{:.3}, p90 x{:.3}; throughput x{:.3}",
-        median(&|r| r.0),
-        median(&|r| r.1),
-        median(&|r| r.2)
+        m(0),
+        m(1),
+        m(2)
     );
 }

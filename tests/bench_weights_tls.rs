@@ -124,42 +124,33 @@ fn tls_vs_tcp_on_the_weights_path() {
         (PARAMETERS * 4) as f64 / 1e6
     );
     let mut ratios = Vec::new();
-    for round in 0..ROUNDS {
-        // Alternate the order, so neither mode always runs on a warmer machine.
-        let (tcp, tls) = if round % 2 == 0 {
-            let tcp = run(None, &format!("wtcp{round}"));
-            (tcp, run(Some(certs.path()), &format!("wtls{round}")))
-        } else {
-            let tls = run(Some(certs.path()), &format!("wtls{round}"));
-            (run(None, &format!("wtcp{round}")), tls)
-        };
-        for (name, f) in [("tcp", &tcp), ("tls", &tls)] {
+    for (round, (tcp, tls)) in tcp_tls_rounds(ROUNDS, certs.path(), "w", run)
+        .iter()
+        .enumerate()
+    {
+        for (name, f) in [("tcp", tcp), ("tls", tls)] {
             println!(
                 "round {round} {name}: publish -> one actor p50 {:.1} ms; -> all {ACTORS} p50 \
                  {:.1} ms p90 {:.1} ms max {:.1} ms; {} of {VERSIONS} caught up by the poll",
                 f.one_p50_ms, f.all_p50_ms, f.all_p90_ms, f.all_max_ms, f.caught_up
             );
         }
-        let r = (
+        let r = [
             tls.one_p50_ms / tcp.one_p50_ms,
             tls.all_p50_ms / tcp.all_p50_ms,
             tls.all_p90_ms / tcp.all_p90_ms,
-        );
+        ];
         println!(
             "round {round} tls/tcp: one p50 x{:.3}, all p50 x{:.3}, all p90 x{:.3}",
-            r.0, r.1, r.2
+            r[0], r[1], r[2]
         );
         ratios.push(r);
     }
-    let median = |f: &dyn Fn(&(f64, f64, f64)) -> f64| {
-        let mut v: Vec<f64> = ratios.iter().map(f).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    let m = |i: usize| median(ratios.iter().map(|r| r[i]).collect());
     println!(
         "median of {ROUNDS} rounds, tls/tcp: one p50 x{:.3}, all p50 x{:.3}, all p90 x{:.3}",
-        median(&|r| r.0),
-        median(&|r| r.1),
-        median(&|r| r.2)
+        m(0),
+        m(1),
+        m(2)
     );
 }

@@ -1,6 +1,8 @@
 //! `foresight dataset import --from lerobot` and `dataset export --to lerobot` as a user runs
 //! them (the binary), on the fixture lerobot 0.4.4 wrote (tests/fixtures/lerobot-v3-basic).
 
+mod support;
+
 use foresight_common::mcap_episode::{list_episode_files, read_episode};
 use std::path::Path;
 use std::process::Command;
@@ -70,37 +72,21 @@ fn import_then_export_from_the_command_line() {
     }
     // Read back without our reader: pyarrow against the v3.0 layout, every frame's values equal
     // to the fixture lerobot wrote (examples/python/check_lerobot_layout.py).
-    match python_with_pyarrow() {
-        Some(python) => {
-            let check = Command::new(python)
-                .arg(concat!(
-                    env!("CARGO_MANIFEST_DIR"),
-                    "/examples/python/check_lerobot_layout.py"
-                ))
-                .arg(&lerobot)
-                .arg("--like")
-                .arg(&fixture)
-                .output()
-                .unwrap();
-            let text = format!(
-                "{}{}",
-                String::from_utf8_lossy(&check.stdout),
-                String::from_utf8_lossy(&check.stderr)
-            );
-            assert!(check.status.success(), "{text}");
-            assert!(
-                text.contains("layout ok: 4 episodes, 22 frames, 2 tasks")
-                    && text.contains("state, action and task of every frame equal"),
-                "{text}"
-            );
-        }
-        None => {
-            eprintln!("SKIPPED the pyarrow read-back: no Python with pyarrow");
-            assert!(
-                std::env::var("CI_REQUIRE_PYTHON_PYARROW").is_err(),
-                "CI requires the pyarrow read-back to run"
-            );
-        }
+    if let Some(python) = support::python_for(
+        "pyarrow, numpy",
+        "CI_REQUIRE_PYTHON_PYARROW",
+        "the pyarrow read-back",
+    ) {
+        let text = support::run_python_example(
+            &python,
+            "check_lerobot_layout.py",
+            &[lerobot.as_os_str(), "--like".as_ref(), fixture.as_os_str()],
+        );
+        assert!(
+            text.contains("layout ok: 4 episodes, 22 frames, 2 tasks")
+                && text.contains("state, action and task of every frame equal"),
+            "{text}"
+        );
     }
 
     // A second export into the same directory is refused, and so is a bad source, with the
@@ -119,17 +105,4 @@ fn import_then_export_from_the_command_line() {
     assert!(!bad.status.success());
     assert!(stderr.contains("meta/info.json"), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
-}
-
-/// FORESIGHT_PYTHON or `python3`, when it imports `pyarrow` and `numpy`.
-fn python_with_pyarrow() -> Option<String> {
-    std::env::var("FORESIGHT_PYTHON")
-        .into_iter()
-        .chain(["python3".to_string()])
-        .find(|p| {
-            Command::new(p)
-                .args(["-c", "import pyarrow, numpy"])
-                .status()
-                .is_ok_and(|s| s.success())
-        })
 }

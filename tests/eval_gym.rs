@@ -362,20 +362,7 @@ fn up_runs_the_loop_over_served_gymnasium_envs() {
         return;
     };
     let tmp = TempDir::new("gym-up");
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
-    let data = tmp.path().join("imported");
-    let out = Proc::foresight_command(&[
-        "dataset",
-        "import",
-        "--from",
-        "lerobot",
-        fixture.to_str().unwrap(),
-        "--out",
-        data.to_str().unwrap(),
-    ])
-    .output()
-    .unwrap();
-    assert!(out.status.success(), "{out:?}");
+    let data = imported_fixture(tmp.path());
     let ns = namespace("gymup");
     let (_router, endpoint) = Proc::router(&ns);
     let arm = concat!(

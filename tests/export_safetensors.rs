@@ -3,6 +3,8 @@
 //! wraps), holds every parameter of the checkpoint's network with its values, and the JSON
 //! beside it has the config, the normalizer and each tensor's sha256.
 
+mod support;
+
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::prelude::*;
 use foresight_policy::{Normalizer, PolicyConfig, Trainer, load_policy, save_checkpoint};
@@ -116,32 +118,14 @@ fn a_checkpoint_exports_to_safetensors_with_its_values() {
 
     // Python's `safetensors` package opens the same file: names, shapes, sha256 of each
     // tensor's bytes against the JSON, finite values (examples/python/check_safetensors.py).
-    match python_with_safetensors() {
-        Some(python) => {
-            let check = Command::new(python)
-                .arg(concat!(
-                    env!("CARGO_MANIFEST_DIR"),
-                    "/examples/python/check_safetensors.py"
-                ))
-                .arg(&out)
-                .output()
-                .unwrap();
-            let text = format!(
-                "{}{}",
-                String::from_utf8_lossy(&check.stdout),
-                String::from_utf8_lossy(&check.stderr)
-            );
-            assert!(check.status.success(), "{text}");
-            assert!(!text.contains("FAIL"), "{text}");
-            assert!(text.contains(&params.to_string()), "{text}");
-        }
-        None => {
-            eprintln!("SKIPPED the Python check: no Python with safetensors and numpy");
-            assert!(
-                std::env::var("CI_REQUIRE_PYTHON_SAFETENSORS").is_err(),
-                "CI requires the Python safetensors check to run"
-            );
-        }
+    if let Some(python) = support::python_for(
+        "safetensors, numpy",
+        "CI_REQUIRE_PYTHON_SAFETENSORS",
+        "the Python safetensors check",
+    ) {
+        let text = support::run_python_example(&python, "check_safetensors.py", &[out.as_os_str()]);
+        assert!(!text.contains("FAIL"), "{text}");
+        assert!(text.contains(&params.to_string()), "{text}");
     }
 
     // Not a *.safetensors name, or not a checkpoint: a clear error, no panic.
@@ -168,17 +152,4 @@ fn a_checkpoint_exports_to_safetensors_with_its_values() {
         assert!(stderr.contains(want), "{stderr}");
         assert!(!stderr.contains("panicked"), "{stderr}");
     }
-}
-
-/// FORESIGHT_PYTHON or `python3`, when it imports `safetensors` and `numpy`.
-fn python_with_safetensors() -> Option<String> {
-    std::env::var("FORESIGHT_PYTHON")
-        .into_iter()
-        .chain(["python3".to_string()])
-        .find(|p| {
-            Command::new(p)
-                .args(["-c", "import safetensors, numpy"])
-                .status()
-                .is_ok_and(|s| s.success())
-        })
 }

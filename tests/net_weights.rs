@@ -43,16 +43,41 @@ fn wait_version(r: &WeightsReceiver<Floats>, v: u64, timeout: Duration) -> bool 
     wait_for(timeout, || (r.version() == Some(v)).then_some(())).is_some()
 }
 
-#[test]
-fn versions_reach_actors_and_late_actor_gets_latest_at_once() {
-    let ns = namespace("w");
+/// A router, the client config through it, and a learner session with its publisher.
+struct Setup {
+    _router: Proc,
+    z: ZenohConfig,
+    keys: foresight_common::protocol::Keys,
+    learner: zenoh::Session,
+    publisher: WeightsPublisher,
+}
+
+fn setup(tag: &str) -> Setup {
+    let ns = namespace(tag);
     let (_router, endpoint) = Proc::router(&ns);
     let mut z = ZenohConfig::client(&[&endpoint]);
     z.namespace = ns;
     let keys = z.keys().unwrap();
-
     let learner = z.open().unwrap();
     let publisher = WeightsPublisher::start(&learner, &keys, 3).unwrap();
+    Setup {
+        _router,
+        z,
+        keys,
+        learner,
+        publisher,
+    }
+}
+
+#[test]
+fn versions_reach_actors_and_late_actor_gets_latest_at_once() {
+    let Setup {
+        _router,
+        z,
+        keys,
+        learner,
+        publisher,
+    } = setup("w");
 
     let actor = z.open().unwrap();
     let base = ServiceMetrics::new("actor");
@@ -142,13 +167,13 @@ fn versions_reach_actors_and_late_actor_gets_latest_at_once() {
 /// answers only when it has something newer.
 #[test]
 fn an_actor_that_missed_a_publication_catches_up_within_seconds() {
-    let ns = namespace("wcatch");
-    let (_router, endpoint) = Proc::router(&ns);
-    let mut z = ZenohConfig::client(&[&endpoint]);
-    z.namespace = ns;
-    let keys = z.keys().unwrap();
-    let learner = z.open().unwrap();
-    let publisher = WeightsPublisher::start(&learner, &keys, 3).unwrap();
+    let Setup {
+        _router,
+        z,
+        keys,
+        publisher,
+        ..
+    } = setup("wcatch");
     publisher.publish(&weights(1, 1.0)).unwrap();
 
     // Nothing newer than 1 yet: the poll gets no reply at all, so it costs no payload.

@@ -17,13 +17,6 @@ use std::time::Duration;
 use support::*;
 
 /// The variables that give a `foresight` process `role`'s certificate from `dir`.
-fn tls_env(cmd: &mut std::process::Command, dir: &Path, role: &str) {
-    let f = |n: String| dir.join(n).display().to_string();
-    cmd.env("FORESIGHT_ZENOH__TLS__CA", f("ca.pem".into()))
-        .env("FORESIGHT_ZENOH__TLS__CERT", f(format!("{role}.pem")))
-        .env("FORESIGHT_ZENOH__TLS__KEY", f(format!("{role}.key")));
-}
-
 /// A client session with `role`'s certificate.
 fn client(endpoint: &str, ns: &str, dir: &Path, role: &str) -> zenoh::Session {
     let mut z = ZenohConfig::client(&[endpoint]);
@@ -32,9 +25,7 @@ fn client(endpoint: &str, ns: &str, dir: &Path, role: &str) -> zenoh::Session {
         .insert("connect/timeout_ms".into(), serde_json::json!(3000));
     z.raw
         .insert("connect/exit_on_failure".into(), serde_json::json!(true));
-    z.tls.ca = Some(dir.join("ca.pem"));
-    z.tls.cert = Some(dir.join(format!("{role}.pem")));
-    z.tls.key = Some(dir.join(format!("{role}.key")));
+    with_certificate(&mut z, dir, role);
     z.open()
         .unwrap_or_else(|e| panic!("the {role} certificate cannot connect: {e:#}"))
 }
@@ -54,7 +45,7 @@ fn serve(endpoint: &str, ns: &str, dir: &Path, role: &str, name: &str, ckpt: &Pa
         "--metrics",
         "127.0.0.1:0",
     ]);
-    tls_env(&mut cmd, dir, role);
+    tls_env(&mut cmd, Some(dir), role);
     let p = Proc::spawn(&format!("serve:{name}"), cmd);
     p.wait_line("serving on", Duration::from_secs(60));
     p
@@ -124,20 +115,11 @@ fn policy_client_certificate_is_served_and_actor_certificate_is_refused() {
     .unwrap();
 
     let ns = namespace("serveacl");
-    let endpoint = format!("tls/127.0.0.1:{}", free_port());
-    let mut cmd = Proc::foresight_command(&[
-        "router",
-        "--listen",
-        &endpoint,
-        "--metrics",
-        "127.0.0.1:0",
-        "--namespace",
+    let (_router, endpoint) = Proc::router_with(
+        Some(&certs),
         &ns,
-    ]);
-    tls_env(&mut cmd, &certs, "router");
-    cmd.env("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true");
-    let router = Proc::spawn("router", cmd);
-    router.metrics_addr();
+        &[("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true")],
+    );
 
     let _server = serve(&endpoint, &ns, &certs, "policy", "arm", &ckpt);
     let robot = client(&endpoint, &ns, &certs, "policy-client");

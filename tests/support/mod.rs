@@ -224,27 +224,18 @@ impl Proc {
     /// A `foresight router` on a free loopback port in namespace `ns`, up and serving; returns
     /// it with its endpoint.
     pub fn router(ns: &str) -> (Proc, String) {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-        let router = Proc::foresight(
-            "router",
-            &[
-                "router",
-                "--listen",
-                &endpoint,
-                "--metrics",
-                "127.0.0.1:0",
-                "--namespace",
-                ns,
-            ],
-        );
-        router.metrics_addr();
-        (router, endpoint)
+        Proc::router_with(None, ns, &[])
     }
 
     /// A router as [`Proc::router`], over `tls/` with the router's certificate from `certs`
     /// (made by `foresight certs init`) when given, plain `tcp/` otherwise; access control off,
     /// so only the transport differs.
     pub fn router_over(certs: Option<&Path>, ns: &str) -> (Proc, String) {
+        Proc::router_with(certs, ns, &[])
+    }
+
+    /// [`Proc::router_over`] with these extra environment variables (say, the access control).
+    pub fn router_with(certs: Option<&Path>, ns: &str, env: &[(&str, &str)]) -> (Proc, String) {
         let scheme = if certs.is_some() { "tls" } else { "tcp" };
         let endpoint = format!("{scheme}/127.0.0.1:{}", free_port());
         let mut cmd = Proc::foresight_command(&[
@@ -257,6 +248,7 @@ impl Proc {
             ns,
         ]);
         tls_env(&mut cmd, certs, "router");
+        cmd.envs(env.iter().copied());
         let router = Proc::spawn("router", cmd);
         router.metrics_addr();
         (router, endpoint)
@@ -396,6 +388,41 @@ pub fn python_with(modules: &str) -> Option<String> {
         })
 }
 
+/// A Python that imports `modules` ([`python_with`]); `None` after saying that `what` is
+/// skipped, unless the variable `require` is set (CI sets it): then its absence fails the test.
+pub fn python_for(modules: &str, require: &str, what: &str) -> Option<String> {
+    let found = python_with(modules);
+    if found.is_none() {
+        eprintln!("SKIPPED {what}: no Python with {modules} (set FORESIGHT_PYTHON)");
+        assert!(
+            std::env::var(require).is_err(),
+            "CI requires {what} to run ({require} is set)"
+        );
+    }
+    found
+}
+
+/// Runs `examples/python/<script>` with `args` under `python`, asserts that it exits 0, and
+/// returns its stdout and stderr.
+pub fn run_python_example(python: &str, script: &str, args: &[&std::ffi::OsStr]) -> String {
+    let out = Command::new(python)
+        .arg(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("examples/python")
+                .join(script),
+        )
+        .args(args)
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "{script}: {text}");
+    text
+}
+
 /// The value of the unlabeled metric `name` on the service at `addr`, -1 when it cannot be read.
 pub fn metric(addr: SocketAddr, name: &str) -> f64 {
     foresight_common::metrics::scrape(addr)
@@ -431,44 +458,30 @@ pub fn small_dataset(out: &Path, autonomous: usize) {
 /// two-task LeRobotDataset fixture tests/fixtures/lerobot-v3-success, as a user does; the
 /// checkpoint it wrote.
 pub fn trained_on_imported_fixture(dir: &Path) -> PathBuf {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
-    let data = dir.join("imported");
+    let data = imported_fixture(dir);
     let run = dir.join("run");
-    let steps: [&[&str]; 2] = [
-        &[
-            "dataset",
-            "import",
-            "--from",
-            "lerobot",
-            fixture.to_str().unwrap(),
-            "--out",
-            data.to_str().unwrap(),
-        ],
-        &[
-            "train",
-            "--dataset",
-            data.to_str().unwrap(),
-            "--out",
-            run.to_str().unwrap(),
-            "--steps",
-            "20",
-            "--batch-size",
-            "16",
-            "--set",
-            "model.horizon=4",
-            "--set",
-            "model.d_model=32",
-        ],
+    let args = [
+        "train",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--steps",
+        "20",
+        "--batch-size",
+        "16",
+        "--set",
+        "model.horizon=4",
+        "--set",
+        "model.d_model=32",
     ];
-    for args in steps {
-        let out = Proc::foresight_command(args).output().unwrap();
-        assert!(
-            out.status.success(),
-            "{args:?}: {}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
+    let out = Proc::foresight_command(&args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{args:?}: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     run.join("checkpoints/latest")
 }
 
@@ -547,9 +560,69 @@ pub fn client_over(
     let mut z = foresight_common::config::ZenohConfig::client(&[endpoint]);
     z.namespace = ns.to_string();
     if let Some(dir) = certs {
-        z.tls.ca = Some(dir.join("ca.pem"));
-        z.tls.cert = Some(dir.join(format!("{role}.pem")));
-        z.tls.key = Some(dir.join(format!("{role}.key")));
+        with_certificate(&mut z, dir, role);
     }
     (z.open().unwrap(), z.keys().unwrap())
+}
+
+/// `role`'s certificate from `certs` (and the CA) in `z`'s TLS settings.
+pub fn with_certificate(z: &mut foresight_common::config::ZenohConfig, certs: &Path, role: &str) {
+    z.tls.ca = Some(certs.join("ca.pem"));
+    z.tls.cert = Some(certs.join(format!("{role}.pem")));
+    z.tls.key = Some(certs.join(format!("{role}.key")));
+}
+
+/// `run` for `rounds` rounds in plain TCP (`None`) and TLS (`Some(certs)`), the order
+/// alternating so that neither mode always runs on a warmer machine: (tcp, tls) per round.
+pub fn tcp_tls_rounds<F>(
+    rounds: usize,
+    certs: &Path,
+    tag: &str,
+    run: impl Fn(Option<&Path>, &str) -> F,
+) -> Vec<(F, F)> {
+    (0..rounds)
+        .map(|round| {
+            let tcp = |r: &dyn Fn(Option<&Path>, &str) -> F| r(None, &format!("{tag}tcp{round}"));
+            let tls =
+                |r: &dyn Fn(Option<&Path>, &str) -> F| r(Some(certs), &format!("{tag}tls{round}"));
+            if round % 2 == 0 {
+                let a = tcp(&run);
+                (a, tls(&run))
+            } else {
+                let b = tls(&run);
+                (tcp(&run), b)
+            }
+        })
+        .collect()
+}
+
+/// The median of `v` (the upper one of an even count).
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// `tests/fixtures/lerobot-v3-success` (two tasks, written by lerobot itself) imported by
+/// `foresight dataset import` into `dir/imported`, returned.
+pub fn imported_fixture(dir: &Path) -> PathBuf {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
+    let data = dir.join("imported");
+    let out = Proc::foresight_command(&[
+        "dataset",
+        "import",
+        "--from",
+        "lerobot",
+        fixture.to_str().unwrap(),
+        "--out",
+        data.to_str().unwrap(),
+    ])
+    .output()
+    .unwrap();
+    assert!(
+        out.status.success(),
+        "dataset import: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    data
 }
