@@ -154,7 +154,8 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         (eval_remote(&args, names, &policy, settings)?, line)
     } else {
         anyhow::bail!(
-            "--env is `{}`; use `sim` or `remote:NAME[,NAME...]` (docs/env-bridge.md)",
+            "--env is `{}`; use `sim` or `remote:NAME` (several servers: `remote:NAME,NAME2`; \
+             docs/env-bridge.md)",
             args.env
         );
     };
@@ -219,9 +220,15 @@ impl RemoteEnvs {
         asked: &[String],
     ) -> anyhow::Result<RemotePlan> {
         let mut plan: RemotePlan = Vec::new();
+        let mut all_served: Vec<String> = Vec::new();
         for name in &self.names {
             let env = self.env(name);
             let served = env.tasks();
+            for t in &served {
+                if !all_served.contains(t) {
+                    all_served.push(t.clone());
+                }
+            }
             anyhow::ensure!(
                 !served.is_empty(),
                 "remote environment `{name}` lists no tasks (or did not answer its `tasks` query); \
@@ -261,8 +268,16 @@ impl RemoteEnvs {
         for t in asked {
             anyhow::ensure!(
                 plan.iter().any(|(tasks, _)| tasks.contains(t)),
-                "no remote environment of {:?} serves task `{t}`",
-                self.names
+                "{} does not serve task `{t}`; {} {all_served:?}",
+                match self.names.as_slice() {
+                    [one] => format!("remote environment `{one}`"),
+                    many => format!("none of the remote environments {many:?}"),
+                },
+                if self.names.len() == 1 {
+                    "it serves"
+                } else {
+                    "they serve"
+                }
             );
         }
         anyhow::ensure!(

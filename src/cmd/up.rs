@@ -294,7 +294,8 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         Some(names) => Some(names),
         None if args.env == "sim" => None,
         None => anyhow::bail!(
-            "--env is `{}`; use `sim` or `remote:NAME[,NAME...]` (docs/env-bridge.md)",
+            "--env is `{}`; use `sim` or `remote:NAME` (several servers: `remote:NAME,NAME2`; \
+             docs/env-bridge.md)",
             args.env
         ),
     };
