@@ -206,9 +206,14 @@ fn an_actor_that_missed_a_publication_catches_up_within_seconds() {
     assert_eq!(poll(1), 1);
     let actor = z.open().unwrap();
     let started = Instant::now();
-    let _listener =
-        WeightsListener::start(&actor, &keys, receiver.clone(), Duration::from_millis(100))
-            .unwrap();
+    let _listener = WeightsListener::start_with(
+        &actor,
+        &keys,
+        receiver.clone(),
+        Duration::from_millis(100),
+        Duration::from_millis(500),
+    )
+    .unwrap();
     assert!(
         wait_version(&receiver, 2, Duration::from_secs(10)),
         "the actor never caught up with version 2 (has {:?})",

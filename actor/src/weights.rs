@@ -234,12 +234,17 @@ impl<D: WeightsDecoder> WeightsReceiver<D> {
     }
 }
 
+/// When an actor's weights have not changed for this long, it starts asking the learner for a
+/// newer version than its own (a publication may have been lost on the way). The learner
+/// publishes far more often than this, so in a healthy cluster the poll never runs.
+pub const STALE_AFTER: Duration = Duration::from_secs(30);
+/// How often a stale actor asks ([`STALE_AFTER`]); a poll with nothing newer gets no reply.
+pub const CATCH_UP_PERIOD: Duration = Duration::from_secs(5);
+
 /// Keeps a receiver fed over Zenoh: subscribes to `<ns>/weights/latest`, and asks the
 /// learner's queryable for the latest version at start and every `requery` until some version
-/// is in use (so an actor that joins late has the current weights at once).
-/// How often an actor holding weights asks the learner for a newer version than its own.
-pub const CATCH_UP_PERIOD: Duration = Duration::from_secs(2);
-
+/// is in use (so an actor that joins late has the current weights at once); then, while its
+/// version is older than `stale_after`, for anything newer every [`CATCH_UP_PERIOD`].
 pub struct WeightsListener {
     _sub: zenoh::pubsub::Subscriber<()>,
     stop: Arc<std::sync::atomic::AtomicBool>,
@@ -247,11 +252,22 @@ pub struct WeightsListener {
 }
 
 impl WeightsListener {
+    /// [`WeightsListener::start_with`] at [`STALE_AFTER`].
     pub fn start<D: WeightsDecoder>(
         session: &zenoh::Session,
         keys: &Keys,
         receiver: Arc<WeightsReceiver<D>>,
         requery: Duration,
+    ) -> anyhow::Result<Self> {
+        Self::start_with(session, keys, receiver, requery, STALE_AFTER)
+    }
+
+    pub fn start_with<D: WeightsDecoder>(
+        session: &zenoh::Session,
+        keys: &Keys,
+        receiver: Arc<WeightsReceiver<D>>,
+        requery: Duration,
+        stale_after: Duration,
     ) -> anyhow::Result<Self> {
         use std::sync::atomic::{AtomicBool, Ordering};
         use zenoh::Wait;
@@ -280,17 +296,24 @@ impl WeightsListener {
                 .name("weights-query".into())
                 .spawn(move || {
                     let mut last_poll: Option<Instant> = None;
+                    let mut held: Option<(u64, Instant)> = None;
                     while !stop.load(Ordering::Relaxed) {
                         match receiver.version() {
                             None => query_latest(&session, &latest, &receiver),
-                            // A publication can be lost on the way (a TLS hop under a burst
-                            // drops some, docs/benchmarks.md): ask for anything newer, now and
-                            // then, so this actor never waits for the next one to catch up.
-                            Some(v) if last_poll.is_none_or(|t| t.elapsed() >= CATCH_UP_PERIOD) => {
-                                last_poll = Some(Instant::now());
-                                query_latest(&session, &keys_newer(v), &receiver);
+                            Some(v) => {
+                                if held.is_none_or(|(h, _)| h != v) {
+                                    held = Some((v, Instant::now()));
+                                }
+                                // A publication can be lost on the way (a TLS hop under a
+                                // burst drops some, docs/benchmarks.md): once this version is
+                                // stale, ask for anything newer now and then.
+                                let stale = held.is_some_and(|(_, t)| t.elapsed() >= stale_after);
+                                if stale && last_poll.is_none_or(|t| t.elapsed() >= CATCH_UP_PERIOD)
+                                {
+                                    last_poll = Some(Instant::now());
+                                    query_latest(&session, &keys_newer(v), &receiver);
+                                }
                             }
-                            Some(_) => {}
                         }
                         let end = Instant::now() + requery;
                         while Instant::now() < end && !stop.load(Ordering::Relaxed) {
