@@ -92,11 +92,7 @@ fn eval(
     ])
     .output()
     .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = output_text(&out);
     let results = std::fs::read(json)
         .ok()
         .and_then(|b| serde_json::from_slice(&b).ok())
@@ -417,14 +413,7 @@ fn up_runs_the_loop_over_served_gymnasium_envs() {
             .env("FORESIGHT_LEARNER__BATCH_SIZE", "16")
             .output()
             .unwrap();
-        (
-            out.status.success(),
-            format!(
-                "{}{}",
-                String::from_utf8_lossy(&out.stdout),
-                String::from_utf8_lossy(&out.stderr)
-            ),
-        )
+        (out.status.success(), output_text(&out))
     };
     // Without steps or a base there is nothing to start from: a clear refusal.
     let (ok, out) = up(&["--env", "remote:arm-pick,arm-drawer"]);

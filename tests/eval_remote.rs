@@ -72,14 +72,7 @@ fn eval_runs_over_the_env_bridge_with_the_suite_report() {
             args.extend_from_slice(&["--router", &endpoint]);
         }
         let out = Proc::foresight_command(&args).output().unwrap();
-        (
-            out.status.success(),
-            format!(
-                "{}{}",
-                String::from_utf8_lossy(&out.stdout),
-                String::from_utf8_lossy(&out.stderr)
-            ),
-        )
+        (out.status.success(), output_text(&out))
     };
     let md = tmp.path().join("report.md");
     let json = tmp.path().join("a.json");

@@ -179,11 +179,7 @@ fn policy_client_certificate_is_served_and_actor_certificate_is_refused() {
                     .args(["--timeout", "3", "--demo", "--chunks", "3", "--hz", "50"])
                     .output()
                     .unwrap();
-                let text = format!(
-                    "{}{}",
-                    String::from_utf8_lossy(&out.stdout),
-                    String::from_utf8_lossy(&out.stderr)
-                );
+                let text = output_text(&out);
                 (out.status.success(), text)
             };
             let (ok, text) = run("policy-client");

@@ -414,11 +414,7 @@ pub fn run_python_example(python: &str, script: &str, args: &[&std::ffi::OsStr])
         .args(args)
         .output()
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = output_text(&out);
     assert!(out.status.success(), "{script}: {text}");
     text
 }
@@ -625,4 +621,13 @@ pub fn imported_fixture(dir: &Path) -> PathBuf {
         String::from_utf8_lossy(&out.stderr)
     );
     data
+}
+
+/// A finished command's stdout, then its stderr, as text.
+pub fn output_text(out: &std::process::Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
 }
