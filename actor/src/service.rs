@@ -378,3 +378,74 @@ pub fn run(
     let _ = session.close().wait();
     Ok(done)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use foresight_common::env::{EnvSpec, Observation, StepResult};
+
+    /// An environment server's answers to `tasks` and `spec`: one task, obs 4, action 3.
+    struct OneTask;
+    impl Environment for OneTask {
+        fn tasks(&self) -> Vec<String> {
+            vec!["pick".into()]
+        }
+        fn spec(&self, task: &str) -> anyhow::Result<EnvSpec> {
+            Ok(EnvSpec {
+                task: task.into(),
+                instruction: String::new(),
+                obs_dim: 4,
+                action_dim: 3,
+                privileged_dim: 0,
+                control_hz: 10.0,
+                max_steps: 40,
+                stage_names: vec!["pick".into()],
+                action_anchors: Vec::new(),
+                binary_actions: Vec::new(),
+            })
+        }
+        fn reset(&mut self, _: &str, _: u64) -> anyhow::Result<Observation> {
+            anyhow::bail!("not rolled out here")
+        }
+        fn step(&mut self, _: &[f32]) -> anyhow::Result<StepResult> {
+            anyhow::bail!("not rolled out here")
+        }
+    }
+
+    fn interface(policy_tasks: &[&str], tasks: &[&str]) -> anyhow::Result<Interface> {
+        let cfg = ActorConfig {
+            env: "remote:arm-pick".into(),
+            policy_tasks: policy_tasks.iter().map(|t| t.to_string()).collect(),
+            ..Default::default()
+        };
+        let tasks: Vec<String> = tasks.iter().map(|t| t.to_string()).collect();
+        actor_interface(&cfg, &OneTask, &tasks)
+    }
+
+    #[test]
+    fn the_policy_task_list_sets_the_interface_and_every_rolled_task_must_be_in_it() {
+        // Without policy_tasks the interface is the server's own task list.
+        assert_eq!(interface(&[], &["pick"]).unwrap().tasks, vec!["pick"]);
+        // With it, the learner's list in its order: the hash the learner's weights carry.
+        let two = interface(&["drawer", "pick"], &["pick"]).unwrap();
+        assert_eq!(two.tasks, vec!["drawer", "pick"]);
+        assert_eq!((two.obs_dim, two.action_dim), (4, 3));
+        assert_ne!(
+            two.hash(),
+            interface(&[], &["pick"]).unwrap().hash(),
+            "a different task list must give another model-config hash"
+        );
+        let err = interface(&["drawer"], &["pick"]).unwrap_err().to_string();
+        assert!(
+            err.contains("task `pick` is not among policy_tasks"),
+            "{err}"
+        );
+        let err = interface(&["drawer", "pick"], &["drawer"])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("task `drawer` is not served by the environment `remote:arm-pick`"),
+            "{err}"
+        );
+    }
+}
