@@ -431,7 +431,7 @@ fn up_runs_the_loop_over_served_gymnasium_envs() {
     assert!(ok, "{out}");
     let report = std::fs::read_to_string(run.join("report.md")).unwrap();
     assert!(
-        report.contains("Remote environments `arm-pick`, `arm-drawer`"),
+        report.contains("On the remote environments `arm-pick`, `arm-drawer` (namespace"),
         "{report}"
     );
     for task in ["pick_up_the_red_cube", "open_the_drawer"] {

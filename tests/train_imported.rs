@@ -3,6 +3,8 @@
 //! stages) imported, trained on with `foresight train` as a user runs it, the checkpoint's config
 //! listing those tasks and dimensions, and the policy deciding an action for one of them.
 
+mod support;
+
 use foresight_learner::offline::{DatasetKind, dataset_kind};
 use rand::SeedableRng;
 use std::path::Path;
@@ -15,39 +17,17 @@ fn foresight(args: &[&str]) -> (bool, String) {
         .env_remove("RUST_BACKTRACE")
         .output()
         .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    (out.status.success(), text)
+    (out.status.success(), support::output_text(&out))
 }
 
 fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
 
-/// `foresight dataset import --from lerobot` of the lerobot-v3-success fixture into `dir/imported`.
-fn import_success_fixture(dir: &Path) -> std::path::PathBuf {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/lerobot-v3-success");
-    let data = dir.join("imported");
-    let (ok, out) = foresight(&[
-        "dataset",
-        "import",
-        "--from",
-        "lerobot",
-        s(&fixture),
-        "--out",
-        s(&data),
-    ]);
-    assert!(ok, "{out}");
-    data
-}
-
 #[test]
 fn a_policy_trains_on_an_imported_two_task_dataset_and_acts() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = import_success_fixture(tmp.path());
+    let data = support::imported_fixture(tmp.path());
     assert_eq!(dataset_kind(&data).unwrap(), DatasetKind::Own);
 
     // The fixture's episodes are 5 to 8 frames long, shorter than the default horizon (16):
@@ -72,21 +52,8 @@ fn a_policy_trains_on_an_imported_two_task_dataset_and_acts() {
 
     let run = tmp.path().join("run");
     let train = |steps: &str| {
-        foresight(&[
-            "train",
-            "--dataset",
-            s(&data),
-            "--out",
-            s(&run),
-            "--steps",
-            steps,
-            "--batch-size",
-            "16",
-            "--set",
-            "model.horizon=4",
-            "--set",
-            "model.d_model=32",
-        ])
+        let args = support::small_train_args(&data, &run, steps);
+        foresight(&args.iter().map(String::as_str).collect::<Vec<_>>())
     };
     let (ok, out) = train("30");
     assert!(ok, "{out}");
@@ -161,7 +128,7 @@ fn embedded_datasets_keep_the_embedded_suite() {
 #[test]
 fn train_logs_the_learners_messages_at_the_verbosity_asked_for() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = import_success_fixture(tmp.path());
+    let data = support::imported_fixture(tmp.path());
     let run = |out_dir: &str, flag: Option<&str>| {
         let mut c = Command::new(env!("CARGO_BIN_EXE_foresight"));
         c.env_remove("RUST_LOG");
@@ -204,7 +171,7 @@ fn train_logs_the_learners_messages_at_the_verbosity_asked_for() {
 fn train_takes_the_method_as_its_own_flag() {
     use foresight_policy::{ChunkPolicy, Method};
     let tmp = tempfile::tempdir().unwrap();
-    let data = import_success_fixture(tmp.path());
+    let data = support::imported_fixture(tmp.path());
     let run = tmp.path().join("run");
     let train = |extra: &[&str]| {
         let mut args = vec!["train", "--dataset", s(&data), "--out", s(&run)];

@@ -296,24 +296,20 @@ impl WeightsListener {
                 .name("weights-query".into())
                 .spawn(move || {
                     let mut last_poll: Option<Instant> = None;
-                    let mut held: Option<(u64, Instant)> = None;
                     while !stop.load(Ordering::Relaxed) {
-                        match receiver.version() {
+                        match receiver.current() {
                             None => query_latest(&session, &latest, &receiver),
-                            Some(v) => {
-                                if held.is_none_or(|(h, _)| h != v) {
-                                    held = Some((v, Instant::now()));
-                                }
-                                // A publication can be lost on the way (a TLS hop under a
-                                // burst drops some, docs/benchmarks.md): once this version is
-                                // stale, ask for anything newer now and then.
-                                let stale = held.is_some_and(|(_, t)| t.elapsed() >= stale_after);
-                                if stale && last_poll.is_none_or(|t| t.elapsed() >= CATCH_UP_PERIOD)
-                                {
-                                    last_poll = Some(Instant::now());
-                                    query_latest(&session, &keys_newer(v), &receiver);
-                                }
+                            // A publication can be lost on the way (a TLS hop under a burst
+                            // drops some, docs/benchmarks.md): once the version in use is
+                            // stale, ask for anything newer now and then.
+                            Some(c)
+                                if c.received.elapsed() >= stale_after
+                                    && last_poll.is_none_or(|t| t.elapsed() >= CATCH_UP_PERIOD) =>
+                            {
+                                last_poll = Some(Instant::now());
+                                query_latest(&session, &keys_newer(c.version), &receiver);
                             }
+                            Some(_) => {}
                         }
                         let end = Instant::now() + requery;
                         while Instant::now() < end && !stop.load(Ordering::Relaxed) {

@@ -126,38 +126,27 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
         Some(scale) => format!("K = {}, noise scale {scale}", args.k),
         None => format!("K = {}", args.k),
     };
-    let (results, env_line) = if args.env == "sim" {
-        let tasks = if args.tasks.is_empty() {
-            all_tasks()
-        } else {
-            args.tasks.clone()
-        };
-        let results = run_eval(
-            &policy,
-            &tasks,
-            args.trials,
-            settings,
-            args.threads.unwrap_or_else(default_threads),
-            "eval",
-        )?;
-        (results, String::new())
-    } else if let Some(names) = remote_names(&args.env) {
-        let line = format!(
-            ", remote environment{} {}",
-            if names.len() > 1 { "s" } else { "" },
-            names
-                .iter()
-                .map(|n| format!("`{n}`"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        );
-        (eval_remote(&args, names, &policy, settings)?, line)
-    } else {
-        anyhow::bail!(
-            "--env is `{}`; use `sim` or `remote:NAME` (several servers: `remote:NAME,NAME2`; \
-             docs/env-bridge.md)",
-            args.env
-        );
+    let (results, env_line) = match parse_env(&args.env)? {
+        None => {
+            let tasks = if args.tasks.is_empty() {
+                all_tasks()
+            } else {
+                args.tasks.clone()
+            };
+            let results = run_eval(
+                &policy,
+                &tasks,
+                args.trials,
+                settings,
+                args.threads.unwrap_or_else(default_threads),
+                "eval",
+            )?;
+            (results, String::new())
+        }
+        Some(names) => {
+            let line = format!(", {}", remote_label(&names));
+            (eval_remote(&args, names, &policy, settings)?, line)
+        }
     };
     println!(
         "\n{} ({sampling}, {} trials per task{env_line})\n",
@@ -184,14 +173,35 @@ pub fn run(args: EvalArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// The environment names of `--env remote:NAME[,NAME...]`; `None` for any other value.
-pub fn remote_names(env: &str) -> Option<Vec<String>> {
-    let names: Vec<String> = env
-        .strip_prefix("remote:")?
-        .split(',')
-        .map(|n| n.trim().to_string())
-        .collect();
-    (!names.iter().any(|n| n.is_empty())).then_some(names)
+/// `--env`: `None` for `sim`, the environment names of `remote:NAME[,NAME...]`, and an error
+/// that names both forms for anything else.
+pub fn parse_env(env: &str) -> anyhow::Result<Option<Vec<String>>> {
+    if env == "sim" {
+        return Ok(None);
+    }
+    let names: Option<Vec<String>> = env
+        .strip_prefix("remote:")
+        .map(|list| list.split(',').map(|n| n.trim().to_string()).collect());
+    match names {
+        Some(names) if !names.iter().any(|n| n.is_empty()) => Ok(Some(names)),
+        _ => anyhow::bail!(
+            "--env is `{env}`; use `sim` or `remote:NAME` (several servers: `remote:NAME,NAME2`; \
+             docs/env-bridge.md)"
+        ),
+    }
+}
+
+/// "remote environment `a`", or "remote environments `a`, `b`".
+pub fn remote_label(names: &[String]) -> String {
+    format!(
+        "remote environment{} {}",
+        if names.len() > 1 { "s" } else { "" },
+        names
+            .iter()
+            .map(|n| format!("`{n}`"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    )
 }
 
 /// Environment servers over the bridge, one episode at a time each: the trials of a task run
@@ -207,6 +217,21 @@ pub struct RemoteEnvs {
 pub type RemotePlan = Vec<(Vec<String>, Vec<String>)>;
 
 impl RemoteEnvs {
+    /// Opens a session with `z` (its namespace is the bridge's) for the servers `names`, each
+    /// query answered within `timeout_s`.
+    pub fn connect(
+        z: &foresight_common::config::ZenohConfig,
+        names: Vec<String>,
+        timeout_s: f64,
+    ) -> anyhow::Result<Self> {
+        Ok(RemoteEnvs {
+            session: z.open()?,
+            namespace: z.namespace.clone(),
+            names,
+            timeout: std::time::Duration::from_secs_f64(timeout_s),
+        })
+    }
+
     pub fn env(&self, name: &str) -> RemoteEnv {
         RemoteEnv::new(self.session.clone(), &self.namespace, name, self.timeout)
     }
@@ -426,12 +451,7 @@ fn eval_remote(
         &args.peers,
         &args.namespace,
     )?;
-    let envs = RemoteEnvs {
-        session: z.open()?,
-        namespace: args.namespace.clone(),
-        names,
-        timeout: std::time::Duration::from_secs_f64(args.remote_timeout_s),
-    };
+    let envs = RemoteEnvs::connect(&z, names, args.remote_timeout_s)?;
     let plan = envs.plan(policy.config(), &args.tasks)?;
     if args.threads.is_some_and(|t| t > 1) {
         println!(

@@ -6,7 +6,9 @@
 //! (docs/env-bridge.md): the first policy is trained on `--dataset` (an imported LeRobotDataset),
 //! every service is a client of `--router`, and each server gets an actor of its own.
 
-use super::eval::{RemoteEnvs, all_tasks, default_threads, remote_names, run_eval};
+use super::eval::{
+    RemoteEnvs, all_tasks, bridge_zenoh, default_threads, parse_env, remote_label, run_eval,
+};
 use foresight_actor::eval::{TaskResult, markdown, pooled_success};
 use foresight_actor::rollout::RolloutSettings;
 use foresight_common::metrics::sample_value;
@@ -290,15 +292,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         !(args.no_base && args.offline_steps == 0),
         "--no-base trains the first policy from scratch: give it --offline-steps N (say 3000)"
     );
-    let remote = match remote_names(&args.env) {
-        Some(names) => Some(names),
-        None if args.env == "sim" => None,
-        None => anyhow::bail!(
-            "--env is `{}`; use `sim` or `remote:NAME` (several servers: `remote:NAME,NAME2`; \
-             docs/env-bridge.md)",
-            args.env
-        ),
-    };
+    let remote = parse_env(&args.env)?;
     if remote.is_some() {
         anyhow::ensure!(
             !args.router.is_empty(),
@@ -458,16 +452,8 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     // The environment servers, and which of them serve which tasks, checked before any trial.
     let bridge = match &remote {
         Some(names) => {
-            let mut z = foresight_common::config::ZenohConfig::client(
-                &args.router.iter().map(|r| r.as_str()).collect::<Vec<_>>(),
-            );
-            z.namespace = args.namespace.clone();
-            let envs = RemoteEnvs {
-                session: z.open()?,
-                namespace: args.namespace.clone(),
-                names: names.clone(),
-                timeout: Duration::from_secs_f64(args.remote_timeout_s),
-            };
+            let z = bridge_zenoh(None, &args.router, &[], &args.namespace)?;
+            let envs = RemoteEnvs::connect(&z, names.clone(), args.remote_timeout_s)?;
             let plan = envs.plan(&offline_policy.config, &args.tasks)?;
             for (tasks, names) in &plan {
                 println!("remote environments {names:?} serve tasks {tasks:?}");
@@ -476,16 +462,16 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let tasks: Vec<String> = match &bridge {
-        Some((_, plan)) => plan.iter().flat_map(|(t, _)| t.clone()).collect(),
-        None if args.tasks.is_empty() => all_tasks(),
-        None => args.tasks.clone(),
+    let sim_tasks = if args.tasks.is_empty() {
+        all_tasks()
+    } else {
+        args.tasks.clone()
     };
     let evaluate = |policy: &foresight_policy::Policy, label: &str| match &bridge {
         Some((envs, plan)) => envs.evaluate(policy, plan, args.eval_trials, settings, label),
         None => run_eval(
             policy,
-            &tasks,
+            &sim_tasks,
             args.eval_trials,
             settings,
             default_threads(),
@@ -543,7 +529,6 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     let mut services: Vec<Service> = Vec::new();
     let via_router = bridge.is_some();
     let mut start_peer = |name: &str, role: &str, extra: Vec<String>| -> anyhow::Result<()> {
-        let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
         let mut v = vec![s(role)];
         if via_router {
             v.extend([
@@ -553,15 +538,16 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
                 args.namespace.clone(),
             ]);
         } else {
+            let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
             v.extend([s("--listen"), endpoint.clone()]);
             if !endpoints.is_empty() {
                 v.extend([s("--peer"), endpoints.join(",")]);
             }
+            endpoints.push(endpoint);
         }
         v.extend(super::keys::set_flags(role, &key_dir));
         v.extend(extra);
         services.push(spawn(name, &v, &logs, free_port()?)?);
-        endpoints.push(endpoint);
         Ok(())
     };
     start_peer(
@@ -705,12 +691,8 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     let table = comparison(&before, &after);
     let env_line = match &bridge {
         Some((envs, _)) => format!(
-            "Remote environments {} (namespace `{}`, through {}), dataset {}",
-            envs.names
-                .iter()
-                .map(|n| format!("`{n}`"))
-                .collect::<Vec<_>>()
-                .join(", "),
+            "On the {} (namespace `{}`, through {}), dataset {}",
+            remote_label(&envs.names),
             args.namespace,
             args.router.join(","),
             args.dataset.display()

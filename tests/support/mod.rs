@@ -456,28 +456,10 @@ pub fn small_dataset(out: &Path, autonomous: usize) {
 pub fn trained_on_imported_fixture(dir: &Path) -> PathBuf {
     let data = imported_fixture(dir);
     let run = dir.join("run");
-    let args = [
-        "train",
-        "--dataset",
-        data.to_str().unwrap(),
-        "--out",
-        run.to_str().unwrap(),
-        "--steps",
-        "20",
-        "--batch-size",
-        "16",
-        "--set",
-        "model.horizon=4",
-        "--set",
-        "model.d_model=32",
-    ];
+    let args = small_train_args(&data, &run, "20");
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
     let out = Proc::foresight_command(&args).output().unwrap();
-    assert!(
-        out.status.success(),
-        "{args:?}: {}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{args:?}: {}", output_text(&out));
     run.join("checkpoints/latest")
 }
 
@@ -598,6 +580,28 @@ pub fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+/// `foresight train` of a small policy (horizon 4, d_model 32, batch 16) on `data` for `steps`
+/// steps into the run directory `run`.
+pub fn small_train_args(data: &Path, run: &Path, steps: &str) -> Vec<String> {
+    [
+        "train",
+        "--dataset",
+        data.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--steps",
+        steps,
+        "--batch-size",
+        "16",
+        "--set",
+        "model.horizon=4",
+        "--set",
+        "model.d_model=32",
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
 /// `tests/fixtures/lerobot-v3-success` (two tasks, written by lerobot itself) imported by
 /// `foresight dataset import` into `dir/imported`, returned.
 pub fn imported_fixture(dir: &Path) -> PathBuf {
@@ -616,9 +620,8 @@ pub fn imported_fixture(dir: &Path) -> PathBuf {
     .unwrap();
     assert!(
         out.status.success(),
-        "dataset import: {}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
+        "dataset import: {}",
+        output_text(&out)
     );
     data
 }
