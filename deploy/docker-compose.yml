@@ -7,10 +7,13 @@
 #
 # On by default (docs/security.md):
 # - Zenoh mutual TLS and the router's access-control rules. The one-shot `certs` service runs
-#   `foresight certs init` on the first `up` (a CA and a certificate per role, kept in the
-#   certs-ca volume, which only `certs` mounts) and copies each role's pair + ca.pem into that
-#   role's volume (certs-router, certs-learner, certs-labeler, certs-actor), mounted read-only
-#   by that role only. Every service's link is quic/... (QUIC, TLS 1.3 with mutual authentication;
+#   `foresight certs init` on the first `up` (a CA, a certificate per role and
+#   FORESIGHT_ACTOR_SLOTS (16) per-actor slots `actor.a1` .. `actor.a16`, kept in the certs-ca
+#   volume, which only `certs` mounts) and copies each role's pair + ca.pem into that role's
+#   volume (certs-router, certs-learner, certs-labeler), mounted read-only by that role only;
+#   the slots' pairs go to certs-actor, the actors' pool. Each actor replica claims a slot of
+#   its own (its id becomes `a<N>`, kept across restarts), so the router confines it to its own
+#   episodes and acks; a 17th replica waits for a free slot (one whose holder stopped 90 s ago). Every service's link is quic/... (QUIC, TLS 1.3 with mutual authentication;
 #   the router also listens on tls/... over TCP for clients that need it, docs/security.md); a
 #   client without a certificate of this CA is refused at the handshake, and each certificate may
 #   only use its role's keys.
@@ -75,12 +78,16 @@ services:
       - /bin/sh
       - -ec
       - |
-        foresight certs init /certs/ca --host router "$$@"
-        for role in router learner labeler actor; do
+        foresight certs init /certs/ca --host router --actor-slots ${FORESIGHT_ACTOR_SLOTS:-16} "$$@"
+        for role in router learner labeler; do
           cp /certs/ca/ca.pem /certs/ca/$$role.pem /certs/ca/$$role.key /certs/$$role/
           chmod 0600 /certs/$$role/$$role.key
         done
-        echo "certs: ca.pem, <role>.pem and <role>.key copied to /certs/<role> for router, learner, labeler, actor"
+        # The actors' pool: ca.pem and one pair per slot, no shared actor pair.
+        rm -f /certs/actor/actor.pem /certs/actor/actor.key
+        cp /certs/ca/ca.pem /certs/ca/actor.a*.pem /certs/ca/actor.a*.key /certs/actor/
+        chmod 0600 /certs/actor/actor.a*.key
+        echo "certs: ca.pem, <role>.pem and <role>.key copied to /certs/<role> for router, learner, labeler; $$(ls /certs/actor | grep -c '^actor\.a.*\.pem$$') actor slot pairs + ca.pem to /certs/actor"
       - certs
     command: ["--if-missing", "--host", "${FORESIGHT_ROUTER_HOST:-localhost}"]
     volumes:
@@ -114,8 +121,10 @@ services:
       FORESIGHT_ZENOH__TLS__CA: /certs/router/ca.pem
       FORESIGHT_ZENOH__TLS__CERT: /certs/router/router.pem
       FORESIGHT_ZENOH__TLS__KEY: /certs/router/router.key
-      # Default deny; each certificate's common name (its role) may use its role's keys only.
+      # Default deny; each certificate's common name (its role) may use its role's keys only,
+      # and each actor slot `actor.a<N>` only actor a<N>'s episodes and acks.
       FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED: "true"
+      FORESIGHT_ROUTER__ACCESS_CONTROL__ACTOR_SLOTS: ${FORESIGHT_ACTOR_SLOTS:-16}
     volumes:
       - certs-router:/certs/router:ro
     ports:
@@ -178,9 +187,10 @@ services:
       router: {condition: service_started}
       keys: {condition: service_completed_successfully}
 
-  # Scalable: no container_name, no fixed host port. The actor id is the container's hostname.
-  # Every replica shares the `actor` certificate (docs/security.md: per-actor certificates need
-  # fixed actor ids). Each replica keeps its spool (finished episodes not yet acked by the
+  # Scalable: no container_name, no fixed host port. Each replica claims a certificate slot of
+  # the pool in certs-actor (mounted read-write: the claims live there), which sets its actor
+  # id (`a<N>`) and its TLS pair; the slot is remembered in /data/spool.slot, beside the
+  # spool, so a restarted replica takes its own slot back (docs/security.md). Each replica keeps its spool (finished episodes not yet acked by the
   # learner) under /data/spool, on an anonymous volume of its own: `docker kill` + `docker
   # start` (and `restart`, `stop`/`start`, a recreate by `up`) keep it; `down` removes the
   # containers and leaves their spools behind unattached, so let spools drain first
@@ -191,13 +201,11 @@ services:
     mem_limit: ${FORESIGHT_ACTOR_MEM:-1g}
     environment:
       <<: *env
-      FORESIGHT_ZENOH__TLS__CA: /certs/actor/ca.pem
-      FORESIGHT_ZENOH__TLS__CERT: /certs/actor/actor.pem
-      FORESIGHT_ZENOH__TLS__KEY: /certs/actor/actor.key
+      FORESIGHT_ACTOR__CERTIFICATE_POOL: /certs/actor
       FORESIGHT_ACTOR__SPOOL_DIR: /data/spool
       FORESIGHT_ACTOR__LEARNER_PUBLIC_KEY: /keys/public/learner.pub
     volumes:
-      - certs-actor:/certs/actor:ro
+      - certs-actor:/certs/actor
       - keys-public:/keys/public:ro
       - /data
     ports:

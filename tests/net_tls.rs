@@ -532,3 +532,101 @@ fn an_actor_id_certificate_is_confined_to_its_own_keys() {
     );
     assert!(a1_hears_a2.lock().unwrap().is_empty(), "a1 heard a2's acks");
 }
+
+/// Actor replicas without fixed ids (compose's `--scale`) share a pool of slot certificates
+/// (`certs init --actor-slots 2`, `actor.certificate_pool`): two `foresight actor` processes
+/// claim `a1` and `a2` and connect with them through a router that confines slots
+/// (`access_control.actor_slots = 2`, set by its variable); a third finds no free slot and
+/// waits instead of connecting, and a restarted one takes its own slot back.
+#[test]
+fn actor_replicas_claim_distinct_slots_of_a_certificate_pool() {
+    use foresight_common::tls::slot_actor_id;
+    let dir = TempDir::new("tls-pool");
+    let made = dir.path().join("ca");
+    let opts = CertOptions {
+        actors: (1..=2).map(slot_actor_id).collect(),
+        ..Default::default()
+    };
+    init_certs(&made, &opts).unwrap();
+    // The pool: ca.pem and the slots' pairs only, as the compose `certs` service copies them.
+    let pool = dir.path().join("pool");
+    std::fs::create_dir_all(&pool).unwrap();
+    for f in [
+        "ca.pem",
+        "actor.a1.pem",
+        "actor.a1.key",
+        "actor.a2.pem",
+        "actor.a2.key",
+    ] {
+        std::fs::copy(made.join(f), pool.join(f)).unwrap();
+    }
+    let ns = namespace("tp");
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let mut cmd = Proc::foresight_command(&[
+        "router",
+        "--listen",
+        &endpoint,
+        "--metrics",
+        "127.0.0.1:0",
+        "--namespace",
+        &ns,
+    ]);
+    for (k, v) in tls_env(&made, "router") {
+        cmd.env(k, v);
+    }
+    cmd.env("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true")
+        .env("FORESIGHT_ROUTER__ACCESS_CONTROL__ACTOR_SLOTS", "2");
+    let router = Proc::spawn("router", cmd);
+    let rm = router.metrics_addr();
+    let spool = |i: usize| dir.path().join(format!("spool{i}"));
+    let actor = |i: usize| {
+        let spool = spool(i).display().to_string();
+        let mut cmd = Proc::foresight_command(&[
+            "actor",
+            "--router",
+            &endpoint,
+            "--namespace",
+            &ns,
+            "--metrics",
+            "127.0.0.1:0",
+            "--spool-dir",
+            &spool,
+        ]);
+        // One host, three spools: the pool tells the holders apart by host and spool.
+        cmd.env("FORESIGHT_ACTOR__CERTIFICATE_POOL", &pool);
+        Proc::spawn(&format!("actor{i}"), cmd)
+    };
+    let slot_of = |i: usize| {
+        std::fs::read_to_string(spool(i).with_extension("slot"))
+            .ok()
+            .map(|s| s.trim().to_string())
+    };
+    let mut first = actor(1);
+    let _second = actor(2);
+    let long = Duration::from_secs(60);
+    wait_for(long, || (alive(rm, "actor") >= 2.0).then_some(()))
+        .expect("both actors connect with their slot certificates");
+    let mut slots = vec![slot_of(1).unwrap(), slot_of(2).unwrap()];
+    slots.sort();
+    assert_eq!(slots, ["a1", "a2"]);
+
+    let mut third = actor(3);
+    std::thread::sleep(Duration::from_secs(4));
+    assert!(
+        third.alive(),
+        "the third actor exits instead of waiting for a slot"
+    );
+    assert_eq!(slot_of(3), None, "a third actor took a slot of two");
+    assert_eq!(alive(rm, "actor"), 2.0);
+    third.kill();
+
+    // A restart (same spool, so the same remembered slot) takes its own slot back at once,
+    // although its last heartbeat is fresh.
+    let own = slot_of(1).unwrap();
+    first.kill();
+    wait_for(long, || (alive(rm, "actor") <= 1.0).then_some(())).expect("actor 1 gone");
+    let _again = actor(1);
+    wait_for(long, || (alive(rm, "actor") >= 2.0).then_some(()))
+        .expect("the restarted actor connects again");
+    assert_eq!(slot_of(1).unwrap(), own);
+}

@@ -42,6 +42,11 @@ pub struct ActorConfig {
     pub spool_max_bytes: u64,
     /// Resend window: bytes of spooled episodes published per second at most.
     pub resend_bytes_per_s: u64,
+    /// A pool of per-actor certificates (`foresight certs init DIR --actor-slots N`, with
+    /// `ca.pem`) shared by replicas without fixed ids: the actor claims a slot, which sets its
+    /// id and its TLS pair, and keeps it across restarts (`actor/src/slot.rs`). Excludes
+    /// `instance` and `zenoh.tls.cert`/`key`.
+    pub certificate_pool: Option<PathBuf>,
     pub zenoh: ZenohConfig,
     pub metrics: MetricsConfig,
 }
@@ -63,6 +68,7 @@ impl Default for ActorConfig {
             learner_public_key: None,
             spool_max_bytes: crate::spool::DEFAULT_SPOOL_MAX_BYTES,
             resend_bytes_per_s: crate::spool::DEFAULT_RESEND_BYTES_PER_S,
+            certificate_pool: None,
             zenoh: ZenohConfig::default(),
             metrics: MetricsConfig::on_port(9103),
         }
@@ -75,6 +81,17 @@ impl ServiceConfig for ActorConfig {
     fn validate(&self) -> Result<(), String> {
         if !self.instance.is_empty() {
             validate_key_chunk("instance", &self.instance)?;
+        }
+        if self.certificate_pool.is_some()
+            && (!self.instance.is_empty()
+                || self.zenoh.tls.cert.is_some()
+                || self.zenoh.tls.key.is_some())
+        {
+            return Err(
+                "certificate_pool sets the actor id and its TLS pair from the slot it claims; \
+                 unset instance and zenoh.tls.cert/key, or drop certificate_pool"
+                    .into(),
+            );
         }
         if self.env != "sim" && self.remote_name().is_none() {
             return Err(format!(
@@ -102,12 +119,56 @@ impl ServiceConfig for ActorConfig {
         }
         Ok(())
     }
+
+    /// With a certificate pool, the pair is the claimed slot's: checked here is the pool's
+    /// `ca.pem` (the CA, unless `zenoh.tls.ca` names one), standing in for the pair.
+    fn zenoh_as_used(&self, mut zenoh: ZenohConfig) -> ZenohConfig {
+        if let Some(pool) = &self.certificate_pool {
+            let ca = zenoh
+                .tls
+                .ca
+                .get_or_insert_with(|| pool.join("ca.pem"))
+                .clone();
+            zenoh.tls.cert.get_or_insert_with(|| ca.clone());
+            zenoh.tls.key.get_or_insert(ca);
+        }
+        zenoh
+    }
 }
 
 impl ActorConfig {
     /// The remote environment's name, when `env` is `remote:<name>`.
     pub fn remote_name(&self) -> Option<&str> {
         self.env.strip_prefix("remote:").filter(|n| !n.is_empty())
+    }
+
+    /// Claims a slot of `certificate_pool` (if set) and takes its id and TLS pair; the
+    /// returned claim heart-beats until dropped. Waits while every slot is held.
+    pub fn claim_certificate_slot(
+        &mut self,
+        stop: &std::sync::atomic::AtomicBool,
+    ) -> anyhow::Result<Option<crate::slot::SlotClaim>> {
+        let Some(pool) = self.certificate_pool.clone() else {
+            return Ok(None);
+        };
+        let remembered = self.spool_dir.with_extension("slot");
+        // The holder: this host (a container's own host name) and this spool, so that two
+        // actors on one host are told apart and a restart is recognised as the same holder.
+        let holder = format!("{}:{}", self.actor_id(), self.spool_dir.display());
+        let claim = crate::slot::claim_waiting(&pool, &remembered, &holder, stop)?;
+        tracing::info!(
+            "certificate slot `{}` of {} claimed (remembered in {})",
+            claim.id,
+            pool.display(),
+            remembered.display()
+        );
+        self.instance = claim.id.clone();
+        self.zenoh.tls.cert = Some(claim.cert.clone());
+        self.zenoh.tls.key = Some(claim.key.clone());
+        if self.zenoh.tls.ca.is_none() {
+            self.zenoh.tls.ca = Some(pool.join("ca.pem"));
+        }
+        Ok(Some(claim))
     }
 
     /// The actor id: `instance`, or the host name with characters keys can't hold replaced.

@@ -8,6 +8,7 @@ pub mod remote_env;
 pub mod rollout;
 pub mod serve;
 pub mod service;
+pub mod slot;
 pub mod spool;
 pub mod weights;
 

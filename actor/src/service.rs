@@ -199,12 +199,13 @@ fn actor_interface(
 /// Runs the actor until `stop` is set or `max_episodes` are done; returns how many episodes it
 /// finished (each is stored by the learner or still in the spool).
 pub fn run(
-    cfg: ActorConfig,
+    mut cfg: ActorConfig,
     env: &mut dyn Environment,
     base: ServiceMetrics,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<u64> {
     use zenoh::Wait;
+    let _slot = cfg.claim_certificate_slot(&stop)?;
     let actor_id = cfg.actor_id();
     let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
     let tasks = if cfg.tasks.is_empty() {

@@ -49,6 +49,15 @@ impl Default for CertOptions {
     }
 }
 
+/// The most certificate slots a pool (and the router's `access_control.actor_slots`) holds.
+pub const MAX_ACTOR_SLOTS: usize = 1024;
+
+/// The actor id of certificate slot `i` (1-based) of a pool: `a<i>` (`certs init
+/// --actor-slots N` makes `a1` .. `aN`; the actor's `certificate_pool` claims one).
+pub fn slot_actor_id(i: usize) -> String {
+    format!("a{i}")
+}
+
 /// The common name (and file stem) of actor `id`'s own certificate.
 pub fn actor_cert_name(id: &str) -> String {
     format!("actor.{id}")
@@ -249,6 +258,10 @@ pub struct AccessControlConfig {
     /// `actor.<ID>`): each may only put `<ns>/episodes/raw/<ID>` and hear `<ns>/ack/<ID>`
     /// (besides weights and the env bridge, as every actor).
     pub actor_ids: Vec<String>,
+    /// Also the `N` certificate slots of a pool (`foresight certs init --actor-slots N`):
+    /// actor ids `a1` .. `aN`, each confined as an `actor_ids` entry (the compose cluster's
+    /// replicas each claim one, docs/security.md).
+    pub actor_slots: usize,
     /// Environment servers (docs/env-bridge.md) allowed to serve `<ns>/env/**`.
     pub env_servers: Vec<String>,
     /// Policy servers (`foresight serve`, docs/serve.md) allowed to serve `<ns>/policy/**`.
@@ -266,6 +279,7 @@ impl Default for AccessControlConfig {
             labelers: one("labeler"),
             actors: one("actor"),
             actor_ids: Vec::new(),
+            actor_slots: 0,
             env_servers: one("env"),
             policy_servers: one("policy"),
             policy_clients: one("policy-client"),
@@ -281,6 +295,13 @@ impl AccessControlConfig {
         }
         for id in &self.actor_ids {
             crate::protocol::validate_key_chunk("access_control.actor_ids", id)?;
+        }
+        if self.actor_slots > MAX_ACTOR_SLOTS {
+            return Err(format!(
+                "access_control.actor_slots is {}; at most {MAX_ACTOR_SLOTS} (one zenoh policy \
+                 each)",
+                self.actor_slots
+            ));
         }
         for (key, v, made) in [
             ("learners", &self.learners, "learner"),
@@ -298,6 +319,15 @@ impl AccessControlConfig {
             }
         }
         Ok(())
+    }
+
+    /// The actor ids with a certificate of their own: `actor_ids`, then the pool's slots.
+    pub fn confined_actor_ids(&self) -> Vec<String> {
+        let slots = (1..=self.actor_slots).map(slot_actor_id);
+        let mut ids: Vec<String> = self.actor_ids.iter().cloned().chain(slots).collect();
+        let mut seen = std::collections::HashSet::new();
+        ids.retain(|id| seen.insert(id.clone()));
+        ids
     }
 
     /// zenoh's `access_control` section for namespace `ns`: default deny, and per role the
@@ -398,9 +428,9 @@ impl AccessControlConfig {
             ]
         }
         let mut per_actor = Vec::new();
-        for id in &self.actor_ids {
-            let name = actor_cert_name(id);
-            let ids = [actor_own(&mut rule, &k, &name, id), actor_shared.clone()].concat();
+        for id in self.confined_actor_ids() {
+            let name = actor_cert_name(&id);
+            let ids = [actor_own(&mut rule, &k, &name, &id), actor_shared.clone()].concat();
             per_actor.push((name, ids));
         }
         let roles: Vec<(&str, &Vec<String>, Vec<String>)> = vec![
@@ -656,5 +686,32 @@ mod tests {
             e.contains("policy_clients") && e.contains("`policy-client`"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn actor_slots_are_confined_actor_ids() {
+        let acl = AccessControlConfig {
+            enabled: true,
+            actor_ids: vec!["gpu1".into(), "a2".into()],
+            actor_slots: 3,
+            ..Default::default()
+        };
+        acl.validate().unwrap();
+        assert_eq!(acl.confined_actor_ids(), ["gpu1", "a2", "a1", "a3"]);
+        let text = acl.zenoh_json("ns").to_string();
+        for id in ["gpu1", "a1", "a2", "a3"] {
+            assert!(
+                text.contains(&format!(r#""cert_common_names":["actor.{id}"]"#)),
+                "{id}: {text}"
+            );
+            assert!(text.contains(&format!("ns/ack/{id}")), "{id}: {text}");
+        }
+        assert!(!text.contains("actor.a4"), "{text}");
+        let too_many = AccessControlConfig {
+            enabled: true,
+            actor_slots: MAX_ACTOR_SLOTS + 1,
+            ..Default::default()
+        };
+        assert!(too_many.validate().unwrap_err().contains("actor_slots"));
     }
 }

@@ -3,7 +3,9 @@
 //! PEM, made in Rust (rcgen). Each certificate's common name is its role, which the router's
 //! access control names.
 
-use foresight_common::tls::{CERT_ROLES, CertOptions, cert_files, init_certs};
+use foresight_common::tls::{
+    CERT_ROLES, CertOptions, MAX_ACTOR_SLOTS, cert_files, init_certs, slot_actor_id,
+};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Subcommand)]
@@ -22,6 +24,11 @@ pub enum CertsCommand {
         /// actor's episodes and acks (repeatable).
         #[arg(long = "actor", value_name = "ID")]
         actors: Vec<String>,
+        /// Also N certificate slots, `actor.a1` .. `actor.aN`: a pool that actor replicas
+        /// without fixed ids claim one each of (`actor.certificate_pool`; the router's
+        /// `access_control.actor_slots` = N confines each; the compose cluster's default).
+        #[arg(long, value_name = "N", default_value_t = 0)]
+        actor_slots: usize,
         /// Validity of the role certificates in days (the CA's: 10 times as long).
         #[arg(long, default_value_t = 365)]
         days: u32,
@@ -44,12 +51,18 @@ pub fn run(cmd: CertsCommand) -> anyhow::Result<()> {
         CertsCommand::Init {
             dir,
             hosts,
-            actors,
+            mut actors,
+            actor_slots,
             days,
             force,
             ca_from,
             if_missing,
         } => {
+            anyhow::ensure!(
+                actor_slots <= MAX_ACTOR_SLOTS,
+                "--actor-slots {actor_slots}: at most {MAX_ACTOR_SLOTS}"
+            );
+            actors.extend((1..=actor_slots).map(slot_actor_id));
             let files = cert_files(&dir, &actors);
             if if_missing && files.iter().all(|f| f.exists()) {
                 println!("certificates in {} exist; kept", dir.display());

@@ -45,6 +45,12 @@ pub trait ServiceConfig: Serialize + DeserializeOwned + Default {
     fn validate(&self) -> Result<(), String> {
         Ok(())
     }
+
+    /// The zenoh settings as the service will use them, for the check at load time (an
+    /// actor's certificate pool supplies its TLS pair only when it starts).
+    fn zenoh_as_used(&self, zenoh: ZenohConfig) -> ZenohConfig {
+        zenoh
+    }
 }
 
 /// A configuration error: every problem found, each naming its key, source and a fix.
@@ -389,7 +395,7 @@ pub fn load_from<T: ServiceConfig>(
     if let Ok(v) = serde_json::to_value(&config)
         && let Some(z) = v.get("zenoh")
         && let Ok(z) = serde_json::from_value::<ZenohConfig>(z.clone())
-        && let Err(p) = z.validate()
+        && let Err(p) = config.zenoh_as_used(z).validate()
     {
         problems.push(p);
     }
