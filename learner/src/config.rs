@@ -366,6 +366,7 @@ mod tests {
             ("baseline_state", _) => one("stage_entry".into()),
             ("weight_normalization", _) => one("context".into()),
             ("targets", _) => one("episode".into()),
+            ("rollout_chunks", _) => one("decisions".into()),
             ("normalization", _) => one("mean_std".into()),
             ("baseline", _) => vec![
                 (var("__KIND"), "ema".into()),

@@ -36,6 +36,7 @@ fn transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Tran
         y: (0..size).map(|i| (i % 2) as f32).collect(),
         success: (0..size).map(|i| (i % 2) as f32).collect(),
         demonstration: (0..size).map(|i| (i % 2) as f32).collect(),
+        trained_steps: vec![],
     };
     TransitionBatch {
         next_obs: uniform(size * config.obs_dim),

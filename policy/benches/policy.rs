@@ -31,6 +31,7 @@ fn batch(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) -> Batch {
             .map(|_| rng.random_bool(0.5) as i32 as f32)
             .collect(),
         demonstration: (0..size).map(|i| (i % 2) as f32).collect(),
+        trained_steps: vec![],
     }
 }
 

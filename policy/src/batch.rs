@@ -2,13 +2,13 @@
 //! targets y_{i,t} (Eq. 10). Anchored action dimensions are made relative to the chunk's first
 //! observation before normalization (`anchors.rs`).
 
-use crate::config::{PolicyConfig, TargetLevel};
+use crate::config::{PolicyConfig, RolloutChunks, TargetLevel};
 use crate::normalize::Normalizer;
 use foresight_common::{Episode, EpisodeSource, StageLabels};
 use rand::Rng;
 
 /// One batch on the host, flat and row-major.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct Batch {
     pub size: usize,
     /// [B, obs_dim], normalized.
@@ -27,6 +27,10 @@ pub struct Batch {
     /// [B] 1 when the chunk's episode is an expert demonstration (for
     /// `rollout_action_weight` and `demonstration_potential_weight`).
     pub demonstration: Vec<f32>,
+    /// [B] the leading steps of each chunk its action term trains on (H: all of them;
+    /// `RolloutChunks::Decisions` cuts a rollout's chunk at its decision's executed steps);
+    /// a count of H or more, or an empty vector, trains every step.
+    pub trained_steps: Vec<u32>,
 }
 
 /// A labeled episode as the datasets keep it: flat, row-major.
@@ -44,6 +48,9 @@ pub(crate) struct PreparedEpisode {
     pub stage_entry: Vec<u32>,
     pub success: bool,
     pub demonstration: bool,
+    /// The steps where the policy decided a chunk (a rollout's), in order; empty for
+    /// demonstrations.
+    pub decisions: Vec<u32>,
 }
 
 impl PreparedEpisode {
@@ -64,6 +71,7 @@ pub(crate) struct ChunkLayout {
     /// Fill [`Batch::entry_obs`] (only `BaselineState::StageEntry` reads it).
     entry_obs: bool,
     targets: TargetLevel,
+    rollout_chunks: RolloutChunks,
 }
 
 impl ChunkLayout {
@@ -77,6 +85,7 @@ impl ChunkLayout {
             normalizer,
             entry_obs: config.baseline_state == crate::config::BaselineState::StageEntry,
             targets: config.targets,
+            rollout_chunks: config.rollout_chunks,
         }
     }
 
@@ -118,6 +127,17 @@ impl ChunkLayout {
             stage_entry: stage_entries(&labels.stage_of_step),
             success,
             demonstration: matches!(episode.source, EpisodeSource::Expert),
+            decisions: {
+                let mut d: Vec<u32> = episode
+                    .decisions
+                    .iter()
+                    .map(|d| d.step)
+                    .filter(|&s| (s as usize) < t_len)
+                    .collect();
+                d.sort_unstable();
+                d.dedup();
+                d
+            },
         };
         Ok((labels, prepared))
     }
@@ -133,13 +153,36 @@ impl ChunkLayout {
             y: Vec::with_capacity(n),
             success: Vec::with_capacity(n),
             demonstration: Vec::with_capacity(n),
+            trained_steps: Vec::with_capacity(n),
         }
     }
 
-    /// Appends the chunk of `ep` that starts at step `t`; steps past the episode's end repeat
-    /// its last action. Anchored dimensions become relative to step t's observation, then the
-    /// chunk is normalized.
-    pub fn push_chunk(&self, b: &mut Batch, ep: &PreparedEpisode, t: usize) {
+    /// The chunk starts of `ep` and how many leading steps of each train the actions: every
+    /// step with all H; or, for a rollout under `RolloutChunks::Decisions`, each decision's
+    /// step with the steps it executed, listed once per executed step (`RolloutChunks`).
+    pub fn chunk_starts(&self, ep: &PreparedEpisode) -> Vec<(u32, u32)> {
+        let (t_len, h) = (ep.len() as u32, self.horizon as u32);
+        if self.rollout_chunks == RolloutChunks::EveryStep
+            || ep.demonstration
+            || ep.decisions.is_empty()
+        {
+            return (0..t_len).map(|t| (t, h)).collect();
+        }
+        let ends = ep.decisions.iter().skip(1).copied().chain([t_len]);
+        ep.decisions
+            .iter()
+            .zip(ends)
+            .flat_map(|(&start, end)| {
+                let executed = (end - start).min(h);
+                std::iter::repeat_n((start, executed), executed as usize)
+            })
+            .collect()
+    }
+
+    /// Appends the chunk of `ep` that starts at step `t`, its action term on the first
+    /// `trained` steps; steps past the episode's end repeat its last action. Anchored
+    /// dimensions become relative to step t's observation, then the chunk is normalized.
+    pub fn push_chunk(&self, b: &mut Batch, ep: &PreparedEpisode, t: usize, trained: u32) {
         let (h, da, dobs) = (self.horizon, self.action_dim, self.obs_dim);
         b.size += 1;
         b.obs.extend_from_slice(&ep.obs[t * dobs..(t + 1) * dobs]);
@@ -168,6 +211,7 @@ impl ChunkLayout {
         b.success.push(if ep.success { 1.0 } else { 0.0 });
         b.demonstration
             .push(if ep.demonstration { 1.0 } else { 0.0 });
+        b.trained_steps.push(trained);
     }
 }
 
@@ -175,11 +219,12 @@ impl ChunkLayout {
 pub struct ChunkDataset {
     layout: ChunkLayout,
     episodes: Vec<PreparedEpisode>,
-    /// (episode, t) for every step t < T; chunks that run past the end repeat the last action
+    /// (episode, t, trained steps) for every step t < T (or a rollout's decisions,
+    /// `ChunkLayout::chunk_starts`); chunks that run past the end repeat the last action
     /// (hold still), as LeRobot and openpi pad them. Cut only where t + H <= T (Algorithm 1),
     /// no demonstration's last H - 1 steps, where it finishes its task, were ever trained on
     /// (docs/results.md, "What v8 is").
-    index: Vec<(u32, u32)>,
+    index: Vec<(u32, u32, u32)>,
 }
 
 impl ChunkDataset {
@@ -196,8 +241,10 @@ impl ChunkDataset {
     pub fn push(&mut self, episode: &Episode) -> anyhow::Result<usize> {
         let (_, prepared) = self.layout.prepare(episode)?;
         let e = self.episodes.len() as u32;
-        let chunks = prepared.len();
-        self.index.extend((0..chunks as u32).map(|t| (e, t)));
+        let starts = self.layout.chunk_starts(&prepared);
+        let chunks = starts.len();
+        self.index
+            .extend(starts.into_iter().map(|(t, trained)| (e, t, trained)));
         self.episodes.push(prepared);
         Ok(chunks)
     }
@@ -219,9 +266,9 @@ impl ChunkDataset {
     pub fn batch(&self, indices: &[usize]) -> Batch {
         let mut b = self.layout.batch_with_capacity(indices.len());
         for &i in indices {
-            let (e, t) = self.index[i];
+            let (e, t, trained) = self.index[i];
             self.layout
-                .push_chunk(&mut b, &self.episodes[e as usize], t as usize);
+                .push_chunk(&mut b, &self.episodes[e as usize], t as usize, trained);
         }
         b
     }
@@ -319,9 +366,12 @@ impl Batch {
             y: vec![],
             success: vec![],
             demonstration: vec![],
+            trained_steps: vec![],
         };
         // Entry observations only where some part has them (a part without: its own obs).
         let with_entry = parts.iter().any(|p| !p.entry_obs.is_empty());
+        // Trained-step counts only where some part has them (a part without: all steps).
+        let with_trained = parts.iter().any(|p| !p.trained_steps.is_empty());
         for p in parts {
             out.size += p.size;
             if with_entry && p.entry_obs.is_empty() {
@@ -334,6 +384,12 @@ impl Batch {
             out.actions.extend(p.actions);
             out.y.extend(p.y);
             out.success.extend(p.success);
+            if with_trained && p.trained_steps.is_empty() {
+                out.trained_steps
+                    .extend(std::iter::repeat_n(u32::MAX, p.size));
+            } else {
+                out.trained_steps.extend(p.trained_steps);
+            }
             out.demonstration.extend(p.demonstration);
         }
         out

@@ -81,6 +81,19 @@ pub enum TargetLevel {
     Episode,
 }
 
+/// Which chunks of a rollout (an episode a chunked policy decided) train the policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RolloutChunks {
+    /// A chunk at every step, as for the demonstrations: its targets are stitched from the
+    /// segments of several decisions (each executes a few steps of a fresh sample).
+    EveryStep,
+    /// Only the chunks that start where the policy decided, the action term on the steps that
+    /// decision executed (one sample's, no seam); each counts once per executed step, so the
+    /// rollouts keep their share of the batches. `examples/seam_diag.rs` measures the seams.
+    Decisions,
+}
+
 /// How the potential coordinate enters the velocity field.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -179,6 +192,10 @@ pub struct PolicyConfig {
     /// Stage-level targets (the paper) or the episode's outcome on every chunk (the ablation).
     #[config(default = "TargetLevel::Stage")]
     pub targets: TargetLevel,
+    /// Which chunks of a rollout train: `EveryStep` (default); `Decisions`, the ablation,
+    /// lowered BC by 6.4 pp on v12 (docs/results.md, "Seams in the rollouts' chunks").
+    #[config(default = "RolloutChunks::EveryStep")]
+    pub rollout_chunks: RolloutChunks,
     /// Default `Success`, measured on v10 over three seeds (docs/results.md); `None` is the
     /// paper's Eq. 15 as is.
     #[config(default = "WeightNormalization::Success")]

@@ -41,7 +41,7 @@ pub use batch::{Batch, ChunkDataset};
 pub use checkpoint::{WeightsBlob, fine_tune_trainer, load_policy, load_trainer, save_checkpoint};
 pub use config::{
     Backbone, BaselineSource, BaselineState, NormalizationMode, PolicyConfig, PotentialCoupling,
-    TargetLevel, TimeSampling, WeightNormalization,
+    RolloutChunks, TargetLevel, TimeSampling, WeightNormalization,
 };
 pub use methods::Method;
 pub use normalize::Normalizer;

@@ -229,9 +229,17 @@ impl Trainer {
         // BC-style modes have no potential: their slot is 0 in x1 and in the noise, so x_sigma
         // carries nothing of y into the trunk (and inference holds it at 0 too). A read-out
         // potential starts at 0 too (no noise), and the trunk never reads its slot.
+        // A chunk's steps past its `trained_steps` are never read: they hold its last trained
+        // action (as a chunk past an episode's end does), so x_sigma carries nothing of them,
+        // and the action term is masked there (below).
         let mut x1 = Vec::with_capacity(b * h * t);
         for i in 0..b {
+            let trained = batch
+                .trained_steps
+                .get(i)
+                .map_or(h, |&n| (n as usize).clamp(1, h));
             for k in 0..h {
+                let k = k.min(trained - 1);
                 let a = &batch.actions[(i * h + k) * da..(i * h + k + 1) * da];
                 x1.extend_from_slice(a);
                 x1.push(if with_potential { batch.y[i] } else { 0.0 });
@@ -298,6 +306,13 @@ impl Trainer {
         let x_sigma = interpolate(x0.clone(), x1.clone(), sigma.clone());
         let u = cfm_target(x0, x1);
         let v = self.model.forward(x_sigma, sigma, &ctx);
+        let (v, u) = match trained_steps_mask(batch, h, t)? {
+            Some(m) => {
+                let m = Tensor::<3>::from_data(TensorData::new(m, [b, h, t]), &dev);
+                (v * m.clone(), u * m)
+            }
+            None => (v, u),
+        };
         let (mut err_a, mut err_s) = velocity_errors(v, u);
         if let Some(sw) = sample_weights {
             err_a = err_a * Tensor::<1>::from_data(TensorData::new(sw.to_vec(), [b]), &dev);
@@ -409,4 +424,27 @@ pub fn ema_decay_at(decay: f64, n: u64) -> f64 {
 /// rate 1 - decay.
 pub fn ema_update(ema: VelocityField, current: &VelocityField, decay: f32) -> VelocityField {
     crate::critic::soft_update(ema, current, 1.0 - decay)
+}
+
+/// [B, H, d_a + 1] ones, with the action coordinates of each chunk's steps past its
+/// `trained_steps` at 0 (the potential's coordinate always 1); `None` when every step trains.
+fn trained_steps_mask(batch: &Batch, h: usize, t: usize) -> anyhow::Result<Option<Vec<f32>>> {
+    let steps = &batch.trained_steps;
+    if steps.iter().all(|&n| n as usize >= h) {
+        return Ok(None);
+    }
+    anyhow::ensure!(
+        steps.len() == batch.size,
+        "batch: {} trained-step counts for {} chunks; every chunk needs one",
+        steps.len(),
+        batch.size
+    );
+    let mut mask = vec![1.0f32; batch.size * h * t];
+    for (i, &n) in steps.iter().enumerate() {
+        for k in (n as usize).min(h)..h {
+            let row = (i * h + k) * t;
+            mask[row..row + t - 1].fill(0.0);
+        }
+    }
+    Ok(Some(mask))
 }

@@ -136,7 +136,8 @@ impl TransitionDataset {
             let (e, t) = self.index[i];
             let ep = &self.episodes[e as usize];
             let t = t as usize;
-            self.layout.push_chunk(&mut out.batch, &ep.chunks, t);
+            self.layout
+                .push_chunk(&mut out.batch, &ep.chunks, t, h as u32);
             let (r, done) = chunk_return(&ep.rewards, t, h, self.gamma);
             let next = if done { ep.rewards.len() - 1 } else { t + h };
             out.reward.push(r);

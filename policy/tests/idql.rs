@@ -324,6 +324,7 @@ fn random_transitions(config: &PolicyConfig, rng: &mut ChaCha8Rng, size: usize) 
         y: vec![0.0; size],
         success: vec![0.0; size],
         demonstration: vec![0.0; size],
+        trained_steps: vec![],
     };
     // Reward: the chunk's mean first action coordinate, so Q depends on the action.
     let reward = (0..size)

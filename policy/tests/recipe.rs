@@ -6,7 +6,7 @@ mod synthetic;
 
 use burn::prelude::*;
 use foresight_common::{
-    Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind, StageLabels,
+    ChunkDecision, Episode, EpisodeSource, EpisodeStep, StageEvent, StageEventKind, StageLabels,
 };
 use foresight_policy::critic::parameters_of;
 use foresight_policy::normalize::Stats;
@@ -15,7 +15,7 @@ use foresight_policy::trainer::ema_decay_at;
 use foresight_policy::transitions::TransitionDataset;
 use foresight_policy::{
     BaselineState, Batch, ChunkDataset, Method, NormalizationMode, Normalizer, Policy,
-    PolicyConfig, TargetLevel, Trainer, load_policy, load_trainer, save_checkpoint,
+    PolicyConfig, RolloutChunks, TargetLevel, Trainer, load_policy, load_trainer, save_checkpoint,
 };
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -422,4 +422,96 @@ fn episode_targets_replace_the_stage_credit_with_the_outcome() {
     assert_eq!(y_of(TargetLevel::Episode, &failed), vec![0.0; 6]);
     assert_eq!(y_of(TargetLevel::Stage, &succeeded), vec![1.0; 6]);
     assert_eq!(y_of(TargetLevel::Episode, &succeeded), vec![1.0; 6]);
+}
+
+/// `rollout_chunks = decisions`: a rollout's chunks start where its policy decided, each
+/// training the steps that decision executed (one sample, no seam), listed once per executed
+/// step so the rollout keeps its share; a demonstration, and `every_step`, keep every start.
+#[test]
+fn decision_chunks_train_one_sample_each_and_keep_the_rollouts_share() {
+    let mut rollout = episode(10);
+    rollout.source = EpisodeSource::Policy {
+        actor_id: "a1".into(),
+        policy_version: 1,
+        k: 1,
+    };
+    rollout.decisions = [8, 0, 4]
+        .map(|step| ChunkDecision {
+            step,
+            chosen: 0,
+            scores: vec![0.0],
+        })
+        .to_vec();
+    let config = anchored_config().with_horizon(5);
+    let decisions = config.clone().with_rollout_chunks(RolloutChunks::Decisions);
+    let all: Vec<usize> = (0..10).collect();
+
+    let mut data = ChunkDataset::new(&decisions, normalizer());
+    assert_eq!(
+        data.push(&rollout).unwrap(),
+        10,
+        "one chunk per executed step"
+    );
+    let b = data.batch(&all);
+    assert_eq!(b.trained_steps, vec![4, 4, 4, 4, 4, 4, 4, 4, 2, 2]);
+    let obs_dim = decisions.obs_dim;
+    for (row, start) in [0, 0, 0, 0, 4, 4, 4, 4, 8, 8].into_iter().enumerate() {
+        let mut want = obs_at(start);
+        normalizer().normalize_obs(&mut want);
+        assert_eq!(
+            &b.obs[row * obs_dim..(row + 1) * obs_dim],
+            &want[..],
+            "row {row}"
+        );
+    }
+
+    let mut expert = ChunkDataset::new(&decisions, normalizer());
+    expert.push(&episode(10)).unwrap();
+    assert_eq!(expert.batch(&all).trained_steps, vec![5; 10]);
+    let mut every = ChunkDataset::new(&config, normalizer());
+    every.push(&rollout).unwrap();
+    let b = every.batch(&all);
+    assert_eq!(b.trained_steps, vec![5; 10]);
+    for (row, start) in (0..10).enumerate() {
+        let mut want = obs_at(start);
+        normalizer().normalize_obs(&mut want);
+        assert_eq!(
+            &b.obs[row * obs_dim..(row + 1) * obs_dim],
+            &want[..],
+            "row {row}"
+        );
+    }
+}
+
+/// The action term ignores a chunk's steps past its `trained_steps`: changing them leaves the
+/// loss as it was, while a change on a trained step moves it.
+#[test]
+fn the_action_term_ignores_untrained_steps() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut batch = mixed_quality_batch(&mut rng, 16, 2, |c| c, None);
+    batch.trained_steps = vec![1; batch.size];
+    let da = 1;
+    let shifted = |batch: &Batch, step: usize| {
+        let mut b = batch.clone();
+        for i in 0..b.size {
+            b.actions[(i * 2 + step) * da] += 0.5;
+        }
+        b
+    };
+    for mode in [Method::Bc, Method::Decoupled] {
+        let (mut a, mut b) = twin_trainers(tiny_config(mode));
+        let sa = a.train_step(&batch).unwrap();
+        let sb = b.train_step(&shifted(&batch, 1)).unwrap();
+        assert_eq!(
+            sa.loss, sb.loss,
+            "{mode:?}: the untrained step reached the loss"
+        );
+        let (mut a, mut b) = twin_trainers(tiny_config(mode));
+        let sa = a.train_step(&batch).unwrap();
+        let sb = b.train_step(&shifted(&batch, 0)).unwrap();
+        assert_ne!(
+            sa.loss, sb.loss,
+            "{mode:?}: the trained step must reach the loss"
+        );
+    }
 }

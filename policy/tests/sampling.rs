@@ -36,6 +36,7 @@ fn random_batch(
         y: (0..size).map(|i| (i % 3 == 0) as i32 as f32).collect(),
         success: (0..size).map(|i| (i % 3 == 0) as i32 as f32).collect(),
         demonstration: vec![0.0; size],
+        trained_steps: vec![],
     }
 }
 

@@ -40,6 +40,7 @@ fn batch_of(
         y: vec![],
         success: vec![],
         demonstration: vec![],
+        trained_steps: vec![],
     };
     for _ in 0..size {
         let c: f32 = rng.random();
