@@ -561,23 +561,14 @@ fn actor_replicas_claim_distinct_slots_of_a_certificate_pool() {
         std::fs::copy(made.join(f), pool.join(f)).unwrap();
     }
     let ns = namespace("tp");
-    let endpoint = format!("tls/127.0.0.1:{}", free_port());
-    let mut cmd = Proc::foresight_command(&[
-        "router",
-        "--listen",
-        &endpoint,
-        "--metrics",
-        "127.0.0.1:0",
-        "--namespace",
+    let (_router, endpoint, rm) = Proc::router_metered(
+        Some(&made),
         &ns,
-    ]);
-    for (k, v) in tls_env(&made, "router") {
-        cmd.env(k, v);
-    }
-    cmd.env("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true")
-        .env("FORESIGHT_ROUTER__ACCESS_CONTROL__ACTOR_SLOTS", "2");
-    let router = Proc::spawn("router", cmd);
-    let rm = router.metrics_addr();
+        &[
+            ("FORESIGHT_ROUTER__ACCESS_CONTROL__ENABLED", "true"),
+            ("FORESIGHT_ROUTER__ACCESS_CONTROL__ACTOR_SLOTS", "2"),
+        ],
+    );
     let spool = |i: usize| dir.path().join(format!("spool{i}"));
     let actor = |i: usize| {
         let spool = spool(i).display().to_string();

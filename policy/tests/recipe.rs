@@ -454,16 +454,7 @@ fn decision_chunks_train_one_sample_each_and_keep_the_rollouts_share() {
     );
     let b = data.batch(&all);
     assert_eq!(b.trained_steps, vec![4, 4, 4, 4, 4, 4, 4, 4, 2, 2]);
-    let obs_dim = decisions.obs_dim;
-    for (row, start) in [0, 0, 0, 0, 4, 4, 4, 4, 8, 8].into_iter().enumerate() {
-        let mut want = obs_at(start);
-        normalizer().normalize_obs(&mut want);
-        assert_eq!(
-            &b.obs[row * obs_dim..(row + 1) * obs_dim],
-            &want[..],
-            "row {row}"
-        );
-    }
+    assert_eq!(b.obs, normalized_obs_at(&[0, 0, 0, 0, 4, 4, 4, 4, 8, 8]));
 
     let mut expert = ChunkDataset::new(&decisions, normalizer());
     expert.push(&episode(10)).unwrap();
@@ -472,15 +463,19 @@ fn decision_chunks_train_one_sample_each_and_keep_the_rollouts_share() {
     every.push(&rollout).unwrap();
     let b = every.batch(&all);
     assert_eq!(b.trained_steps, vec![5; 10]);
-    for (row, start) in (0..10).enumerate() {
-        let mut want = obs_at(start);
-        normalizer().normalize_obs(&mut want);
-        assert_eq!(
-            &b.obs[row * obs_dim..(row + 1) * obs_dim],
-            &want[..],
-            "row {row}"
-        );
-    }
+    assert_eq!(b.obs, normalized_obs_at(&all));
+}
+
+/// The normalized observations at these steps, one row each.
+fn normalized_obs_at(steps: &[usize]) -> Vec<f32> {
+    steps
+        .iter()
+        .flat_map(|&t| {
+            let mut o = obs_at(t);
+            normalizer().normalize_obs(&mut o);
+            o
+        })
+        .collect()
 }
 
 /// The action term ignores a chunk's steps past its `trained_steps`: changing them leaves the

@@ -236,6 +236,16 @@ impl Proc {
 
     /// [`Proc::router_over`] with these extra environment variables (say, the access control).
     pub fn router_with(certs: Option<&Path>, ns: &str, env: &[(&str, &str)]) -> (Proc, String) {
+        let (router, endpoint, _) = Proc::router_metered(certs, ns, env);
+        (router, endpoint)
+    }
+
+    /// [`Proc::router_with`], and the address of its metrics.
+    pub fn router_metered(
+        certs: Option<&Path>,
+        ns: &str,
+        env: &[(&str, &str)],
+    ) -> (Proc, String, SocketAddr) {
         let scheme = if certs.is_some() { "tls" } else { "tcp" };
         let endpoint = format!("{scheme}/127.0.0.1:{}", free_port());
         let mut cmd = Proc::foresight_command(&[
@@ -250,8 +260,8 @@ impl Proc {
         tls_env(&mut cmd, certs, "router");
         cmd.envs(env.iter().copied());
         let router = Proc::spawn("router", cmd);
-        router.metrics_addr();
-        (router, endpoint)
+        let metrics = router.metrics_addr();
+        (router, endpoint, metrics)
     }
 
     /// Waits for a stdout line containing `needle`; returns it.
