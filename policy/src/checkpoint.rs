@@ -9,7 +9,7 @@ use crate::config::PolicyConfig;
 use crate::model::VelocityField;
 use crate::normalize::Normalizer;
 use crate::sampler::Policy;
-use crate::trainer::{Trainer, cpu_device, optimizer_for};
+use crate::trainer::{Trainer, optimizer_for};
 use anyhow::{Context as _, bail};
 use burn::module::{Module, ModuleVisitor, Param};
 use burn::prelude::*;
@@ -279,7 +279,7 @@ pub fn load_policy(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Resul
     let (_, files) = read_verified(dir)?;
     let (config, normalizer) = parse_config(&files, dir)?;
     check_shapes(dir, &config, expected)?;
-    let device = cpu_device();
+    let device = crate::device::current();
     let name = if files.contains_key(EMA_WEIGHTS) {
         EMA_WEIGHTS
     } else {
@@ -301,7 +301,7 @@ pub fn load_trainer(dir: &Path, expected: Option<&PolicyConfig>) -> anyhow::Resu
     check_shapes(dir, &config, expected)?;
     let state: TrainerState = serde_json::from_slice(&files[STATE])
         .with_context(|| format!("{}: invalid {STATE}", dir.display()))?;
-    let device = cpu_device();
+    let device = crate::device::current();
     let mut trainer = Trainer::new(config.clone(), normalizer)?;
     trainer.model = load_model(
         &config,
@@ -561,7 +561,7 @@ impl WeightsBlob {
             .context("weights blob: invalid normalizer")?;
         check_shapes(Path::new("<weights blob>"), &config, expected)?;
         validate_for_inference(&config, &normalizer).context("weights blob")?;
-        let device = cpu_device();
+        let device = crate::device::current();
         let model = load_model(&config, self.model, &device, "weights blob")?;
         anyhow::ensure!(all_finite(&model), "weights blob holds non-finite values");
         Ok(Policy::new(config, normalizer, model, device))

@@ -15,7 +15,7 @@ use crate::idql::{check_batch, critic_optimizer, host, mean};
 use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use crate::sampler::{Decision, Policy, observation_context, select_best, standard_noise};
-use crate::trainer::{context_tensors, cpu_device, optimizer_for, seeded_init};
+use crate::trainer::{context_tensors, optimizer_for, seeded_init};
 use crate::transitions::TransitionBatch;
 use burn::config::Config;
 use burn::module::Module;
@@ -157,7 +157,7 @@ impl FqlTrainer {
             config.student_steps >= 1,
             "fql config: `student_steps` must be >= 1"
         );
-        let device = cpu_device();
+        let device = crate::device::current();
         let ad = device.clone().autodiff();
         let student = copy_model(&policy_config, &teacher.model, &ad)?;
         let q = seeded_init(&device, policy_config.seed.wrapping_add(0xf91), || {

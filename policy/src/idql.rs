@@ -12,7 +12,7 @@ use crate::critic::{
     CriticConfig, TwinQ, ValueNetwork, expectile_loss, mse, scalar, soft_update, td_target,
 };
 use crate::sampler::{Decision, Policy, observation_context, select_best};
-use crate::trainer::{context_tensors, cpu_device, seeded_init};
+use crate::trainer::{context_tensors, seeded_init};
 use crate::transitions::TransitionBatch;
 use burn::config::Config;
 use burn::module::Module;
@@ -156,7 +156,7 @@ impl IqlTrainer {
     pub fn new(policy_config: &PolicyConfig, config: CriticConfig) -> anyhow::Result<Self> {
         policy_config.validate()?;
         config.validate()?;
-        let device = cpu_device();
+        let device = crate::device::current();
         let critic = seeded_init(&device, policy_config.seed.wrapping_add(0x1d91), || {
             IqlCritic::new(policy_config, &config, &device.clone().autodiff())
         });

@@ -24,6 +24,7 @@ pub mod batch;
 pub mod checkpoint;
 pub mod config;
 pub mod critic;
+pub mod device;
 pub mod flow;
 pub mod fql;
 pub mod idql;

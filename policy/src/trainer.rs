@@ -63,8 +63,8 @@ pub struct Trainer {
     pub extra: serde_json::Value,
 }
 
-/// The CPU device the policy runs on: burn's pure-Rust flex backend, single-threaded. The
-/// alternatives (ndarray with OpenBLAS, flex's `rayon` and AVX-512 kernels) were measured as no
+/// The CPU device: burn's pure-Rust flex backend, single-threaded, the default of
+/// [`crate::device::current`]. The alternatives (ndarray with OpenBLAS, flex's `rayon` and AVX-512 kernels) were measured as no
 /// gain and removed; docs/benchmarks.md keeps their figures.
 pub fn cpu_device() -> Device {
     Device::flex()
@@ -115,12 +115,28 @@ pub fn optimizer_for(config: &PolicyConfig) -> ModuleOptimizer {
 }
 
 impl Trainer {
+    /// A fresh trainer on this process's device ([`crate::device::current`]).
     pub fn new(config: PolicyConfig, normalizer: Normalizer) -> anyhow::Result<Self> {
+        Self::new_on(config, normalizer, crate::device::current())
+    }
+
+    /// A fresh trainer on `device`. The weights are drawn on the CPU from the seed and then
+    /// moved, so one seed gives the same weights on every device.
+    pub fn new_on(
+        config: PolicyConfig,
+        normalizer: Normalizer,
+        device: Device,
+    ) -> anyhow::Result<Self> {
         config.validate()?;
-        let device = cpu_device();
-        let model = seeded_init(&device, config.seed, || {
-            VelocityField::new(&config, &device.clone().autodiff())
+        let cpu = cpu_device();
+        let model = seeded_init(&cpu, config.seed, || {
+            VelocityField::new(&config, &cpu.clone().autodiff())
         });
+        let model = if device == cpu {
+            model
+        } else {
+            model.to_device(&device.clone().autodiff())
+        };
         let ema = match config.baseline {
             BaselineSource::Ema { .. } => Some(model.valid()),
             BaselineSource::Current => None,
