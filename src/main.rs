@@ -27,8 +27,9 @@ struct Cli {
     quiet: u8,
     /// Where policies train and decide: cpu (burn's flex backend), cuda[:N] or wgpu[:N|:cpu]
     /// (builds with `--features cuda` / `wgpu`). Services that `up` starts inherit it.
-    #[arg(long, global = true, env = "FORESIGHT_DEVICE", default_value = "cpu")]
-    device: foresight_policy::device::DeviceChoice,
+    /// Without it, a service's `device` key, else cpu.
+    #[arg(long, global = true, env = "FORESIGHT_DEVICE")]
+    device: Option<foresight_policy::device::DeviceChoice>,
 }
 
 /// The log filter of `-v`/`-q`: info by default.
@@ -112,13 +113,17 @@ fn main() -> anyhow::Result<()> {
         libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
     }
     let cli = Cli::parse();
-    // The services `up` starts are this binary: they take the same device.
-    // SAFETY: no other thread exists yet, as for the signal disposition above.
-    unsafe {
-        std::env::set_var("FORESIGHT_DEVICE", cli.device.to_string());
+    if let Some(device) = cli.device {
+        // The services `up` starts are this binary: they take the same device.
+        // SAFETY: no other thread exists yet, as for the signal disposition above.
+        unsafe {
+            std::env::set_var("FORESIGHT_DEVICE", device.to_string());
+        }
     }
     init_tracing(cli.verbose, cli.quiet);
-    foresight_policy::device::select(cli.device)?;
+    if let Some(device) = cli.device {
+        foresight_policy::device::select(device)?;
+    }
     match cli.command {
         Command::Up(a) => cmd::up::run(a),
         Command::Eval(a) => cmd::eval::run(a),

@@ -16,6 +16,9 @@ pub struct ActorConfig {
     pub env: String,
     /// Seconds a remote environment may take to answer one query.
     pub remote_timeout_s: f64,
+    /// Where the actor decides: `cpu` (default), `cuda[:N]`, `wgpu[:N|:cpu]`
+    /// (policy/src/device.rs); `--device` and `FORESIGHT_DEVICE` win over it.
+    pub device: Option<foresight_policy::device::DeviceChoice>,
     /// Tasks to roll out, in turn; empty means every task of the environment.
     pub tasks: Vec<String>,
     /// The policy's task list, in the learner's order, when the policy holds tasks this
@@ -56,6 +59,7 @@ impl Default for ActorConfig {
         ActorConfig {
             instance: String::new(),
             env: "sim".into(),
+            device: None,
             remote_timeout_s: 10.0,
             tasks: Vec::new(),
             policy_tasks: Vec::new(),

@@ -205,6 +205,7 @@ pub fn run(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<u64> {
     use zenoh::Wait;
+    foresight_policy::device::select_unless_chosen(cfg.device)?;
     let _slot = cfg.claim_certificate_slot(&stop)?;
     let actor_id = cfg.actor_id();
     let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;

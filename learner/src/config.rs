@@ -176,6 +176,9 @@ pub struct LearnerConfig {
     pub init_checkpoint: Option<PathBuf>,
     /// Offline gradient steps before going online, when starting fresh.
     pub offline_steps: u64,
+    /// Where the learner trains: `cpu` (default), `cuda[:N]`, `wgpu[:N|:cpu]`
+    /// (policy/src/device.rs); `--device` and `FORESIGHT_DEVICE` win over it.
+    pub device: Option<foresight_policy::device::DeviceChoice>,
     /// Chunks per gradient step.
     pub batch_size: usize,
     /// Fraction of each batch drawn from online (replay) data once there is any.
@@ -232,6 +235,7 @@ impl Default for LearnerConfig {
             dataset_dir: PathBuf::from("data/dataset"),
             run_dir: PathBuf::from("runs/learner"),
             init_checkpoint: None,
+            device: None,
             offline_steps: 2000,
             batch_size: 128,
             online_fraction: 0.5,
@@ -433,6 +437,32 @@ mod tests {
             e.contains("model.objective is fql") && e.contains("foresight train --method fql"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn the_device_key_reads_from_toml_flags_and_variables_and_a_bad_one_names_the_choices() {
+        use foresight_policy::device::{DeviceChoice, WgpuAdapter};
+        let c: LearnerConfig = load_from(&ServiceArgs::default(), &[]).unwrap();
+        assert_eq!(c.device, None, "unset: the CPU, or --device");
+        let c: LearnerConfig = load_from(
+            &ServiceArgs::default(),
+            &env_of(&[("FORESIGHT_LEARNER__DEVICE", "wgpu:cpu")]),
+        )
+        .unwrap();
+        assert_eq!(c.device, Some(DeviceChoice::Wgpu(WgpuAdapter::Software)));
+        let args = ServiceArgs {
+            set: vec!["device=\"cuda:1\"".into()],
+            ..ServiceArgs::default()
+        };
+        let c: LearnerConfig = load_from(&args, &[]).unwrap();
+        assert_eq!(c.device, Some(DeviceChoice::Cuda(1)));
+        let e = load_from::<LearnerConfig>(
+            &ServiceArgs::default(),
+            &env_of(&[("FORESIGHT_LEARNER__DEVICE", "gpu")]),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("device `gpu`") && e.contains("use `cpu`"), "{e}");
     }
 
     #[test]

@@ -334,6 +334,7 @@ pub fn run(
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<()> {
     use zenoh::Wait;
+    foresight_policy::device::select_unless_chosen(cfg.device)?;
     let keys = cfg.zenoh.keys().map_err(|e| anyhow::anyhow!(e))?;
     // Keys first: a missing key is a config error, found before any training.
     let signer = Arc::new(

@@ -61,7 +61,7 @@ fn sha256_hex(parts: &[&[u8]]) -> String {
     format!("{:x}", h.finalize())
 }
 
-fn model_bytes(model: &VelocityField) -> anyhow::Result<Vec<u8>> {
+pub(crate) fn model_bytes(model: &VelocityField) -> anyhow::Result<Vec<u8>> {
     Ok(model
         .clone()
         .into_record()
@@ -71,7 +71,7 @@ fn model_bytes(model: &VelocityField) -> anyhow::Result<Vec<u8>> {
 }
 
 /// Loads `bytes` into a fresh network of `config`, with errors instead of panics.
-fn load_model(
+pub(crate) fn load_model(
     config: &PolicyConfig,
     bytes: Vec<u8>,
     device: &Device,

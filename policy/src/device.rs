@@ -66,6 +66,19 @@ impl std::fmt::Display for DeviceChoice {
     }
 }
 
+impl serde::Serialize for DeviceChoice {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&self.to_string())
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for DeviceChoice {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let text = String::deserialize(d)?;
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 fn not_built(choice: DeviceChoice, feature: &str) -> anyhow::Error {
     anyhow::anyhow!(
         "device `{choice}` needs burn's {feature} backend, which this build does not have; \
@@ -110,6 +123,15 @@ pub fn select(choice: DeviceChoice) -> anyhow::Result<()> {
         "device already chosen as `{held}`; cannot switch to `{choice}` in one process"
     );
     Ok(())
+}
+
+/// A service's configured device (its `device` key), unless `--device` or `FORESIGHT_DEVICE`
+/// chose one already: those win, as flags and variables do over a config file.
+pub fn select_unless_chosen(choice: Option<DeviceChoice>) -> anyhow::Result<()> {
+    match choice {
+        Some(choice) if CHOSEN.get().is_none() => select(choice),
+        _ => Ok(()),
+    }
 }
 
 /// This process's device: the one [`select`]ed, else the CPU.

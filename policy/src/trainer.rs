@@ -132,10 +132,18 @@ impl Trainer {
         let model = seeded_init(&cpu, config.seed, || {
             VelocityField::new(&config, &cpu.clone().autodiff())
         });
+        // Through a weights record, as a checkpoint loads: the parameters arrive as fresh
+        // leaves of the other device's tape (a `to_device` would tie them to this one's).
         let model = if device == cpu {
             model
         } else {
-            model.to_device(&device.clone().autodiff())
+            let bytes = crate::checkpoint::model_bytes(&model)?;
+            crate::checkpoint::load_model(
+                &config,
+                bytes,
+                &device.clone().autodiff(),
+                "initial weights",
+            )?
         };
         let ema = match config.baseline {
             BaselineSource::Ema { .. } => Some(model.valid()),

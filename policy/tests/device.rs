@@ -42,7 +42,19 @@ fn agree(config: PolicyConfig) {
     let batch = mixed_quality_batch(&mut rng, 32, config.horizon, |c| c, None);
     let mut cpu = Trainer::new_on(config.clone(), identity(&config), cpu_device()).unwrap();
     let mut gpu = Trainer::new_on(config.clone(), identity(&config), wgpu()).unwrap();
-    for step in 0..3 {
+    assert_ne!(
+        gpu.device, cpu.device,
+        "{name}: the wgpu trainer is on the CPU"
+    );
+    let first = gpu.train_step(&batch).unwrap();
+    let again = cpu.train_step(&batch).unwrap();
+    assert!(
+        (first.loss - again.loss).abs() <= LOSS_RTOL * again.loss.abs().max(1e-6),
+        "{name} step 0: loss cpu {} wgpu {}",
+        again.loss,
+        first.loss
+    );
+    for step in 1..3 {
         let (a, b) = (
             cpu.train_step(&batch).unwrap(),
             gpu.train_step(&batch).unwrap(),
