@@ -25,8 +25,8 @@ struct Cli {
     /// Less log output: -q warnings and errors only, -qq errors only.
     #[arg(short, long, action = clap::ArgAction::Count, global = true, conflicts_with = "verbose")]
     quiet: u8,
-    /// Where policies train and decide: cpu (burn's flex backend), cuda[:N] or wgpu[:N|:cpu]
-    /// (builds with `--features cuda` / `wgpu`). Services that `up` starts inherit it.
+    /// Where policies train and decide: cpu (burn's flex backend), cuda[:N], wgpu[:N|:cpu] or
+    /// ndarray (builds with `--features cuda` / `wgpu` / `ndarray`). Services that `up` starts inherit it.
     /// Without it, a service's `device` key, else cpu.
     #[arg(long, global = true, env = "FORESIGHT_DEVICE")]
     device: Option<foresight_policy::device::DeviceChoice>,

@@ -1,7 +1,7 @@
 //! The one device choice of every command that trains or decides: `--device cpu|cuda[:N]|
-//! wgpu[:N|:cpu]` (or `FORESIGHT_DEVICE`). `cpu` is burn's pure-Rust flex backend, the default
-//! build; `cuda` and `wgpu` are burn's cubecl backends, compiled in by the cargo features of the
-//! same names (`cargo build --release --features wgpu`). The code paths are the same on each:
+//! wgpu[:N|:cpu]|ndarray` (or `FORESIGHT_DEVICE`). `cpu` is burn's pure-Rust flex backend, the
+//! default build; `cuda` and `wgpu` are burn's cubecl backends and `ndarray` its older CPU one,
+//! compiled in by the cargo features of the same names (`cargo build --release --features wgpu`). The code paths are the same on each:
 //! burn's dispatch `Device` picks the backend at run time, and every model, trainer and policy
 //! is built on [`current`].
 
@@ -14,6 +14,9 @@ pub enum DeviceChoice {
     /// burn's flex backend on the CPU.
     #[default]
     Cpu,
+    /// burn's ndarray backend on the CPU (`ndarray` feature; deprecated by burn 0.22 for flex,
+    /// and measured slower here: docs/benchmarks.md).
+    NdArray,
     /// CUDA GPU N (`cuda` feature).
     Cuda(usize),
     /// A wgpu adapter (`wgpu` feature): the default one (a high-power GPU first), discrete GPU
@@ -34,14 +37,15 @@ impl std::str::FromStr for DeviceChoice {
     fn from_str(s: &str) -> Result<Self, String> {
         let bad = || {
             format!(
-                "device `{s}`: use `cpu`, `cuda`, `cuda:N`, `wgpu`, `wgpu:N` (discrete GPU N) or \
-                 `wgpu:cpu` (a software Vulkan driver)"
+                "device `{s}`: use `cpu`, `cuda`, `cuda:N`, `wgpu`, `wgpu:N` (discrete GPU N), \
+                 `wgpu:cpu` (a software Vulkan driver) or `ndarray`"
             )
         };
         let index = |n: &str| n.parse::<usize>().map_err(|_| bad());
         match s.trim().split_once(':') {
             None => match s.trim() {
                 "cpu" => Ok(Self::Cpu),
+                "ndarray" => Ok(Self::NdArray),
                 "cuda" => Ok(Self::Cuda(0)),
                 "wgpu" => Ok(Self::Wgpu(WgpuAdapter::Default)),
                 _ => Err(bad()),
@@ -58,6 +62,7 @@ impl std::fmt::Display for DeviceChoice {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Cpu => f.write_str("cpu"),
+            Self::NdArray => f.write_str("ndarray"),
             Self::Cuda(n) => write!(f, "cuda:{n}"),
             Self::Wgpu(WgpuAdapter::Default) => f.write_str("wgpu"),
             Self::Wgpu(WgpuAdapter::Discrete(n)) => write!(f, "wgpu:{n}"),
@@ -91,6 +96,11 @@ impl DeviceChoice {
     pub fn device(self) -> anyhow::Result<Device> {
         match self {
             Self::Cpu => Ok(Device::flex()),
+            #[cfg(feature = "ndarray")]
+            #[allow(deprecated)]
+            Self::NdArray => Ok(Device::ndarray()),
+            #[cfg(not(feature = "ndarray"))]
+            Self::NdArray => Err(not_built(self, "ndarray")),
             #[cfg(feature = "cuda")]
             Self::Cuda(n) => Ok(Device::cuda(n)),
             #[cfg(not(feature = "cuda"))]
@@ -154,7 +164,9 @@ mod tests {
 
     #[test]
     fn choices_parse_and_print_back() {
-        for text in ["cpu", "cuda:0", "cuda:3", "wgpu", "wgpu:1", "wgpu:cpu"] {
+        for text in [
+            "cpu", "ndarray", "cuda:0", "cuda:3", "wgpu", "wgpu:1", "wgpu:cpu",
+        ] {
             let c: DeviceChoice = text.parse().unwrap();
             assert_eq!(c.to_string(), text);
         }
