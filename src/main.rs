@@ -26,8 +26,8 @@ struct Cli {
     #[arg(short, long, action = clap::ArgAction::Count, global = true, conflicts_with = "verbose")]
     quiet: u8,
     /// Where policies train and decide: cpu (burn's flex backend), cuda[:N], wgpu[:N|:cpu] or
-    /// ndarray (builds with `--features cuda` / `wgpu` / `ndarray`). Services that `up` starts inherit it.
-    /// Without it, a service's `device` key, else cpu.
+    /// ndarray (builds with `--features cuda` / `wgpu` / `ndarray`); the services `up` starts
+    /// inherit it. Without it, a service's `device` key, else cpu.
     #[arg(long, global = true, env = "FORESIGHT_DEVICE")]
     device: Option<foresight_policy::device::DeviceChoice>,
 }
@@ -119,11 +119,9 @@ fn main() -> anyhow::Result<()> {
         unsafe {
             std::env::set_var("FORESIGHT_DEVICE", device.to_string());
         }
-    }
-    init_tracing(cli.verbose, cli.quiet);
-    if let Some(device) = cli.device {
         foresight_policy::device::select(device)?;
     }
+    init_tracing(cli.verbose, cli.quiet);
     match cli.command {
         Command::Up(a) => cmd::up::run(a),
         Command::Eval(a) => cmd::eval::run(a),

@@ -8,7 +8,7 @@ use foresight_common::{Episode, EpisodeSource, StageLabels};
 use rand::Rng;
 
 /// One batch on the host, flat and row-major.
-#[derive(Debug, Clone, PartialEq, Default)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Batch {
     pub size: usize,
     /// [B, obs_dim], normalized.
@@ -48,8 +48,8 @@ pub(crate) struct PreparedEpisode {
     pub stage_entry: Vec<u32>,
     pub success: bool,
     pub demonstration: bool,
-    /// The steps where the policy decided a chunk (a rollout's), in order; empty for
-    /// demonstrations.
+    /// The steps where the policy decided a chunk, in order: read only for a rollout under
+    /// `RolloutChunks::Decisions`, empty otherwise.
     pub decisions: Vec<u32>,
 }
 
@@ -114,6 +114,20 @@ impl ChunkLayout {
             &self.normalizer,
         )?;
         let success = episode.is_success();
+        let demonstration = matches!(episode.source, EpisodeSource::Expert);
+        let decisions = if self.rollout_chunks == RolloutChunks::Decisions && !demonstration {
+            let mut d: Vec<u32> = episode
+                .decisions
+                .iter()
+                .map(|d| d.step)
+                .filter(|&s| (s as usize) < t_len)
+                .collect();
+            d.sort_unstable();
+            d.dedup();
+            d
+        } else {
+            Vec::new()
+        };
         let y = match self.targets {
             TargetLevel::Stage => labels.y.clone(),
             TargetLevel::Episode => vec![if success { 1.0 } else { 0.0 }; t_len],
@@ -126,18 +140,8 @@ impl ChunkLayout {
             y,
             stage_entry: stage_entries(&labels.stage_of_step),
             success,
-            demonstration: matches!(episode.source, EpisodeSource::Expert),
-            decisions: {
-                let mut d: Vec<u32> = episode
-                    .decisions
-                    .iter()
-                    .map(|d| d.step)
-                    .filter(|&s| (s as usize) < t_len)
-                    .collect();
-                d.sort_unstable();
-                d.dedup();
-                d
-            },
+            demonstration,
+            decisions,
         };
         Ok((labels, prepared))
     }
@@ -158,14 +162,12 @@ impl ChunkLayout {
     }
 
     /// The chunk starts of `ep` and how many leading steps of each train the actions: every
-    /// step with all H; or, for a rollout under `RolloutChunks::Decisions`, each decision's
-    /// step with the steps it executed, listed once per executed step (`RolloutChunks`).
+    /// step with all H; or, for a rollout under `RolloutChunks::Decisions` (its `decisions`
+    /// are kept only then), each decision's step with the steps it executed, listed once per
+    /// executed step.
     pub fn chunk_starts(&self, ep: &PreparedEpisode) -> Vec<(u32, u32)> {
         let (t_len, h) = (ep.len() as u32, self.horizon as u32);
-        if self.rollout_chunks == RolloutChunks::EveryStep
-            || ep.demonstration
-            || ep.decisions.is_empty()
-        {
+        if ep.decisions.is_empty() {
             return (0..t_len).map(|t| (t, h)).collect();
         }
         let ends = ep.decisions.iter().skip(1).copied().chain([t_len]);

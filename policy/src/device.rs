@@ -1,18 +1,17 @@
 //! The one device choice of every command that trains or decides: `--device cpu|cuda[:N]|
 //! wgpu[:N|:cpu]|ndarray` (or `FORESIGHT_DEVICE`). `cpu` is burn's pure-Rust flex backend, the
 //! default build; `cuda` and `wgpu` are burn's cubecl backends and `ndarray` its older CPU one,
-//! compiled in by the cargo features of the same names (`cargo build --release --features wgpu`). The code paths are the same on each:
-//! burn's dispatch `Device` picks the backend at run time, and every model, trainer and policy
-//! is built on [`current`].
+//! compiled in by the cargo features of the same names (`cargo build --release --features
+//! wgpu`). The code paths are the same on each: burn's dispatch `Device` picks the backend at
+//! run time, and every model, trainer and policy is built on [`current`].
 
 use burn::prelude::Device;
 use std::sync::OnceLock;
 
 /// Where the policy trains and decides.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum DeviceChoice {
-    /// burn's flex backend on the CPU.
-    #[default]
+    /// burn's flex backend on the CPU (the default).
     Cpu,
     /// burn's ndarray backend on the CPU (`ndarray` feature; deprecated by burn 0.22 for flex,
     /// and measured slower here: docs/benchmarks.md).
@@ -149,13 +148,6 @@ pub fn current() -> Device {
     CHOSEN
         .get()
         .map_or_else(Device::flex, |(_, device)| device.clone())
-}
-
-/// The choice behind [`current`].
-pub fn current_choice() -> DeviceChoice {
-    CHOSEN
-        .get()
-        .map_or(DeviceChoice::Cpu, |(choice, _)| *choice)
 }
 
 #[cfg(test)]

@@ -64,8 +64,8 @@ pub struct Trainer {
 }
 
 /// The CPU device: burn's pure-Rust flex backend, single-threaded, the default of
-/// [`crate::device::current`]. The alternatives (ndarray with OpenBLAS, flex's `rayon` and AVX-512 kernels) were measured as no
-/// gain and removed; docs/benchmarks.md keeps their figures.
+/// [`crate::device::current`]. The alternatives (ndarray with OpenBLAS, flex's `rayon` and
+/// AVX-512 kernels) were measured as no gain; docs/benchmarks.md keeps their figures.
 pub fn cpu_device() -> Device {
     Device::flex()
 }

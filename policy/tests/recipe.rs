@@ -493,20 +493,17 @@ fn the_action_term_ignores_untrained_steps() {
         }
         b
     };
+    // The loss of one step from twin trainers, on the batch and on it shifted at `step`.
+    let losses = |mode, step| {
+        let (mut a, mut b) = twin_trainers(tiny_config(mode));
+        let sa = a.train_step(&batch).unwrap();
+        let sb = b.train_step(&shifted(&batch, step)).unwrap();
+        (sa.loss, sb.loss)
+    };
     for mode in [Method::Bc, Method::Decoupled] {
-        let (mut a, mut b) = twin_trainers(tiny_config(mode));
-        let sa = a.train_step(&batch).unwrap();
-        let sb = b.train_step(&shifted(&batch, 1)).unwrap();
-        assert_eq!(
-            sa.loss, sb.loss,
-            "{mode:?}: the untrained step reached the loss"
-        );
-        let (mut a, mut b) = twin_trainers(tiny_config(mode));
-        let sa = a.train_step(&batch).unwrap();
-        let sb = b.train_step(&shifted(&batch, 0)).unwrap();
-        assert_ne!(
-            sa.loss, sb.loss,
-            "{mode:?}: the trained step must reach the loss"
-        );
+        let (a, b) = losses(mode, 1);
+        assert_eq!(a, b, "{mode:?}: the untrained step reached the loss");
+        let (a, b) = losses(mode, 0);
+        assert_ne!(a, b, "{mode:?}: the trained step must reach the loss");
     }
 }
