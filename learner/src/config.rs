@@ -308,6 +308,10 @@ impl ServiceConfig for LearnerConfig {
         for (key, w) in [
             ("rollout_action_weight", self.model.rollout_action_weight),
             (
+                "demonstration_action_weight",
+                self.model.demonstration_action_weight,
+            ),
+            (
                 "demonstration_potential_weight",
                 self.model.demonstration_potential_weight,
             ),

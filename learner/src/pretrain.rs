@@ -140,6 +140,7 @@ impl BaseInfo {
             .with_baseline_state(had.baseline_state)
             .with_weight_normalization(had.weight_normalization)
             .with_rollout_action_weight(had.rollout_action_weight)
+            .with_demonstration_action_weight(had.demonstration_action_weight)
             .with_demonstration_potential_weight(had.demonstration_potential_weight)
             .with_potential_trains_trunk(had.potential_trains_trunk)
             .with_potential_coupling(had.potential_coupling)

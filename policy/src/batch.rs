@@ -25,7 +25,8 @@ pub struct Batch {
     /// [B] 1 when the chunk's episode succeeded (for filtered BC).
     pub success: Vec<f32>,
     /// [B] 1 when the chunk's episode is an expert demonstration (for
-    /// `rollout_action_weight` and `demonstration_potential_weight`).
+    /// `rollout_action_weight`, `demonstration_action_weight` and
+    /// `demonstration_potential_weight`).
     pub demonstration: Vec<f32>,
     /// [B] the leading steps of each chunk its action term trains on (H: all of them;
     /// `RolloutChunks::Decisions` cuts a rollout's chunk at its decision's executed steps);

@@ -172,6 +172,12 @@ pub struct PolicyConfig {
     /// potential. The potential term is never scaled.
     #[config(default = 1.0)]
     pub rollout_action_weight: f64,
+    /// Factor in [0, 1] on the action term of expert demonstrations' chunks: 1 is the paper.
+    /// With `rollout_action_weight` also 0 the actions do not train at all, so a fine-tune
+    /// learns only the potential (on its own trunk, `potential_coupling = "separate"`) and
+    /// best-of-K ranks the base's own candidates.
+    #[config(default = 1.0)]
+    pub demonstration_action_weight: f64,
     /// Factor in [0, 1] on the potential term of expert demonstrations' chunks: 1 is the paper;
     /// 0 trains the potential on the rollouts alone, the distribution of the chunks it ranks.
     #[config(default = 1.0)]
@@ -320,6 +326,10 @@ impl PolicyConfig {
         )?;
         for (key, value) in [
             ("rollout_action_weight", self.rollout_action_weight),
+            (
+                "demonstration_action_weight",
+                self.demonstration_action_weight,
+            ),
             (
                 "demonstration_potential_weight",
                 self.demonstration_potential_weight,
@@ -537,6 +547,7 @@ mod tests {
             "warmup_steps",
             "decay_steps",
             "min_lr_ratio",
+            "demonstration_action_weight",
         ] {
             assert!(m.remove(key).is_some(), "{key}");
         }

@@ -54,8 +54,9 @@ pub fn clip_fraction(weights: &[f32], clip_m: f64) -> f32 {
 
 /// Per-sample factor by the chunk's source: `demonstration_weight` for an expert
 /// demonstration's chunk, `rollout_weight` for a rollout's (`PolicyConfig::
-/// rollout_action_weight` on the action term, `demonstration_potential_weight` on the
-/// potential's). `demonstration` is the batch's [B] flags.
+/// rollout_action_weight` and `demonstration_action_weight` on the action term,
+/// `demonstration_potential_weight` on the potential's). `demonstration` is the batch's [B]
+/// flags.
 pub fn source_weights(
     demonstration: &[f32],
     size: usize,

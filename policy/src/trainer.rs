@@ -341,9 +341,17 @@ impl Trainer {
         if let Some(sw) = sample_weights {
             err_a = err_a * Tensor::<1>::from_data(TensorData::new(sw.to_vec(), [b]), &dev);
         }
-        let rollout_weight = self.config.rollout_action_weight;
-        if rollout_weight < 1.0 {
-            let share = source_weights(&batch.demonstration, b, 1.0, rollout_weight)?;
+        let (demonstration_action, rollout_weight) = (
+            self.config.demonstration_action_weight,
+            self.config.rollout_action_weight,
+        );
+        if demonstration_action < 1.0 || rollout_weight < 1.0 {
+            let share = source_weights(
+                &batch.demonstration,
+                b,
+                demonstration_action,
+                rollout_weight,
+            )?;
             err_a = err_a * Tensor::<1>::from_data(TensorData::new(share, [b]), &dev);
         }
         let demonstration_weight = self.config.demonstration_potential_weight;

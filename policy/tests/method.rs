@@ -386,6 +386,15 @@ fn the_source_weights_scale_their_own_term_of_their_own_chunks_and_nothing_else(
 /// Largest change of the action velocity on fixed inputs over 20 steps with the actions
 /// untrained (rollouts only, weight 0), so only the potential's loss can move the network.
 fn action_drift_from_potential_loss(shape: impl Fn(PolicyConfig) -> PolicyConfig) -> f32 {
+    action_drift_from_potential_loss_on(false, shape)
+}
+
+/// [`action_drift_from_potential_loss`] on batches of demonstrations (`demonstrations`) or of
+/// rollouts.
+fn action_drift_from_potential_loss_on(
+    demonstrations: bool,
+    shape: impl Fn(PolicyConfig) -> PolicyConfig,
+) -> f32 {
     let config = shape(
         tiny_config(Method::Decoupled)
             .with_rollout_action_weight(0.0)
@@ -410,7 +419,7 @@ fn action_drift_from_potential_loss(shape: impl Fn(PolicyConfig) -> PolicyConfig
     let mut rng = ChaCha8Rng::seed_from_u64(9);
     for _ in 0..20 {
         let mut batch = mixture_batch(&mut rng, 64, config.horizon, |c| c);
-        batch.demonstration = vec![0.0; batch.size];
+        batch.demonstration = vec![if demonstrations { 1.0 } else { 0.0 }; batch.size];
         let stats = trainer.train_step(&batch).unwrap();
         assert!(stats.potential_loss > 0.0);
     }
@@ -420,6 +429,34 @@ fn action_drift_from_potential_loss(shape: impl Fn(PolicyConfig) -> PolicyConfig
         .zip(&after)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f32::max)
+}
+
+#[test]
+fn with_both_action_weights_zero_demonstrations_move_no_action_either() {
+    // The same 20 steps, every chunk a demonstration: only the demonstrations' action weight
+    // can keep the action velocity where it was.
+    let drift = |demo_action: f64| {
+        action_drift_from_potential_loss_on(true, |c| {
+            c.with_potential_coupling(PotentialCoupling::Separate)
+                .with_potential_width(32)
+                .with_demonstration_action_weight(demo_action)
+        })
+    };
+    let (trained, frozen) = (drift(1.0), drift(0.0));
+    assert!(
+        trained > 1e-3,
+        "demonstrations at weight 1 should train the actions: {trained}"
+    );
+    assert!(
+        frozen < 1e-5,
+        "at weight 0 the demonstrations should leave the actions as they were: {frozen}"
+    );
+    let err = tiny_config(Method::Decoupled)
+        .with_demonstration_action_weight(2.0)
+        .validate()
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("demonstration_action_weight"), "{err}");
 }
 
 #[test]

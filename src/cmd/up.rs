@@ -9,6 +9,7 @@
 use super::eval::{
     RemoteEnvs, all_tasks, bridge_zenoh, default_threads, parse_env, remote_label, run_eval,
 };
+use anyhow::Context;
 use foresight_actor::eval::{TaskResult, markdown, pooled_success};
 use foresight_actor::rollout::RolloutSettings;
 use foresight_common::metrics::sample_value;
@@ -88,6 +89,12 @@ pub struct UpArgs {
     /// Expert demonstrations per task of the base.
     #[arg(long, default_value_t = foresight_learner::pretrain::DEFAULT_BASE_EXPERTS)]
     pub base_expert: usize,
+    /// A learner TOML file used instead of [`FINE_TUNE_RECIPE`] for the online learner (and
+    /// the offline phase) alone: unlike `FORESIGHT_CONFIG` and `FORESIGHT_LEARNER__*`, which
+    /// shape the base too, it leaves the cached base as it is, so a schedule key
+    /// (`model.decay_steps`) does not pretrain a new base.
+    #[arg(long, value_name = "PATH", conflicts_with = "no_base")]
+    pub recipe: Option<PathBuf>,
 }
 
 /// The learner settings `up` fine-tunes the base with, the best measured on suite v6
@@ -96,7 +103,9 @@ pub struct UpArgs {
 /// demonstrations only (imitating the policy's own rollouts, even the successful ones,
 /// lowered SR); tau 10; Eq. 15's weights as they are (`weight_normalization = "none"`, as
 /// measured; the learner's default `success` is measured offline only, docs/results.md); a
-/// constant 1e-4. Written to `<run>/learner.toml` and given to the
+/// constant 1e-4. On v12 three other online recipes (AWR at tau 0.1 and filtered BC at 1e-3 and
+/// 3e-4) did no better in 8 minutes (docs/results.md, "`up`'s online recipe on v12"); `--recipe`
+/// runs another. Written to `<run>/learner.toml` and given to the
 /// learner as its config file, so `FORESIGHT_LEARNER__*` variables still override each key;
 /// with `FORESIGHT_CONFIG` set, that file is used instead. The base itself is pretrained with
 /// the learner's defaults either way.
@@ -287,6 +296,23 @@ impl Phases {
     }
 }
 
+/// The online learner's config file text: `--recipe`'s file, else [`FINE_TUNE_RECIPE`].
+fn recipe_text(recipe: Option<&Path>) -> anyhow::Result<String> {
+    let Some(file) = recipe else {
+        return Ok(FINE_TUNE_RECIPE.to_string());
+    };
+    let text = std::fs::read_to_string(file).with_context(|| {
+        format!(
+            "reading --recipe {}: give a learner TOML file (`foresight learner --print-config` \
+             prints every key)",
+            file.display()
+        )
+    })?;
+    text.parse::<toml::Table>()
+        .with_context(|| format!("--recipe {} is not valid TOML", file.display()))?;
+    Ok(text)
+}
+
 pub fn run(args: UpArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
         !(args.no_base && args.offline_steps == 0),
@@ -337,11 +363,11 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     // policy and the learner alike.
     let base_cfg: LearnerConfig =
         foresight_common::config::load(&foresight_common::config::ServiceArgs::default())?;
-    let recipe = if std::env::var_os("FORESIGHT_CONFIG").is_some() {
+    let recipe = if args.recipe.is_none() && std::env::var_os("FORESIGHT_CONFIG").is_some() {
         None
     } else {
         let path = run_dir.join("learner.toml");
-        std::fs::write(&path, FINE_TUNE_RECIPE)?;
+        std::fs::write(&path, recipe_text(args.recipe.as_deref())?)?;
         Some(path)
     };
     let mut learner_cfg: LearnerConfig =
@@ -721,8 +747,12 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         recipe
             .as_ref()
             .map_or("from FORESIGHT_CONFIG".to_string(), |p| format!(
-                "`{}` (up's fine-tuning recipe)",
-                p.display()
+                "`{}` ({})",
+                p.display(),
+                match &args.recipe {
+                    Some(file) => format!("from --recipe {}", file.display()),
+                    None => "up's fine-tuning recipe".to_string(),
+                }
             )),
         args.eval_trials,
         args.k,
@@ -780,6 +810,32 @@ mod tests {
         );
         assert_eq!((m.tau, m.rollout_action_weight), (10.0, 0.0));
         assert_eq!(cfg.fine_tune_learning_rate, 1e-4);
+    }
+
+    #[test]
+    fn a_recipe_file_replaces_the_fine_tune_recipe_and_bad_ones_are_named() {
+        assert_eq!(recipe_text(None).unwrap(), FINE_TUNE_RECIPE);
+        let dir = std::env::temp_dir().join(format!("up-recipe-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.toml");
+        std::fs::write(&good, "[model]\ntau = 0.1\n").unwrap();
+        assert_eq!(recipe_text(Some(&good)).unwrap(), "[model]\ntau = 0.1\n");
+        let bad = dir.join("bad.toml");
+        std::fs::write(&bad, "[model\ntau = ").unwrap();
+        let e = format!("{:#}", recipe_text(Some(&bad)).unwrap_err());
+        assert!(
+            e.contains("bad.toml") && e.contains("not valid TOML"),
+            "{e}"
+        );
+        let e = format!(
+            "{:#}",
+            recipe_text(Some(&dir.join("none.toml"))).unwrap_err()
+        );
+        assert!(
+            e.contains("none.toml") && e.contains("--print-config"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
