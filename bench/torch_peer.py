@@ -6,6 +6,12 @@ H chunk tokens, separate action and potential heads), the same batch (128) and t
 
     python3 -m venv /tmp/torchvenv && /tmp/torchvenv/bin/pip install torch numpy
     /tmp/torchvenv/bin/python bench/torch_peer.py --threads 1
+    /tmp/torchvenv/bin/python bench/torch_peer.py --threads 1 --backbone residual_mlp
+
+`--backbone residual_mlp` is the learner's default network instead (policy/src/model/mlp.rs):
+the flattened chunk, the sigma embedding and the context into a linear layer, pre-norm residual
+blocks z + W2 silu(W1 LN(z)), then LN, silu and a narrow per-step output (64 features per step)
+for the same two heads; `FORESIGHT_BENCH_BACKBONE=residual_mlp` makes the burn bench's twin.
 """
 import argparse
 import math
@@ -17,6 +23,7 @@ import torch.nn as nn
 import torch.nn.functional as F
 
 OBS, DA, H, D, DEPTH, HEADS, MLP, TASKS = 64, 10, 16, 64, 2, 4, 2, 5
+MLP_RATIO = MLP
 
 
 def sigma_embedding(sigma, dim):
@@ -76,6 +83,36 @@ class VelocityField(nn.Module):
         return torch.cat([self.action_head(f), self.potential_head(f)], 2)
 
 
+TOKEN = 64  # RESIDUAL_TOKEN_WIDTH: features per chunk step out of the residual trunk
+
+
+class ResidualMlpField(nn.Module):
+    """The residual MLP velocity field (policy/src/model/mlp.rs) with the same context encoder."""
+
+    def __init__(self):
+        super().__init__()
+        self.obs_in, self.obs_out = nn.Linear(OBS, D), nn.Linear(D, D)
+        self.task = nn.Embedding(TASKS, D)
+        self.input = nn.Linear(H * (DA + 1) + 2 * D, D)
+        self.norms = nn.ModuleList([nn.LayerNorm(D) for _ in range(DEPTH)])
+        self.expand = nn.ModuleList([nn.Linear(D, MLP_RATIO * D) for _ in range(DEPTH)])
+        self.project = nn.ModuleList([nn.Linear(MLP_RATIO * D, D) for _ in range(DEPTH)])
+        self.norm_out = nn.LayerNorm(D)
+        self.output = nn.Linear(D, H * TOKEN)
+        self.action_head, self.potential_head = nn.Linear(TOKEN, DA), nn.Linear(TOKEN, 1)
+
+    def encode(self, obs, task):
+        return self.obs_out(F.silu(self.obs_in(obs))) + self.task(task)
+
+    def forward_encoded(self, x, sigma, cond):
+        b = x.shape[0]
+        z = self.input(torch.cat([x.reshape(b, -1), sigma_embedding(sigma, D), cond], 1))
+        for norm, expand, project in zip(self.norms, self.expand, self.project):
+            z = z + project(F.silu(expand(norm(z))))
+        f = F.silu(self.output(F.silu(self.norm_out(z)))).reshape(b, H, TOKEN)
+        return torch.cat([self.action_head(f), self.potential_head(f)], 2)
+
+
 def train_step(model, opt, batch, mode, baseline_nfe=1, tau=0.3, clip_m=20.0):
     obs, task, actions, y = batch
     b = obs.shape[0]
@@ -114,24 +151,30 @@ def decide(model, obs, task, k, nfe=10):
 
 
 def main():
-    global D, DEPTH
+    global D, DEPTH, MLP_RATIO
     ap = argparse.ArgumentParser()
+    ap.add_argument("--backbone", choices=["transformer", "residual_mlp"], default="transformer")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--steps", type=int, default=30)
     ap.add_argument("--decisions", type=int, default=50)
-    ap.add_argument("--d-model", type=int, default=D)
-    ap.add_argument("--depth", type=int, default=DEPTH)
+    ap.add_argument("--d-model", type=int, default=None)
+    ap.add_argument("--depth", type=int, default=None)
     a = ap.parse_args()
-    D, DEPTH = a.d_model, a.depth
+    residual = a.backbone == "residual_mlp"
+    # The learner's default network is 512 wide, 3 blocks of ratio 1 (learner/src/config.rs).
+    D = a.d_model or (512 if residual else D)
+    DEPTH = a.depth or (3 if residual else DEPTH)
+    MLP_RATIO = 1 if residual else MLP
+    field = ResidualMlpField if residual else VelocityField
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, d_model {D}, depth {DEPTH}")
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, {a.backbone}, d_model {D}, depth {DEPTH}")
     batch = (torch.rand(128, OBS) * 2 - 1, torch.randint(0, TASKS, (128,)), torch.rand(128, H, DA) * 2 - 1,
              torch.randint(0, 2, (128,)).float())
     print("| loss mode | train steps/s (batch 128) | ms/step (median) |\n|---|---|---|")
     rates = {}
     for name, mode, nfe in [("bc", "bc", 1), ("decoupled", "decoupled", 1), ("decoupled_nfe20_baseline", "decoupled", 20)]:
-        model = VelocityField()
+        model = field()
         opt = torch.optim.AdamW(model.parameters(), lr=3e-4, betas=(0.9, 0.95), eps=1e-8, weight_decay=1e-10)
         times = []
         for i in range(a.steps + 3):

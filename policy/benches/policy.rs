@@ -2,7 +2,9 @@
 //! `cargo bench -p foresight-policy` (figures recorded in docs/benchmarks.md).
 //! Set FORESIGHT_BENCH_QUICK=1 for a short smoke run.
 
-use foresight_policy::{Batch, Method, Normalizer, PolicyConfig, Trainer, parameter_counts};
+use foresight_policy::{
+    Backbone, Batch, Method, Normalizer, PolicyConfig, Trainer, parameter_counts,
+};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::time::Instant;
@@ -140,7 +142,12 @@ fn main() {
         if k == 1 {
             base = m;
         }
-        let gflops = velocity_pass_flops(&policy.config, k) * policy.config.nfe as f64 / (m * 1e6);
+        // The flop count is the transformer's; other backbones print none.
+        let gflops = if policy.config.backbone == Backbone::Transformer {
+            velocity_pass_flops(&policy.config, k) * policy.config.nfe as f64 / (m * 1e6)
+        } else {
+            f64::NAN
+        };
         println!(
             "| {k} | {m:.2} | {p90:.2} | {:.2}x | {gflops:.1} |",
             m / base
