@@ -305,17 +305,7 @@ impl ServiceConfig for LearnerConfig {
                 ));
             }
         }
-        for (key, w) in [
-            ("rollout_action_weight", self.model.rollout_action_weight),
-            (
-                "demonstration_action_weight",
-                self.model.demonstration_action_weight,
-            ),
-            (
-                "demonstration_potential_weight",
-                self.model.demonstration_potential_weight,
-            ),
-        ] {
+        for (key, w) in self.model.source_weight_settings() {
             if !(0.0..=1.0).contains(&w) {
                 return Err(format!(
                     "model.{key} is {w}; it must be in [0, 1] (the default, 1, trains on every chunk)"

@@ -1,6 +1,7 @@
 //! Policy benchmarks: train steps/s per loss mode at batch 128, and best-of-K decision latency.
-//! `cargo bench -p foresight-policy` (figures recorded in docs/benchmarks.md).
-//! Set FORESIGHT_BENCH_QUICK=1 for a short smoke run.
+//! `cargo bench --workspace --bench policy` (figures recorded in docs/benchmarks.md).
+//! Set FORESIGHT_BENCH_QUICK=1 for a short smoke run, FORESIGHT_BENCH_BACKBONE=residual_mlp for
+//! the learner's default network (support/mod.rs).
 
 use foresight_policy::{
     Backbone, Batch, Method, Normalizer, PolicyConfig, Trainer, parameter_counts,

@@ -324,17 +324,7 @@ impl PolicyConfig {
             self.clip_m >= 1.0,
             format!("policy config: `clip_m` must be >= 1, got {}", self.clip_m),
         )?;
-        for (key, value) in [
-            ("rollout_action_weight", self.rollout_action_weight),
-            (
-                "demonstration_action_weight",
-                self.demonstration_action_weight,
-            ),
-            (
-                "demonstration_potential_weight",
-                self.demonstration_potential_weight,
-            ),
-        ] {
+        for (key, value) in self.source_weight_settings() {
             check(
                 (0.0..=1.0).contains(&value),
                 format!("policy config: `{key}` must be in [0, 1], got {value}"),
@@ -450,6 +440,22 @@ impl PolicyConfig {
             }
         }
         Ok(serde_json::from_value(value)?)
+    }
+
+    /// The per-source factors on the loss terms, each in [0, 1], by key: the action term's of
+    /// rollouts and of demonstrations, the potential term's of demonstrations.
+    pub fn source_weight_settings(&self) -> [(&'static str, f64); 3] {
+        [
+            ("rollout_action_weight", self.rollout_action_weight),
+            (
+                "demonstration_action_weight",
+                self.demonstration_action_weight,
+            ),
+            (
+                "demonstration_potential_weight",
+                self.demonstration_potential_weight,
+            ),
+        ]
     }
 
     pub fn task_index(&self, task: &str) -> anyhow::Result<usize> {
