@@ -75,6 +75,9 @@ PANELS = [
         ('foresight_learner_train_steps_per_second', "steps/s"),
         ('foresight_learner_train_step', "step"),
     ], "timeseries"),
+    ("Learning rate", "none", [
+        ('foresight_learner_learning_rate', "learning rate"),
+    ], "timeseries"),
     ("Refused messages/s by service and reason", "ops", [
         (f'sum by (service, reason) (rate(foresight_refused_messages_total[{W}])) or on () vector(0)',
          "{{service}} {{reason}}"),

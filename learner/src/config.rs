@@ -181,6 +181,16 @@ pub struct LearnerConfig {
     pub device: Option<foresight_policy::device::DeviceChoice>,
     /// Chunks per gradient step.
     pub batch_size: usize,
+    /// Threads one gradient step splits its batch over, each with a replica of the weights
+    /// (`Trainer::set_train_threads`; the gradients are the whole batch's). 1 where actors
+    /// share the cores (`foresight up`); the cores of the machine pay only when the learner
+    /// has them to itself (docs/benchmarks.md, "Data-parallel training steps").
+    pub train_threads: usize,
+    /// With > 0: the online learning rate follows its cosine decay (`model.min_lr_ratio`)
+    /// over this many seconds of the learner's wall clock from its first online step, instead
+    /// of over `model.decay_steps` steps, so a timed run (`foresight up --minutes`) ends at
+    /// the floor whatever the machine's speed. 0: counted in steps.
+    pub schedule_seconds: f64,
     /// Fraction of each batch drawn from online (replay) data once there is any.
     pub online_fraction: f64,
     /// Publish weights every this many steps.
@@ -238,6 +248,8 @@ impl Default for LearnerConfig {
             device: None,
             offline_steps: 2000,
             batch_size: 128,
+            train_threads: 1,
+            schedule_seconds: 0.0,
             online_fraction: 0.5,
             publish_every: 25,
             publish_min_interval_s: 1.0,
@@ -267,6 +279,18 @@ impl ServiceConfig for LearnerConfig {
         validate_key_chunk("instance", &self.instance)?;
         if self.batch_size == 0 {
             return Err("batch_size is 0; use at least 1 (the paper uses 128)".into());
+        }
+        if self.train_threads == 0 {
+            return Err(
+                "train_threads is 0; use at least 1 (1: the whole batch on one thread)".into(),
+            );
+        }
+        if !self.schedule_seconds.is_finite() || self.schedule_seconds < 0.0 {
+            return Err(format!(
+                "schedule_seconds is {}; use 0 (the schedule counts steps) or a positive number \
+                 of seconds",
+                self.schedule_seconds
+            ));
         }
         if !(0.0..=1.0).contains(&self.online_fraction) {
             return Err(format!(

@@ -61,6 +61,10 @@ pub struct PretrainSettings {
     /// Threads generating the demonstrations (0: one per core).
     #[serde(skip)]
     pub threads: usize,
+    /// Threads each training step splits its batch over (`Trainer::set_train_threads`): 1
+    /// keeps the base the same float for float on every machine.
+    #[serde(skip)]
+    pub train_threads: usize,
 }
 
 impl Default for PretrainSettings {
@@ -74,6 +78,7 @@ impl Default for PretrainSettings {
             batch_size: learner.batch_size,
             model: learner.model,
             threads: 0,
+            train_threads: 1,
         }
     }
 }
@@ -148,6 +153,7 @@ impl BaseInfo {
         let wanted = PretrainSettings {
             model,
             threads: self.settings.threads,
+            train_threads: self.settings.train_threads,
             ..settings.clone()
         };
         self.suite_version == foresight_sim::SUITE_VERSION && self.settings == wanted
@@ -303,6 +309,7 @@ pub fn pretrain_base(
     let n_episodes = episodes.len();
     drop(episodes);
     let mut trainer = Trainer::new(config, normalizer)?;
+    trainer.set_train_threads(settings.train_threads);
     let steps = settings.steps;
     let tail = (steps / 10).max(1);
     let mut tail_loss = Vec::new();

@@ -39,6 +39,8 @@ pub struct LearnerMetrics {
     pub start_step: IntGauge,
     /// `foresight_learner_train_steps_per_second`.
     pub steps_per_s: Gauge,
+    /// `foresight_learner_learning_rate`.
+    pub learning_rate: Gauge,
     /// `foresight_learner_loss{component=total|action|potential}`.
     pub loss: GaugeVec,
     /// `foresight_learner_awr_weight_mean`, `foresight_learner_awr_clip_fraction`.
@@ -73,6 +75,7 @@ impl LearnerMetrics {
             step: base.int_gauge("foresight_learner_train_step", "The trainer's step (restored on resume)"),
             start_step: base.int_gauge("foresight_learner_start_step", "The trainer's step when this process built or restored it (the checkpoint's step on a resume)"),
             steps_per_s: base.gauge("foresight_learner_train_steps_per_second", "Gradient steps per second (last status period)"),
+            learning_rate: base.gauge("foresight_learner_learning_rate", "Learning rate of the last step (its schedule: warm-up, then cosine over steps or over schedule_seconds)"),
             loss: base.gauge_vec("foresight_learner_loss", "Loss of the last step by component", &["component"]),
             weight_mean: base.gauge("foresight_learner_awr_weight_mean", "Mean AWR weight of the last batch"),
             clip_fraction: base.gauge("foresight_learner_awr_clip_fraction", "Fraction of AWR weights at the clip M"),
@@ -108,6 +111,7 @@ impl LearnerMetrics {
     fn record(&self, s: &StepStats) {
         self.steps.inc();
         self.step.set(s.step as i64);
+        self.learning_rate.set(s.learning_rate as f64);
         self.loss.with_label_values(&["total"]).set(s.loss as f64);
         self.loss
             .with_label_values(&["action"])
@@ -214,6 +218,7 @@ pub fn prepare(
         trainer.config.tasks
     );
     let mut trainer = trainer;
+    trainer.set_train_threads(cfg.train_threads);
     if trainer.step < cfg.offline_steps && !offline.is_empty() {
         let remaining = cfg.offline_steps - trainer.step;
         tracing::info!(
@@ -470,6 +475,8 @@ pub fn run(
         consumed = upto;
     }
     let mut skips_in_a_row = 0u32;
+    // When the first online step was taken (`schedule_seconds`' clock).
+    let mut online_clock: Option<Instant> = None;
     let started = Instant::now();
     let mut last_status = (Instant::now(), trainer.step);
     let publish_floor = Duration::from_secs_f64(cfg.publish_min_interval_s);
@@ -498,6 +505,10 @@ pub fn run(
         let finite = batch.obs.iter().all(|v| v.is_finite())
             && batch.actions.iter().all(|v| v.is_finite())
             && batch.y.iter().all(|v| v.is_finite());
+        if cfg.schedule_seconds > 0.0 {
+            let clock = *online_clock.get_or_insert_with(Instant::now);
+            trainer.schedule_progress = Some(clock.elapsed().as_secs_f64() / cfg.schedule_seconds);
+        }
         let stats = if finite {
             trainer.train_step(&batch).map_err(|e| ("train_error", e))
         } else {
@@ -528,6 +539,7 @@ pub fn run(
                                 t.step
                             );
                             trainer = t;
+                            trainer.set_train_threads(cfg.train_threads);
                             metrics.restores.inc();
                         }
                         Err(e) => tracing::error!("cannot restore the trainer: {e:#}"),

@@ -71,19 +71,33 @@ fn main() {
 
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let batches: Vec<Batch> = (0..8).map(|_| batch(&config, &mut rng, 128)).collect();
-    let variants: Vec<(String, PolicyConfig)> = vec![
-        ("bc".into(), config.clone().with_objective(Method::Bc)),
+    // (name, config, threads one step splits its batch over: Trainer::set_train_threads).
+    let variants: Vec<(String, PolicyConfig, usize)> = vec![
+        ("bc".into(), config.clone().with_objective(Method::Bc), 1),
+        (
+            "bc, 2 train threads".into(),
+            config.clone().with_objective(Method::Bc),
+            2,
+        ),
         (
             "filtered_bc".into(),
             config.clone().with_objective(Method::FilteredBc),
+            1,
         ),
         (
             "coupled".into(),
             config.clone().with_objective(Method::Coupled),
+            1,
         ),
         (
             "decoupled".into(),
             config.clone().with_objective(Method::Decoupled),
+            1,
+        ),
+        (
+            "decoupled, 2 train threads".into(),
+            config.clone().with_objective(Method::Decoupled),
+            2,
         ),
         (
             "decoupled_nfe20_baseline".into(),
@@ -91,6 +105,7 @@ fn main() {
                 .clone()
                 .with_objective(Method::Decoupled)
                 .with_baseline_nfe(20),
+            1,
         ),
     ];
     println!("\n| loss mode | train steps/s (batch 128) | ms/step (median) |\n|---|---|---|");
@@ -98,7 +113,11 @@ fn main() {
     // Interleave the variants round by round so machine noise hits all of them alike.
     let mut trainers: Vec<Trainer> = variants
         .iter()
-        .map(|(_, c)| Trainer::new(c.clone(), Normalizer::identity(OBS_DIM, ACTION_DIM)).unwrap())
+        .map(|(_, c, threads)| {
+            let mut t = Trainer::new(c.clone(), Normalizer::identity(OBS_DIM, ACTION_DIM)).unwrap();
+            t.set_train_threads(*threads);
+            t
+        })
         .collect();
     let mut times: Vec<Vec<f64>> = vec![vec![]; variants.len()];
     for round in 0..(warmup + train_steps) {
@@ -110,7 +129,7 @@ fn main() {
             }
         }
     }
-    for ((name, _), t) in variants.iter().zip(times) {
+    for ((name, _, _), t) in variants.iter().zip(times) {
         let m = median(t);
         rates.insert(name.clone(), 1.0 / m);
         println!("| {name} | {:.2} | {:.1} |", 1.0 / m, m * 1e3);
@@ -119,6 +138,11 @@ fn main() {
         "\nratio decoupled / bc (time per step): {:.3}   nfe20-baseline / bc: {:.3}",
         rates["bc"] / rates["decoupled"],
         rates["bc"] / rates["decoupled_nfe20_baseline"]
+    );
+    println!(
+        "speed-up of 2 train threads: bc {:.2}x, decoupled {:.2}x",
+        rates["bc, 2 train threads"] / rates["bc"],
+        rates["decoupled, 2 train threads"] / rates["decoupled"]
     );
 
     let policy = trainers.pop().unwrap().policy();

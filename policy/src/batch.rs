@@ -358,6 +358,33 @@ impl Batch {
         }
     }
 
+    /// Rows `rows` of this batch, every per-chunk field cut alike.
+    pub fn rows(&self, rows: std::ops::Range<usize>) -> Batch {
+        let per_row = |v: &[f32]| -> Vec<f32> {
+            if v.is_empty() {
+                Vec::new()
+            } else {
+                let width = v.len() / self.size.max(1);
+                v[rows.start * width..rows.end * width].to_vec()
+            }
+        };
+        Batch {
+            size: rows.len(),
+            obs: per_row(&self.obs),
+            entry_obs: per_row(&self.entry_obs),
+            task: self.task[rows.clone()].to_vec(),
+            actions: per_row(&self.actions),
+            y: per_row(&self.y),
+            success: per_row(&self.success),
+            demonstration: per_row(&self.demonstration),
+            trained_steps: if self.trained_steps.is_empty() {
+                Vec::new()
+            } else {
+                self.trained_steps[rows].to_vec()
+            },
+        }
+    }
+
     /// Concatenates batches (for mixing offline and online data).
     pub fn concat(parts: Vec<Batch>) -> Batch {
         let mut out = Batch {

@@ -406,9 +406,16 @@ impl PolicyConfig {
         if self.decay_steps == 0 {
             return lr;
         }
-        let progress = ((step - self.warmup_steps) as f64 / self.decay_steps as f64).min(1.0);
+        self.learning_rate_at_progress((step - self.warmup_steps) as f64 / self.decay_steps as f64)
+    }
+
+    /// The learning rate at `progress` (0 to 1, clamped) through the cosine decay to
+    /// `min_lr_ratio * learning_rate`: a schedule measured in something other than steps (the
+    /// online learner's wall clock, `schedule_seconds`).
+    pub fn learning_rate_at_progress(&self, progress: f64) -> f64 {
+        let progress = progress.clamp(0.0, 1.0);
         let cosine = 0.5 * (1.0 + (std::f64::consts::PI * progress).cos());
-        lr * (self.min_lr_ratio + (1.0 - self.min_lr_ratio) * cosine)
+        self.learning_rate * (self.min_lr_ratio + (1.0 - self.min_lr_ratio) * cosine)
     }
 
     /// Reads a config from JSON written by this or an older build: keys it named otherwise
@@ -540,6 +547,13 @@ mod tests {
         // Warm-up only: constant afterwards.
         let w = config().with_warmup_steps(4);
         assert!(close(w.learning_rate_at(1), 5e-4) && close(w.learning_rate_at(500), 1e-3));
+        // The same cosine measured in progress (a wall clock), clamped to [0, 1].
+        assert!(close(
+            c.learning_rate_at_progress(0.5),
+            c.learning_rate_at(60)
+        ));
+        assert!(close(c.learning_rate_at_progress(-1.0), 1e-3));
+        assert!(close(c.learning_rate_at_progress(3.0), 1e-4));
     }
 
     #[test]

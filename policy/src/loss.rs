@@ -148,6 +148,24 @@ fn reduce_scalar(action: Tensor<1>, potential: Tensor<1>) -> LossTerms {
     }
 }
 
+/// The share of the whole batch's loss that a shard of it (rows `shard_success.len()` of
+/// `batch_rows`) computes as its own loss, so the shards' gradients add up to the batch's:
+/// its fraction of the rows for the batch means, of the successful episodes' chunks for
+/// filtered BC (whose action term is normalized by their count).
+pub fn shard_share(
+    objective: Method,
+    shard_success: &[f32],
+    batch_successes: f32,
+    batch_rows: usize,
+) -> f32 {
+    match objective {
+        Method::FilteredBc if batch_successes > 0.0 => {
+            shard_success.iter().sum::<f32>() / batch_successes
+        }
+        _ => shard_success.len() as f32 / batch_rows as f32,
+    }
+}
+
 /// Dispatches on the configured objective. `w` is required for the weighted objectives,
 /// `success_mask` for filtered BC. IDQL's and FQL's flows are BC flows
 /// ([`Method::flow_objective`]).

@@ -14,7 +14,7 @@ use crate::model::{Context, VelocityField};
 use crate::normalize::Normalizer;
 use crate::sampler::Policy;
 use burn::optim::grad_clipping::GradientClippingConfig;
-use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{AdamWConfig, GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -57,6 +57,13 @@ pub struct Trainer {
     /// Updates the weights' EMA has averaged (its warm-up runs on this, not on `step`): 0 for a
     /// fresh trainer, [`crate::checkpoint::WARM_EMA_AGE`] for one fine-tuned from a base.
     pub ema_age: u64,
+    /// Threads one training step splits its batch over (1: the whole batch on the caller's
+    /// thread); see [`Trainer::set_train_threads`].
+    pub train_threads: usize,
+    /// Where the learning rate stands in its cosine decay when the decay is not counted in
+    /// steps (0 to 1, after the warm-up's steps; `None`: `PolicyConfig::learning_rate_at(step)`).
+    /// The online learner sets it from its wall clock (`schedule_seconds`).
+    pub schedule_progress: Option<f64>,
     pub device: Device,
     /// State of the program driving the trainer (e.g. the learner's replay position), saved
     /// and restored with the checkpoint.
@@ -159,10 +166,18 @@ impl Trainer {
             ema,
             step: 0,
             ema_age: 0,
+            train_threads: 1,
+            schedule_progress: None,
             device,
             extra: serde_json::Value::Null,
             config,
         })
+    }
+
+    /// Splits every training step's batch over `threads` threads (at least 1), each with a
+    /// replica of the weights; the gradients are the whole batch's up to float rounding.
+    pub fn set_train_threads(&mut self, threads: usize) {
+        self.train_threads = threads.max(1);
     }
 
     fn autodiff_device(&self) -> Device {
@@ -245,134 +260,101 @@ impl Trainer {
             "batch shape does not match the policy (B={b}, H={h}, d_a={da}, obs_dim={})",
             cfg.obs_dim
         );
-        let mode = cfg.objective;
-        let (tau, clip_m, baseline_nfe) = (cfg.tau, cfg.clip_m, cfg.baseline_nfe);
-        let with_potential = mode.has_potential();
+        let clip_m = cfg.clip_m;
 
-        // Endpoint x1 = [a ; s] with the broadcast stage target s1 = y 1_H (Eq. 8, 10). The
-        // BC-style modes have no potential: their slot is 0 in x1 and in the noise, so x_sigma
-        // carries nothing of y into the trunk (and inference holds it at 0 too). A read-out
-        // potential starts at 0 too (no noise), and the trunk never reads its slot.
-        // A chunk's steps past its `trained_steps` are never read: they hold its last trained
-        // action (as a chunk past an episode's end does), so x_sigma carries nothing of them,
-        // and the action term is masked there (below).
-        let mut x1 = Vec::with_capacity(b * h * t);
-        for i in 0..b {
-            let trained = batch
-                .trained_steps
-                .get(i)
-                .map_or(h, |&n| (n as usize).clamp(1, h));
-            for k in 0..h {
-                let k = k.min(trained - 1);
-                let a = &batch.actions[(i * h + k) * da..(i * h + k + 1) * da];
-                x1.extend_from_slice(a);
-                x1.push(if with_potential { batch.y[i] } else { 0.0 });
-            }
-        }
-        // Where the potential starts (noise, or 0 without one or when read out) is
-        // `flow_start`'s rule, applied to this noise below and inside the baseline pass.
+        // The noise x0 and the flow times for the whole batch, drawn in one order whatever the
+        // threads, so a seed fixes the step.
         let x0: Vec<f32> = (0..b * h * t)
             .map(|_| self.rng.sample::<f32, _>(StandardNormal))
             .collect();
         let sigma = self.draw_sigma(b);
 
-        // One-step baseline V_hat from x0 (Eq. 13, 14), advantage (Eq. 11), weight (Eq. 15):
-        // computed without autodiff, so no gradient can flow through it.
-        let mut clipped = None;
-        let (weights, v_hat) = if mode.uses_baseline() {
-            let plain = self.device.clone();
-            let net = match &self.ema {
+        // Data parallelism: each thread runs the step on its own rows with its own replica of
+        // the weights (fresh leaves of the tape, so the shards' graphs stay apart), and the
+        // gradients add up to the whole batch's. burn's CPU backend runs each op on one thread.
+        let shards = self.train_threads.clamp(1, b);
+        let rows_per_shard = b.div_ceil(shards);
+        let batch_successes: f32 = batch.success.iter().sum();
+        let shard = |rows: std::ops::Range<usize>, model: VelocityField| ShardInputs {
+            config: self.config.clone(),
+            baseline_net: match &self.ema {
                 Some(ema) => ema.clone(),
                 None => self.model.valid(),
-            };
-            // At the chunk's own state (the paper) or where its stage attempt began.
-            let ctx = Context::from_host(
-                batch.baseline_obs(self.config.baseline_state).to_vec(),
-                batch.task.clone(),
-                &plain,
-            );
-            let x0p = Tensor::<3>::from_data(TensorData::new(x0.clone(), [b, h, t]), &plain);
-            let cond = net.encode(&ctx);
-            let v_hat = baseline_value(boundary_estimate(&net, x0p, cond, baseline_nfe));
-            let y = Tensor::<1>::from_data(TensorData::new(batch.y.clone(), [b]), &plain);
-            let w = awr_weight(advantage(y, v_hat.clone()), tau, clip_m);
-            // The clip fraction of the weights before normalization moves them off M (read
-            // back here only then; otherwise from the final weights below).
-            if self.config.weight_normalization != WeightNormalization::None {
-                let raw = w.clone().into_data().try_into_vec::<f32>()?;
-                clipped = Some(clip_fraction(&raw, clip_m));
-            }
-            let w = normalize_weights(
-                w,
-                v_hat.clone(),
-                self.config.weight_normalization,
-                tau,
-                clip_m,
-            );
-            (
-                Some(w.into_data().try_into_vec::<f32>()?),
-                Some(v_hat.into_data().try_into_vec::<f32>()?),
-            )
-        } else {
-            (None, None)
-        };
-
-        // The random-time CFM regression (Eq. 4, 16) on the autodiff device.
-        let dev = self.autodiff_device();
-        let ctx = context_tensors(batch, &dev);
-        let x0 = flow_start(
-            &self.model,
-            Tensor::<3>::from_data(TensorData::new(x0, [b, h, t]), &dev),
-            with_potential,
-        );
-        let x1 = Tensor::<3>::from_data(TensorData::new(x1, [b, h, t]), &dev);
-        let sigma = Tensor::<1>::from_data(TensorData::new(sigma, [b]), &dev);
-        let x_sigma = interpolate(x0.clone(), x1.clone(), sigma.clone());
-        let u = cfm_target(x0, x1);
-        let v = self.model.forward(x_sigma, sigma, &ctx);
-        let (v, u) = match trained_steps_mask(batch, h, t)? {
-            Some(m) => {
-                let m = Tensor::<3>::from_data(TensorData::new(m, [b, h, t]), &dev);
-                (v * m.clone(), u * m)
-            }
-            None => (v, u),
-        };
-        let (mut err_a, mut err_s) = velocity_errors(v, u);
-        if let Some(sw) = sample_weights {
-            err_a = err_a * Tensor::<1>::from_data(TensorData::new(sw.to_vec(), [b]), &dev);
-        }
-        let (demonstration_action, rollout_weight) = (
-            self.config.demonstration_action_weight,
-            self.config.rollout_action_weight,
-        );
-        if demonstration_action < 1.0 || rollout_weight < 1.0 {
-            let share = source_weights(
-                &batch.demonstration,
+            },
+            plain: self.device.clone(),
+            share: crate::loss::shard_share(
+                self.config.objective,
+                &batch.success[rows.clone()],
+                batch_successes,
                 b,
-                demonstration_action,
-                rollout_weight,
-            )?;
-            err_a = err_a * Tensor::<1>::from_data(TensorData::new(share, [b]), &dev);
-        }
-        let demonstration_weight = self.config.demonstration_potential_weight;
-        if demonstration_weight < 1.0 {
-            let share = source_weights(&batch.demonstration, b, demonstration_weight, 1.0)?;
-            err_s = err_s * Tensor::<1>::from_data(TensorData::new(share, [b]), &dev);
-        }
-        let w = weights
-            .as_ref()
-            .map(|w| Tensor::<1>::from_data(TensorData::new(w.clone(), [b]), &dev));
-        let success = Tensor::<1>::from_data(TensorData::new(batch.success.clone(), [b]), &dev);
-        let terms = loss_for_objective(mode, err_a, err_s, w, success);
+            ),
+            batch: batch.rows(rows.clone()),
+            x0: x0[rows.start * h * t..rows.end * h * t].to_vec(),
+            sigma: sigma[rows.clone()].to_vec(),
+            sample_weights: sample_weights.map(|w| w[rows.clone()].to_vec()),
+            model,
+        };
+        let ranges: Vec<_> = (0..shards)
+            .map(|i| i * rows_per_shard..((i + 1) * rows_per_shard).min(b))
+            .filter(|r| !r.is_empty())
+            .collect();
+        let outputs: Vec<ShardOutput> = if ranges.len() == 1 {
+            vec![shard_step(shard(0..b, self.model.clone()))?]
+        } else {
+            let dev = self.autodiff_device();
+            let inputs: Vec<ShardInputs> = ranges
+                .iter()
+                .enumerate()
+                .map(|(i, r)| {
+                    let model = if i == 0 {
+                        self.model.clone()
+                    } else {
+                        self.model.clone().fork(&dev)
+                    };
+                    shard(r.clone(), model)
+                })
+                .collect();
+            std::thread::scope(|scope| {
+                let mut inputs = inputs.into_iter();
+                let first = inputs.next().expect("at least one shard");
+                let others: Vec<_> = inputs
+                    .map(|input| scope.spawn(move || shard_step(input)))
+                    .collect();
+                let mut outputs = vec![shard_step(first)];
+                outputs.extend(others.into_iter().map(|handle| {
+                    handle
+                        .join()
+                        .unwrap_or_else(|_| Err(anyhow::anyhow!("a training shard panicked")))
+                }));
+                outputs.into_iter().collect::<anyhow::Result<Vec<_>>>()
+            })?
+        };
 
-        let loss = terms.total.clone().into_scalar_f32()?;
+        let mut accumulator = GradientsAccumulator::<VelocityField>::new();
+        let (mut loss, mut action_loss, mut potential_loss) = (0.0f32, 0.0f32, 0.0f32);
+        let (mut weights, mut v_hat, mut raw_weights) = (Vec::new(), Vec::new(), Vec::new());
+        for out in outputs {
+            accumulator.accumulate(&self.model, out.grads);
+            loss += out.loss;
+            action_loss += out.action_loss;
+            potential_loss += out.potential_loss;
+            weights.extend(out.weights);
+            v_hat.extend(out.v_hat);
+            raw_weights.extend(out.raw_weights);
+        }
         anyhow::ensure!(
             loss.is_finite(),
             "training loss became non-finite at step {}",
             self.step
         );
-        let grads = GradientsParams::from_grads(terms.total.backward(), &self.model);
-        let lr = self.config.learning_rate_at(self.step);
+        let grads = accumulator.grads();
+        // The warm-up counts steps either way.
+        let lr = match self.schedule_progress {
+            Some(progress) if self.step >= self.config.warmup_steps => {
+                self.config.learning_rate_at_progress(progress)
+            }
+            _ => self.config.learning_rate_at(self.step),
+        };
         self.model = self.optimizer.step(lr, self.model.clone(), grads);
         if let (BaselineSource::Ema { decay }, Some(ema)) = (self.config.baseline, self.ema.take())
         {
@@ -398,32 +380,192 @@ impl Trainer {
                 sel.iter().sum::<f32>() / sel.len() as f32
             }
         };
-        let (mean_weight, clip) = match &weights {
-            Some(w) => (
-                mean_of(w, &|_| true),
-                clipped.unwrap_or_else(|| clip_fraction(w, clip_m)),
-            ),
-            None => (1.0, 0.0),
+        let uses_baseline = self.config.objective.uses_baseline();
+        let (mean_weight, clip) = if uses_baseline {
+            let clip = if raw_weights.is_empty() {
+                clip_fraction(&weights, clip_m)
+            } else {
+                clip_fraction(&raw_weights, clip_m)
+            };
+            (mean_of(&weights, &|_| true), clip)
+        } else {
+            (1.0, 0.0)
         };
-        let (pf, ps) = match &v_hat {
-            Some(v) => (
-                mean_of(v, &|i| batch.y[i] < 0.5),
-                mean_of(v, &|i| batch.y[i] >= 0.5),
-            ),
-            None => (f32::NAN, f32::NAN),
+        let (pf, ps) = if uses_baseline {
+            (
+                mean_of(&v_hat, &|i| batch.y[i] < 0.5),
+                mean_of(&v_hat, &|i| batch.y[i] >= 0.5),
+            )
+        } else {
+            (f32::NAN, f32::NAN)
         };
         Ok(StepStats {
             step: self.step,
             learning_rate: lr as f32,
             loss,
-            action_loss: terms.action.into_scalar_f32()?,
-            potential_loss: terms.potential.into_scalar_f32()?,
+            action_loss,
+            potential_loss,
             mean_weight,
             clip_fraction: clip,
             potential_on_failures: pf,
             potential_on_successes: ps,
         })
     }
+}
+
+/// One shard of a training step: its rows of the batch with their pre-drawn noise and times,
+/// and what it needs of the trainer, owned so that it can run on a thread of its own.
+struct ShardInputs {
+    config: PolicyConfig,
+    /// theta_old for the one-step baseline (plain device).
+    baseline_net: VelocityField,
+    plain: Device,
+    /// The weights this shard differentiates (the trainer's own, or a fork of them).
+    model: VelocityField,
+    batch: Batch,
+    x0: Vec<f32>,
+    sigma: Vec<f32>,
+    sample_weights: Option<Vec<f32>>,
+    /// This shard's share of the whole batch's loss (`loss::shard_share`).
+    share: f32,
+}
+
+/// A shard's gradients and its shares of the loss terms; the weights and baselines of its rows.
+struct ShardOutput {
+    grads: GradientsParams,
+    loss: f32,
+    action_loss: f32,
+    potential_loss: f32,
+    weights: Vec<f32>,
+    v_hat: Vec<f32>,
+    /// The weights before normalization (only when `weight_normalization` moves them).
+    raw_weights: Vec<f32>,
+}
+
+/// Algorithm 1 on one shard's rows, up to the gradients: endpoint, path, one-step baseline,
+/// advantage, AWR weight, velocity, loss.
+fn shard_step(input: ShardInputs) -> anyhow::Result<ShardOutput> {
+    let ShardInputs {
+        config: cfg,
+        baseline_net: net,
+        plain,
+        model,
+        batch,
+        x0,
+        sigma,
+        sample_weights,
+        share,
+    } = input;
+    let (b, h, da, t) = (batch.size, cfg.horizon, cfg.action_dim, cfg.token_dim());
+    let mode = cfg.objective;
+    let (tau, clip_m, baseline_nfe) = (cfg.tau, cfg.clip_m, cfg.baseline_nfe);
+    let with_potential = mode.has_potential();
+
+    // Endpoint x1 = [a ; s] with the broadcast stage target s1 = y 1_H (Eq. 8, 10). The
+    // BC-style modes have no potential: their slot is 0 in x1 and in the noise, so x_sigma
+    // carries nothing of y into the trunk (and inference holds it at 0 too). A read-out
+    // potential starts at 0 too (no noise), and the trunk never reads its slot.
+    // A chunk's steps past its `trained_steps` are never read: they hold its last trained
+    // action (as a chunk past an episode's end does), so x_sigma carries nothing of them,
+    // and the action term is masked there (below).
+    let mut x1 = Vec::with_capacity(b * h * t);
+    for i in 0..b {
+        let trained = batch
+            .trained_steps
+            .get(i)
+            .map_or(h, |&n| (n as usize).clamp(1, h));
+        for k in 0..h {
+            let k = k.min(trained - 1);
+            let a = &batch.actions[(i * h + k) * da..(i * h + k + 1) * da];
+            x1.extend_from_slice(a);
+            x1.push(if with_potential { batch.y[i] } else { 0.0 });
+        }
+    }
+
+    // One-step baseline V_hat from x0 (Eq. 13, 14), advantage (Eq. 11), weight (Eq. 15):
+    // computed without autodiff, so no gradient can flow through it. Where the potential
+    // starts (noise, or 0 without one or when read out) is `flow_start`'s rule, applied to
+    // this noise inside the baseline pass and below.
+    let (mut weights, mut v_hats, mut raw_weights) = (Vec::new(), Vec::new(), Vec::new());
+    if mode.uses_baseline() {
+        // At the chunk's own state (the paper) or where its stage attempt began.
+        let ctx = Context::from_host(
+            batch.baseline_obs(cfg.baseline_state).to_vec(),
+            batch.task.clone(),
+            &plain,
+        );
+        let x0p = Tensor::<3>::from_data(TensorData::new(x0.clone(), [b, h, t]), &plain);
+        let cond = net.encode(&ctx);
+        let v_hat = baseline_value(boundary_estimate(&net, x0p, cond, baseline_nfe));
+        let y = Tensor::<1>::from_data(TensorData::new(batch.y.clone(), [b]), &plain);
+        let w = awr_weight(advantage(y, v_hat.clone()), tau, clip_m);
+        // The clip fraction of the weights before normalization moves them off M.
+        if cfg.weight_normalization != WeightNormalization::None {
+            raw_weights = w.clone().into_data().try_into_vec::<f32>()?;
+        }
+        let w = normalize_weights(w, v_hat.clone(), cfg.weight_normalization, tau, clip_m);
+        weights = w.into_data().try_into_vec::<f32>()?;
+        v_hats = v_hat.into_data().try_into_vec::<f32>()?;
+    }
+
+    // The random-time CFM regression (Eq. 4, 16) on the autodiff device.
+    let dev = plain.clone().autodiff();
+    let ctx = context_tensors(&batch, &dev);
+    let x0 = flow_start(
+        &model,
+        Tensor::<3>::from_data(TensorData::new(x0, [b, h, t]), &dev),
+        with_potential,
+    );
+    let x1 = Tensor::<3>::from_data(TensorData::new(x1, [b, h, t]), &dev);
+    let sigma = Tensor::<1>::from_data(TensorData::new(sigma, [b]), &dev);
+    let x_sigma = interpolate(x0.clone(), x1.clone(), sigma.clone());
+    let u = cfm_target(x0, x1);
+    let v = model.forward(x_sigma, sigma, &ctx);
+    let (v, u) = match trained_steps_mask(&batch, h, t)? {
+        Some(m) => {
+            let m = Tensor::<3>::from_data(TensorData::new(m, [b, h, t]), &dev);
+            (v * m.clone(), u * m)
+        }
+        None => (v, u),
+    };
+    let (mut err_a, mut err_s) = velocity_errors(v, u);
+    if let Some(sw) = sample_weights {
+        err_a = err_a * Tensor::<1>::from_data(TensorData::new(sw, [b]), &dev);
+    }
+    let (demonstration_action, rollout_weight) =
+        (cfg.demonstration_action_weight, cfg.rollout_action_weight);
+    if demonstration_action < 1.0 || rollout_weight < 1.0 {
+        let share = source_weights(
+            &batch.demonstration,
+            b,
+            demonstration_action,
+            rollout_weight,
+        )?;
+        err_a = err_a * Tensor::<1>::from_data(TensorData::new(share, [b]), &dev);
+    }
+    let demonstration_weight = cfg.demonstration_potential_weight;
+    if demonstration_weight < 1.0 {
+        let share = source_weights(&batch.demonstration, b, demonstration_weight, 1.0)?;
+        err_s = err_s * Tensor::<1>::from_data(TensorData::new(share, [b]), &dev);
+    }
+    let w = mode
+        .uses_baseline()
+        .then(|| Tensor::<1>::from_data(TensorData::new(weights.clone(), [b]), &dev));
+    let success = Tensor::<1>::from_data(TensorData::new(batch.success.clone(), [b]), &dev);
+    let terms = loss_for_objective(mode, err_a, err_s, w, success);
+
+    let total = terms.total.mul_scalar(share);
+    let loss = total.clone().into_scalar_f32()?;
+    let grads = GradientsParams::from_grads(total.backward(), &model);
+    Ok(ShardOutput {
+        grads,
+        loss,
+        action_loss: share * terms.action.into_scalar_f32()?,
+        potential_loss: share * terms.potential.into_scalar_f32()?,
+        weights,
+        v_hat: v_hats,
+        raw_weights,
+    })
 }
 
 trait ScalarF32 {

@@ -507,3 +507,27 @@ fn the_action_term_ignores_untrained_steps() {
         assert_ne!(a, b, "{mode:?}: the trained step must reach the loss");
     }
 }
+
+#[test]
+fn a_schedule_measured_in_progress_sets_the_steps_rate_after_the_warm_up() {
+    let config = tiny_config(Method::Bc)
+        .with_warmup_steps(2)
+        .with_min_lr_ratio(0.1);
+    let mut trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut rates = Vec::new();
+    for progress in [1.0, 1.0, 0.0, 0.5, 1.0, 2.0] {
+        trainer.schedule_progress = Some(progress);
+        let batch = mixture_batch(&mut rng, 16, config.horizon, |c| c);
+        rates.push(trainer.train_step(&batch).unwrap().learning_rate as f64);
+    }
+    let close = |a: f64, b: f64| (a - b).abs() < 1e-9;
+    // Steps 0 and 1 warm up whatever the progress; then the cosine at the progress given.
+    assert!(
+        close(rates[0], 0.5e-3) && close(rates[1], 1e-3),
+        "{rates:?}"
+    );
+    assert!(close(rates[2], 1e-3), "{rates:?}");
+    assert!(close(rates[3], 0.55e-3), "{rates:?}");
+    assert!(close(rates[4], 1e-4) && close(rates[5], 1e-4), "{rates:?}");
+}

@@ -25,6 +25,10 @@ pub struct PretrainArgs {
     /// Tasks demonstrated (repeatable; default: all five).
     #[arg(long = "task")]
     pub tasks: Vec<String>,
+    /// Threads each training step splits its batch over (1.27x faster at 2 on 2 cores,
+    /// docs/benchmarks.md; the base then differs from a 1-thread base by float rounding).
+    #[arg(long, default_value_t = 1)]
+    pub train_threads: usize,
     /// Pretrain again even when `--out` holds a base with these settings.
     #[arg(long)]
     pub force: bool,
@@ -34,6 +38,7 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
     let mut settings = PretrainSettings {
         steps: args.steps,
         experts_per_task: args.expert,
+        train_threads: args.train_threads,
         ..PretrainSettings::default()
     };
     if let Some(b) = args.batch_size {

@@ -595,6 +595,10 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
         learner_cfg.run_dir.display().to_string(),
         s("--offline-steps"),
         args.offline_steps.to_string(),
+        // The recipe's cosine (`model.min_lr_ratio`) spans the online minutes, however many
+        // steps this machine makes in them.
+        s("--set"),
+        format!("schedule_seconds={:.1}", args.minutes * 60.0),
     ]);
     if let Some(init) = &learner_cfg.init_checkpoint {
         // It resumes from the checkpoint just written; the base only matters without one.
