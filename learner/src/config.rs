@@ -158,6 +158,17 @@ impl BaselineSettings {
     }
 }
 
+/// How the learner splits each batch between the offline dataset and the online replay.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OnlineMixing {
+    /// `online_fraction` of every batch from the online chunks as soon as there is one.
+    Fixed,
+    /// Every chunk drawn alike from the offline and online chunks together, the online share
+    /// capped at `online_fraction`: the first few online episodes are not half of every batch.
+    Proportional,
+}
+
 /// The default byte bound of the replay log (64 GiB).
 pub const DEFAULT_REPLAY_MAX_BYTES: u64 = 64 << 30;
 
@@ -191,8 +202,11 @@ pub struct LearnerConfig {
     /// of over `model.decay_steps` steps, so a timed run (`foresight up --minutes`) ends at
     /// the floor whatever the machine's speed. 0: counted in steps.
     pub schedule_seconds: f64,
-    /// Fraction of each batch drawn from online (replay) data once there is any.
+    /// Fraction of each batch drawn from online (replay) data once there is any (with
+    /// `online_mixing = "proportional"`, the most it may reach).
     pub online_fraction: f64,
+    /// `fixed` or `proportional` ([`OnlineMixing`]).
+    pub online_mixing: OnlineMixing,
     /// Publish weights every this many steps.
     pub publish_every: u64,
     /// And at most once per this many seconds: a version is megabytes to every actor, and a
@@ -251,6 +265,7 @@ impl Default for LearnerConfig {
             train_threads: 1,
             schedule_seconds: 0.0,
             online_fraction: 0.5,
+            online_mixing: OnlineMixing::Fixed,
             publish_every: 25,
             publish_min_interval_s: 1.0,
             checkpoint_every: 100,

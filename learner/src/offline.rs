@@ -145,6 +145,27 @@ pub fn chunk_dataset(
     Ok(data)
 }
 
+/// The fraction of a batch to draw from the online chunks: `cap` as it is (`Fixed`), or the
+/// online chunks' share of all chunks, at most `cap` (`Proportional`).
+pub fn online_share(
+    mixing: crate::config::OnlineMixing,
+    cap: f64,
+    offline_chunks: usize,
+    online_chunks: usize,
+) -> f64 {
+    match mixing {
+        crate::config::OnlineMixing::Fixed => cap,
+        crate::config::OnlineMixing::Proportional => {
+            let all = offline_chunks + online_chunks;
+            if all == 0 {
+                0.0
+            } else {
+                (online_chunks as f64 / all as f64).min(cap)
+            }
+        }
+    }
+}
+
 /// A batch mixing offline and online chunks: `online_fraction` of it from `online` when that
 /// has data, the rest from `offline`.
 pub fn mixed_batch(
@@ -192,4 +213,19 @@ pub fn pretrain(
         progress(&stats);
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::OnlineMixing;
+
+    #[test]
+    fn the_online_share_is_fixed_or_follows_the_chunks_up_to_its_cap() {
+        assert_eq!(online_share(OnlineMixing::Fixed, 0.5, 1000, 1), 0.5);
+        assert_eq!(online_share(OnlineMixing::Proportional, 0.5, 900, 100), 0.1);
+        assert_eq!(online_share(OnlineMixing::Proportional, 0.5, 100, 900), 0.5);
+        assert_eq!(online_share(OnlineMixing::Proportional, 0.5, 0, 0), 0.0);
+        assert_eq!(online_share(OnlineMixing::Proportional, 0.5, 0, 10), 0.5);
+    }
 }

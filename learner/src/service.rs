@@ -495,7 +495,12 @@ pub fn run(
             &offline,
             &online,
             cfg.batch_size,
-            cfg.online_fraction,
+            crate::offline::online_share(
+                cfg.online_mixing,
+                cfg.online_fraction,
+                offline.len(),
+                online.len(),
+            ),
             &mut trainer.rng,
         );
         if batch.size == 0 {

@@ -22,10 +22,11 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args)]
 pub struct UpArgs {
-    /// Number of actor processes (2 on this 2-core default: with 4 the learner, which shares
-    /// the cores, made 1,170 steps in 8 minutes while the actors stored 918 episodes). With
-    /// `--env remote:...`, one actor per environment server instead.
-    #[arg(long, default_value_t = 2)]
+    /// Number of actor processes. 1 on this 2-core default, so the learner has about a core:
+    /// 6,750 filtered-BC steps in 8 minutes beside one actor, 3,075 beside two, 1,170 beside
+    /// four (docs/results.md). With `--env remote:...`, one actor per environment server
+    /// instead.
+    #[arg(long, default_value_t = 1)]
     pub actors: usize,
     /// The environment: `sim` (the embedded suite) or `remote:NAME[,NAME...]`, environment
     /// servers over the Zenoh bridge (docs/env-bridge.md; examples/python/gym_env.py serves a
@@ -97,28 +98,26 @@ pub struct UpArgs {
     pub recipe: Option<PathBuf>,
 }
 
-/// The learner settings `up` fine-tunes the base with, the best measured on suite v6
-/// offline (docs/results.md, "three design knobs, measured"): the potential in its own trunk, so the
-/// base's actions stay as they were and best-of-K ranks them; the actions learn from the
-/// demonstrations only (imitating the policy's own rollouts, even the successful ones,
-/// lowered SR); tau 10; Eq. 15's weights as they are (`weight_normalization = "none"`, as
-/// measured; the learner's default `success` is measured offline only, docs/results.md); a
-/// constant 1e-4. On v12 three other online recipes (AWR at tau 0.1 and filtered BC at 1e-3 and
-/// 3e-4) did no better in 8 minutes (docs/results.md, "`up`'s online recipe on v12"); `--recipe`
-/// runs another. Written to `<run>/learner.toml` and given to the
-/// learner as its config file, so `FORESIGHT_LEARNER__*` variables still override each key;
-/// with `FORESIGHT_CONFIG` set, that file is used instead. The base itself is pretrained with
-/// the learner's defaults either way.
+/// The learner settings `up` fine-tunes the base with, the only one of seven recipes measured
+/// on v12 whose "after" rose above its "before" (docs/results.md, "`up`'s online recipe on
+/// v12"): filtered BC (the actions learn from the successful episodes' chunks and the
+/// demonstrations'; the potential, on its own trunk, is not trained, so best-of-K picks among
+/// K samples of the flow), from 1e-3 down a cosine to 1e-4 over the online minutes
+/// (`schedule_seconds`, which `up` sets to `--minutes`), the online chunks drawn in proportion
+/// to their count (`online_mixing = "proportional"`: the first online episodes are not half of
+/// every batch). Written to `<run>/learner.toml` and given to the learner as its config file,
+/// so `FORESIGHT_LEARNER__*` variables still override each key; with `FORESIGHT_CONFIG` set,
+/// that file is used instead; `--recipe` runs another. The base itself is pretrained with the
+/// learner's defaults either way.
 pub const FINE_TUNE_RECIPE: &str = "\
 # foresight up's fine-tuning recipe (FORESIGHT_LEARNER__* variables override it)
-fine_tune_learning_rate = 1e-4
+fine_tune_learning_rate = 1e-3
+online_mixing = \"proportional\"
 
 [model]
+objective = \"filtered_bc\"
 potential_coupling = \"separate\"
-rollout_action_weight = 0.0
-tau = 10.0
-weight_normalization = \"none\"
-min_lr_ratio = 1.0
+min_lr_ratio = 0.1
 ";
 
 fn free_port() -> anyhow::Result<u16> {
@@ -808,12 +807,13 @@ mod tests {
             m.potential_coupling,
             foresight_policy::PotentialCoupling::Separate
         );
+        assert_eq!(m.objective, foresight_policy::Method::FilteredBc);
+        assert_eq!(m.min_lr_ratio, 0.1);
+        assert_eq!(cfg.fine_tune_learning_rate, 1e-3);
         assert_eq!(
-            m.weight_normalization,
-            foresight_policy::WeightNormalization::None
+            cfg.online_mixing,
+            foresight_learner::config::OnlineMixing::Proportional
         );
-        assert_eq!((m.tau, m.rollout_action_weight), (10.0, 0.0));
-        assert_eq!(cfg.fine_tune_learning_rate, 1e-4);
     }
 
     #[test]
