@@ -62,11 +62,7 @@ fn assert_same_step(method: Method, normalization: WeightNormalization, threads:
             );
         }
     }
-    let worst = serial_out
-        .iter()
-        .zip(&split_out)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let worst = max_abs_diff(&serial_out, &split_out);
     assert!(
         worst < 1e-3,
         "{method:?} at {threads} threads: the weights after five steps differ from the \
@@ -78,11 +74,7 @@ fn assert_same_step(method: Method, normalization: WeightNormalization, threads:
         let trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
         ((), action_velocity(&trainer))
     };
-    let moved = untrained
-        .iter()
-        .zip(&serial_out)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let moved = max_abs_diff(&untrained, &serial_out);
     assert!(
         moved > 10.0 * worst.max(1e-4),
         "{method:?}: training moved the output by {moved}"

@@ -28,14 +28,6 @@ fn wgpu() -> burn::prelude::Device {
     choice.device().unwrap()
 }
 
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
-}
-
 fn agree(config: PolicyConfig) {
     let name = format!("{:?}", config.backbone);
     let mut rng = ChaCha8Rng::seed_from_u64(11);

@@ -424,11 +424,7 @@ fn action_drift_from_potential_loss_on(
         assert!(stats.potential_loss > 0.0);
     }
     let after = action_velocity(&trainer);
-    before
-        .iter()
-        .zip(&after)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f32::max)
+    max_abs_diff(&before, &after)
 }
 
 #[test]
@@ -520,11 +516,7 @@ fn a_potential_trunk_fine_tuned_from_a_joint_base_takes_over_the_bases_actions()
             .unwrap()
     };
     let (from_base, from_tuned) = (actions(&base), actions(&tuned));
-    let worst = from_base
-        .iter()
-        .zip(&from_tuned)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
+    let worst = max_abs_diff(&from_base, &from_tuned);
     assert!(
         worst < 1e-5,
         "the fine-tuned actions differ from the base's by {worst}"

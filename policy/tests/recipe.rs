@@ -259,11 +259,7 @@ fn the_weights_ema_follows_its_update_rule_and_is_what_acts() {
             *e = d * *e + (1.0 - d) * c;
         }
         let kept = flat(&parameters_of(trainer.ema_weights.as_ref().unwrap()));
-        let err = kept
-            .iter()
-            .zip(&ema)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max);
+        let err = max_abs_diff(&kept, &ema);
         assert!(err < 1e-5, "update {n}: max error {err}");
         assert_ne!(kept, current);
     }

@@ -22,10 +22,10 @@ use std::time::{Duration, Instant};
 
 #[derive(clap::Args)]
 pub struct UpArgs {
-    /// Number of actor processes. 1 on this 2-core default, so the learner has about a core:
-    /// 6,750 filtered-BC steps in 8 minutes beside one actor, 3,075 beside two, 1,170 beside
-    /// four (docs/results.md). With `--env remote:...`, one actor per environment server
-    /// instead.
+    /// Number of actor processes. 1 on this 2-core default, so the learner has about a
+    /// core: 5,375-6,750 filtered-BC steps in 8 minutes beside one actor, 3,075 beside two,
+    /// 1,170 beside four (docs/results.md). With `--env remote:...`, one actor per environment
+    /// server instead.
     #[arg(long, default_value_t = 1)]
     pub actors: usize,
     /// The environment: `sim` (the embedded suite) or `remote:NAME[,NAME...]`, environment

@@ -19,6 +19,15 @@ pub fn tiny_config(mode: Method) -> PolicyConfig {
         .with_seed(7)
 }
 
+/// The largest absolute difference between two equally long slices.
+pub fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len(), "comparing slices of different lengths");
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max)
+}
+
 pub fn identity(config: &PolicyConfig) -> Normalizer {
     Normalizer::identity(config.obs_dim, config.action_dim)
 }
