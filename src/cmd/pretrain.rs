@@ -25,7 +25,7 @@ pub struct PretrainArgs {
     /// Tasks demonstrated (repeatable; default: all five).
     #[arg(long = "task")]
     pub tasks: Vec<String>,
-    /// Threads each training step splits its batch over (1.27x faster at 2 on 2 cores,
+    /// Threads each training step splits its batch over (0.94-1.29x at 2 on 2 cores,
     /// docs/benchmarks.md; the base then differs from a 1-thread base by float rounding).
     #[arg(long, default_value_t = 1)]
     pub train_threads: usize,
