@@ -19,6 +19,7 @@ use burn::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Beta, StandardNormal};
+use std::borrow::Cow;
 
 /// What one step measured.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -276,11 +277,16 @@ impl Trainer {
         let rows_per_shard = b.div_ceil(shards);
         let batch_successes: f32 = batch.success.iter().sum();
         let shard = |rows: std::ops::Range<usize>, model: VelocityField| ShardInputs {
-            config: self.config.clone(),
-            baseline_net: match &self.ema {
-                Some(ema) => ema.clone(),
-                None => self.model.valid(),
-            },
+            config: &self.config,
+            // theta_old, read only by the objectives with a baseline.
+            baseline_net: self
+                .config
+                .objective
+                .uses_baseline()
+                .then(|| match &self.ema {
+                    Some(ema) => ema.clone(),
+                    None => self.model.valid(),
+                }),
             plain: self.device.clone(),
             share: crate::loss::shard_share(
                 self.config.objective,
@@ -288,10 +294,15 @@ impl Trainer {
                 batch_successes,
                 b,
             ),
-            batch: batch.rows(rows.clone()),
-            x0: x0[rows.start * h * t..rows.end * h * t].to_vec(),
-            sigma: sigma[rows.clone()].to_vec(),
-            sample_weights: sample_weights.map(|w| w[rows.clone()].to_vec()),
+            // The whole batch is borrowed as it is; a shard of it is cut out.
+            batch: if rows.len() == b {
+                Cow::Borrowed(batch)
+            } else {
+                Cow::Owned(batch.rows(rows.clone()))
+            },
+            x0: &x0[rows.start * h * t..rows.end * h * t],
+            sigma: &sigma[rows.clone()],
+            sample_weights: sample_weights.map(|w| &w[rows.clone()]),
             model,
         };
         let ranges: Vec<_> = (0..shards)
@@ -415,17 +426,17 @@ impl Trainer {
 
 /// One shard of a training step: its rows of the batch with their pre-drawn noise and times,
 /// and what it needs of the trainer, owned so that it can run on a thread of its own.
-struct ShardInputs {
-    config: PolicyConfig,
-    /// theta_old for the one-step baseline (plain device).
-    baseline_net: VelocityField,
+struct ShardInputs<'a> {
+    config: &'a PolicyConfig,
+    /// theta_old for the one-step baseline (plain device), for the objectives that have one.
+    baseline_net: Option<VelocityField>,
     plain: Device,
     /// The weights this shard differentiates (the trainer's own, or a fork of them).
     model: VelocityField,
-    batch: Batch,
-    x0: Vec<f32>,
-    sigma: Vec<f32>,
-    sample_weights: Option<Vec<f32>>,
+    batch: Cow<'a, Batch>,
+    x0: &'a [f32],
+    sigma: &'a [f32],
+    sample_weights: Option<&'a [f32]>,
     /// This shard's share of the whole batch's loss (`loss::shard_share`).
     share: f32,
 }
@@ -444,10 +455,10 @@ struct ShardOutput {
 
 /// Algorithm 1 on one shard's rows, up to the gradients: endpoint, path, one-step baseline,
 /// advantage, AWR weight, velocity, loss.
-fn shard_step(input: ShardInputs) -> anyhow::Result<ShardOutput> {
+fn shard_step(input: ShardInputs<'_>) -> anyhow::Result<ShardOutput> {
     let ShardInputs {
         config: cfg,
-        baseline_net: net,
+        baseline_net,
         plain,
         model,
         batch,
@@ -487,16 +498,16 @@ fn shard_step(input: ShardInputs) -> anyhow::Result<ShardOutput> {
     // starts (noise, or 0 without one or when read out) is `flow_start`'s rule, applied to
     // this noise inside the baseline pass and below.
     let (mut weights, mut v_hats, mut raw_weights) = (Vec::new(), Vec::new(), Vec::new());
-    if mode.uses_baseline() {
+    if let Some(net) = &baseline_net {
         // At the chunk's own state (the paper) or where its stage attempt began.
         let ctx = Context::from_host(
             batch.baseline_obs(cfg.baseline_state).to_vec(),
             batch.task.clone(),
             &plain,
         );
-        let x0p = Tensor::<3>::from_data(TensorData::new(x0.clone(), [b, h, t]), &plain);
+        let x0p = Tensor::<3>::from_data(TensorData::new(x0.to_vec(), [b, h, t]), &plain);
         let cond = net.encode(&ctx);
-        let v_hat = baseline_value(boundary_estimate(&net, x0p, cond, baseline_nfe));
+        let v_hat = baseline_value(boundary_estimate(net, x0p, cond, baseline_nfe));
         let y = Tensor::<1>::from_data(TensorData::new(batch.y.clone(), [b]), &plain);
         let w = awr_weight(advantage(y, v_hat.clone()), tau, clip_m);
         // The clip fraction of the weights before normalization moves them off M.
@@ -513,11 +524,11 @@ fn shard_step(input: ShardInputs) -> anyhow::Result<ShardOutput> {
     let ctx = context_tensors(&batch, &dev);
     let x0 = flow_start(
         &model,
-        Tensor::<3>::from_data(TensorData::new(x0, [b, h, t]), &dev),
+        Tensor::<3>::from_data(TensorData::new(x0.to_vec(), [b, h, t]), &dev),
         with_potential,
     );
     let x1 = Tensor::<3>::from_data(TensorData::new(x1, [b, h, t]), &dev);
-    let sigma = Tensor::<1>::from_data(TensorData::new(sigma, [b]), &dev);
+    let sigma = Tensor::<1>::from_data(TensorData::new(sigma.to_vec(), [b]), &dev);
     let x_sigma = interpolate(x0.clone(), x1.clone(), sigma.clone());
     let u = cfm_target(x0, x1);
     let v = model.forward(x_sigma, sigma, &ctx);
@@ -530,7 +541,7 @@ fn shard_step(input: ShardInputs) -> anyhow::Result<ShardOutput> {
     };
     let (mut err_a, mut err_s) = velocity_errors(v, u);
     if let Some(sw) = sample_weights {
-        err_a = err_a * Tensor::<1>::from_data(TensorData::new(sw, [b]), &dev);
+        err_a = err_a * Tensor::<1>::from_data(TensorData::new(sw.to_vec(), [b]), &dev);
     }
     let (demonstration_action, rollout_weight) =
         (cfg.demonstration_action_weight, cfg.rollout_action_weight);
@@ -548,8 +559,8 @@ fn shard_step(input: ShardInputs) -> anyhow::Result<ShardOutput> {
         let share = source_weights(&batch.demonstration, b, demonstration_weight, 1.0)?;
         err_s = err_s * Tensor::<1>::from_data(TensorData::new(share, [b]), &dev);
     }
-    let w = mode
-        .uses_baseline()
+    let w = baseline_net
+        .is_some()
         .then(|| Tensor::<1>::from_data(TensorData::new(weights.clone(), [b]), &dev));
     let success = Tensor::<1>::from_data(TensorData::new(batch.success.clone(), [b]), &dev);
     let terms = loss_for_objective(mode, err_a, err_s, w, success);

@@ -69,11 +69,8 @@ fn assert_same_step(method: Method, normalization: WeightNormalization, threads:
          one-thread step's by up to {worst}"
     );
     // The comparison can fail: training moved the weights well past that tolerance.
-    let (_, untrained) = {
-        let config = tiny_config(method);
-        let trainer = Trainer::new(config.clone(), identity(&config)).unwrap();
-        ((), action_velocity(&trainer))
-    };
+    let config = tiny_config(method);
+    let untrained = action_velocity(&Trainer::new(config.clone(), identity(&config)).unwrap());
     let moved = max_abs_diff(&untrained, &serial_out);
     assert!(
         moved > 10.0 * worst.max(1e-4),
