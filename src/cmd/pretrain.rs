@@ -32,9 +32,15 @@ pub struct PretrainArgs {
     /// Pretrain again even when `--out` holds a base with these settings.
     #[arg(long)]
     pub force: bool,
+    /// The model's seed (its initial weights, batch order and flow noise; default the
+    /// learner's, 0): another seed gives another base of the same recipe, so the spread of
+    /// its success rate over training seeds can be measured.
+    #[arg(long)]
+    pub seed: Option<u64>,
 }
 
-pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
+/// The base's settings `args` ask for.
+fn settings_of(args: &PretrainArgs) -> PretrainSettings {
     let mut settings = PretrainSettings {
         steps: args.steps,
         experts_per_task: args.expert,
@@ -47,9 +53,17 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
     if !args.tasks.is_empty() {
         settings.tasks = args.tasks.clone();
     }
+    if let Some(seed) = args.seed {
+        settings.model.seed = seed;
+    }
+    settings
+}
+
+pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
+    let settings = settings_of(&args);
     println!(
         "foresight pretrain: BC for {} steps (batch {}) on {} expert demonstrations per task of {} \
-         (seeds {}+), model {:?} d_model {} depth {}; output {}",
+         (seeds {}+), model {:?} d_model {} depth {} seed {}; output {}",
         settings.steps,
         settings.batch_size,
         settings.experts_per_task,
@@ -58,6 +72,7 @@ pub fn run(args: PretrainArgs) -> anyhow::Result<()> {
         settings.model.backbone,
         settings.model.d_model,
         settings.model.depth,
+        settings.model.seed,
         args.out.display()
     );
     let base = with_bars(&args.out, &settings, args.force)?;
@@ -119,5 +134,27 @@ pub fn with_bars(dir: &Path, settings: &PretrainSettings, force: bool) -> anyhow
         pretrain_base(dir, settings, &env, &progress)
     } else {
         ensure_base(dir, settings, &env, &progress)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: PretrainArgs,
+    }
+
+    #[test]
+    fn the_seed_flag_sets_the_models_seed_and_without_it_the_learners_stays() {
+        let default = settings_of(&Cli::parse_from(["pretrain"]).args);
+        assert_eq!(default.model.seed, PretrainSettings::default().model.seed);
+        let seeded = settings_of(&Cli::parse_from(["pretrain", "--seed", "7"]).args);
+        assert_eq!(seeded.model.seed, 7);
+        // It reaches the model the base trains with, which a cached base must match.
+        assert_eq!(seeded.base_model().seed, 7);
     }
 }
