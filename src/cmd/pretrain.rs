@@ -154,7 +154,25 @@ mod tests {
         assert_eq!(default.model.seed, PretrainSettings::default().model.seed);
         let seeded = settings_of(&Cli::parse_from(["pretrain", "--seed", "7"]).args);
         assert_eq!(seeded.model.seed, 7);
-        // It reaches the model the base trains with, which a cached base must match.
-        assert_eq!(seeded.base_model().seed, 7);
+        // A cached base of the default seed is reused for the default, not for another seed.
+        let cached = foresight_learner::pretrain::BaseInfo {
+            suite_version: foresight_sim::SUITE_VERSION,
+            settings: PretrainSettings {
+                model: default.base_model(),
+                ..default.clone()
+            },
+            policy: String::new(),
+            episodes: 0,
+            expert_successes: 0,
+            chunks: 0,
+            generate_s: 0.0,
+            train_s: 0.0,
+            wall_s: 0.0,
+            steps_per_s: 0.0,
+            final_loss: 0.0,
+            content_hash: String::new(),
+        };
+        assert!(cached.matches(&default));
+        assert!(!cached.matches(&seeded));
     }
 }

@@ -23,8 +23,8 @@ use std::time::{Duration, Instant};
 #[derive(clap::Args)]
 pub struct UpArgs {
     /// Number of actor processes. 1 on this 2-core default, so the learner has about a
-    /// core: 5,375-6,750 filtered-BC steps in 8 minutes beside one actor, 3,075 beside two,
-    /// 1,170 beside four (docs/results.md). With `--env remote:...`, one actor per environment
+    /// core: 5,375-6,750 filtered-BC steps in 8 minutes beside one actor (1,752 on a day the
+    /// VM ran 3x slower), 3,075 beside two, 1,170 beside four (docs/results.md). With `--env remote:...`, one actor per environment
     /// server instead.
     #[arg(long, default_value_t = 1)]
     pub actors: usize,
