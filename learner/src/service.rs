@@ -50,7 +50,8 @@ pub struct LearnerMetrics {
     pub potential: GaugeVec,
     /// `foresight_learner_weights_version`.
     pub version: IntGauge,
-    /// `foresight_learner_online_episodes`: replayed episodes in the online training set.
+    /// `foresight_learner_online_episodes`: replayed episodes in the online training set
+    /// (under filtered BC the successful ones: a failure's chunks are not drawn).
     pub online_episodes: IntGauge,
     /// `foresight_learner_skipped_batches_total{reason}`: batches not trained on
     /// (`non_finite_batch`, `train_error`).

@@ -228,6 +228,43 @@ pub struct ChunkDataset {
     /// no demonstration's last H - 1 steps, where it finishes its task, were ever trained on
     /// (docs/results.md, "What v8 is").
     index: Vec<(u32, u32, u32)>,
+    /// Which episodes' chunks are drawn at all ([`TrainedChunks`]).
+    trained: TrainedChunks,
+    /// Episodes pushed but not held, since none of their chunks carries a loss.
+    skipped: usize,
+}
+
+/// Which episodes a [`ChunkDataset`] holds: under filtered BC (with
+/// `PolicyConfig::sample_trained_chunks`) only those whose chunks carry a loss, the successful
+/// episodes of a source whose action weight is above 0, so that every row of a batch trains
+/// ("filter, then BC") instead of a failure's row taking a slot at weight 0. Measured on v12:
+/// with the masked rows a 2,500-step fine-tune trained on about 70 of its 128 rows, 32 with the
+/// demonstrations alone (docs/results.md, "Batches of the chunks that train").
+#[derive(Debug, Clone, Copy)]
+struct TrainedChunks {
+    filter: bool,
+    demonstration_weight: f64,
+    rollout_weight: f64,
+}
+
+impl TrainedChunks {
+    fn new(config: &PolicyConfig) -> Self {
+        Self {
+            filter: config.sample_trained_chunks
+                && config.objective == crate::methods::Method::FilteredBc,
+            demonstration_weight: config.demonstration_action_weight,
+            rollout_weight: config.rollout_action_weight,
+        }
+    }
+
+    fn holds(&self, ep: &PreparedEpisode) -> bool {
+        let weight = if ep.demonstration {
+            self.demonstration_weight
+        } else {
+            self.rollout_weight
+        };
+        !self.filter || (ep.success && weight > 0.0)
+    }
 }
 
 impl ChunkDataset {
@@ -236,13 +273,20 @@ impl ChunkDataset {
             layout: ChunkLayout::new(config, normalizer),
             episodes: Vec::new(),
             index: Vec::new(),
+            trained: TrainedChunks::new(config),
+            skipped: 0,
         }
     }
 
-    /// Adds a labeled episode; returns the number of chunks it contributed (one per step).
-    /// Errors name the episode and what is wrong with it.
+    /// Adds a labeled episode; returns the number of chunks it contributed (one per step; 0
+    /// for an episode none of whose chunks trains, [`TrainedChunks`]). Errors name the episode
+    /// and what is wrong with it, whether it is held or not.
     pub fn push(&mut self, episode: &Episode) -> anyhow::Result<usize> {
         let (_, prepared) = self.layout.prepare(episode)?;
+        if !self.trained.holds(&prepared) {
+            self.skipped += 1;
+            return Ok(0);
+        }
         let e = self.episodes.len() as u32;
         let starts = self.layout.chunk_starts(&prepared);
         let chunks = starts.len();
@@ -261,8 +305,15 @@ impl ChunkDataset {
         self.index.is_empty()
     }
 
+    /// Episodes held (their chunks are drawn).
     pub fn num_episodes(&self) -> usize {
         self.episodes.len()
+    }
+
+    /// Episodes pushed but not held: under filtered BC, the failures and any source whose
+    /// action weight is 0.
+    pub fn skipped_episodes(&self) -> usize {
+        self.skipped
     }
 
     /// A batch of the chunks at `indices`.

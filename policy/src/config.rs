@@ -202,6 +202,12 @@ pub struct PolicyConfig {
     /// lowered BC by 6.4 pp on v12 (docs/results.md, "Seams in the rollouts' chunks").
     #[config(default = "RolloutChunks::EveryStep")]
     pub rollout_chunks: RolloutChunks,
+    /// Under filtered BC, draw batches only from the chunks that train (the successful
+    /// episodes' of a source with an action weight above 0), so every row of a batch carries a
+    /// loss; false draws every chunk and masks the failures' rows at weight 0, as before
+    /// (docs/results.md's filtered-BC figures up to "Batches of the chunks that train").
+    #[config(default = true)]
+    pub sample_trained_chunks: bool,
     /// Default `Success`, measured on v10 over three seeds (docs/results.md); `None` is the
     /// paper's Eq. 15 as is.
     #[config(default = "WeightNormalization::Success")]
@@ -568,6 +574,7 @@ mod tests {
             "decay_steps",
             "min_lr_ratio",
             "demonstration_action_weight",
+            "sample_trained_chunks",
         ] {
             assert!(m.remove(key).is_some(), "{key}");
         }

@@ -420,6 +420,50 @@ fn episode_targets_replace_the_stage_credit_with_the_outcome() {
     assert_eq!(y_of(TargetLevel::Episode, &succeeded), vec![1.0; 6]);
 }
 
+/// Filtered BC draws its batches from the chunks that train: a failure's (and, with
+/// `rollout_action_weight = 0`, a rollout's) chunks are not held, so every row of a batch is a
+/// successful episode's; `sample_trained_chunks = false` and the other objectives hold them all.
+#[test]
+fn filtered_bc_batches_hold_only_the_chunks_that_train() {
+    let completed = |stage, step| StageEvent {
+        step,
+        stage,
+        kind: StageEventKind::Completed,
+    };
+    let mut succeeded = episode(6);
+    succeeded.stage_events = vec![completed(0, 5)];
+    let mut failed = episode(8);
+    failed.source = EpisodeSource::Policy {
+        actor_id: "a1".into(),
+        policy_version: 1,
+        k: 1,
+    };
+    let mut rollout = succeeded.clone();
+    rollout.source = failed.source.clone();
+    let filtered = anchored_config().with_objective(Method::FilteredBc);
+    let held = |config: &PolicyConfig| {
+        let mut data = ChunkDataset::new(config, normalizer());
+        let chunks: Vec<usize> = [&succeeded, &failed, &rollout]
+            .iter()
+            .map(|e| data.push(e).unwrap())
+            .collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let batch = data.sample(&mut rng, 64);
+        let successes = batch.success.iter().filter(|&&s| s > 0.5).count();
+        (chunks, data.skipped_episodes(), successes)
+    };
+    assert_eq!(held(&filtered), (vec![6, 0, 6], 1, 64));
+    assert_eq!(
+        held(&filtered.clone().with_rollout_action_weight(0.0)),
+        (vec![6, 0, 0], 2, 64)
+    );
+    let (chunks, skipped, successes) = held(&filtered.clone().with_sample_trained_chunks(false));
+    assert_eq!((chunks, skipped), (vec![6, 8, 6], 0));
+    assert!(successes < 64, "the failure's rows are drawn too");
+    let (chunks, skipped, _) = held(&anchored_config().with_objective(Method::Decoupled));
+    assert_eq!((chunks, skipped), (vec![6, 8, 6], 0));
+}
+
 /// `rollout_chunks = decisions`: a rollout's chunks start where its policy decided, each
 /// training the steps that decision executed (one sample, no seam), listed once per executed
 /// step so the rollout keeps its share; a demonstration, and `every_step`, keep every start.

@@ -138,9 +138,13 @@ pub fn run(args: TrainArgs) -> anyhow::Result<()> {
          starts a chunk); import or generate episodes there first",
         cfg.dataset_dir.display()
     );
+    let skipped = match offline.skipped_episodes() {
+        0 => String::new(),
+        n => format!(" ({n} more, none of whose chunks trains under filtered BC, not drawn)"),
+    };
     println!(
-        "at step {} after {:.1} s on {} chunks of {} episodes: tasks {:?}, obs {}, action {}, \
-         horizon {}\ncheckpoint {} (step {}); next: `foresight serve --checkpoint {}`",
+        "at step {} after {:.1} s on {} chunks of {} episodes{skipped}: tasks {:?}, obs {}, \
+         action {}, horizon {}\ncheckpoint {} (step {}); next: `foresight serve --checkpoint {}`",
         trainer.step,
         t0.elapsed().as_secs_f64(),
         offline.len(),

@@ -62,9 +62,13 @@ pub struct UpArgs {
     /// at 50 trials it is about +-14 pp wide at 50 %).
     #[arg(long, default_value_t = 50)]
     pub eval_trials: usize,
-    /// Best-of-K for actors and evaluation.
-    #[arg(long, default_value_t = 5)]
-    pub k: usize,
+    /// Best-of-K for actors and evaluation. Default: 5 when the recipe's objective trains the
+    /// potential that ranks the K candidates (coupled, decoupled, cfm); 1 when it trains none
+    /// (bc, filtered BC, up's recipe), since the pick among K samples an untrained potential
+    /// ranks is a sample of the flow like any other, at K times the cost (measured: the
+    /// 250-trial evaluation takes 28 s at K = 1, about 270 s at K = 5).
+    #[arg(long)]
+    pub k: Option<usize>,
     /// Steps of each chosen chunk executed before the next decision (actors and evaluation).
     #[arg(long, default_value_t = foresight_actor::rollout::DEFAULT_EXECUTE_STEPS)]
     pub execute_steps: usize,
@@ -470,8 +474,15 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
 
     // 3. Success rate of the policy the actors start from (the base itself without an offline
     // phase).
+    let k = args
+        .k
+        .unwrap_or(if learner_cfg.model.objective.has_potential() {
+            5
+        } else {
+            1
+        });
     let settings = RolloutSettings {
-        k: args.k,
+        k,
         execute_steps: args.execute_steps,
     };
     // The environment servers, and which of them serve which tasks, checked before any trial.
@@ -505,7 +516,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     };
     println!(
         "\n[4/6] evaluating the policy the actors start from ({} trials per task, K = {})",
-        args.eval_trials, args.k
+        args.eval_trials, k
     );
     let before = evaluate(&offline_policy, "before")?;
     std::fs::write(
@@ -619,7 +630,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             s("--instance"),
             format!("actor-{i}"),
             s("--k"),
-            args.k.to_string(),
+            k.to_string(),
             s("--set"),
             format!("execute_steps={}", args.execute_steps),
             s("--spool-dir"),
@@ -758,7 +769,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
                 }
             )),
         args.eval_trials,
-        args.k,
+        k,
         args.execute_steps,
         markdown(&before),
         args.minutes,
