@@ -62,13 +62,14 @@ pub struct UpArgs {
     /// at 50 trials it is about +-14 pp wide at 50 %).
     #[arg(long, default_value_t = 50)]
     pub eval_trials: usize,
-    /// Best-of-K for actors and evaluation. Default: 5 when the recipe's objective trains the
-    /// potential that ranks the K candidates (coupled, decoupled, cfm); 1 when it trains none
-    /// (bc, filtered BC, up's recipe), since the pick among K samples an untrained potential
-    /// ranks is a sample of the flow like any other, at K times the cost (measured: the
-    /// 250-trial evaluation takes 28 s at K = 1, about 270 s at K = 5).
-    #[arg(long)]
-    pub k: Option<usize>,
+    /// Best-of-K for actors and evaluation. With up's recipe the potential is not trained, so
+    /// the pick among K is a sample of the flow like any other; but at K = 1 the actor stores
+    /// about five times the episodes, and imitating the base's own successes lowers SR the more
+    /// of each batch they fill (measured: 48.4 -> 40.8 % at K = 1 with 1,968 online episodes;
+    /// docs/results.md, "Batches of the chunks that train"). An evaluation takes 3.9x as long at
+    /// K = 5 as at K = 1 (docs/benchmarks.md, "Closed loop").
+    #[arg(long, default_value_t = 5)]
+    pub k: usize,
     /// Steps of each chosen chunk executed before the next decision (actors and evaluation).
     #[arg(long, default_value_t = foresight_actor::rollout::DEFAULT_EXECUTE_STEPS)]
     pub execute_steps: usize,
@@ -105,8 +106,9 @@ pub struct UpArgs {
 /// The learner settings `up` fine-tunes the base with, the only one of seven recipes measured
 /// on v12 whose "after" rose above its "before" (docs/results.md, "`up`'s online recipe on
 /// v12"): filtered BC (the actions learn from the successful episodes' chunks and the
-/// demonstrations'; the potential, on its own trunk, is not trained, so best-of-K picks among
-/// K samples of the flow), from 1e-3 down a cosine to 1e-4 over the online minutes
+/// demonstrations', every chunk drawn and the failures' rows masked; the potential, on its own
+/// trunk, is not trained, so best-of-K picks among K samples of the flow), from 1e-3 down a
+/// cosine to 1e-4 over the online minutes
 /// (`schedule_seconds`, which `up` sets to `--minutes`), the online chunks drawn in proportion
 /// to their count (`online_mixing = "proportional"`: the first online episodes are not half of
 /// every batch). Written to `<run>/learner.toml` and given to the learner as its config file,
@@ -122,6 +124,10 @@ online_mixing = \"proportional\"
 objective = \"filtered_bc\"
 potential_coupling = \"separate\"
 min_lr_ratio = 0.1
+# every chunk drawn, the failures' rows masked: measured on v12, batches of the successful
+# chunks alone (true, the default elsewhere) let the actor's own successes take more of each
+# batch, and imitating them lowered SR further (docs/results.md, \"Batches of the chunks that train\")
+sample_trained_chunks = false
 ";
 
 fn free_port() -> anyhow::Result<u16> {
@@ -474,13 +480,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
 
     // 3. Success rate of the policy the actors start from (the base itself without an offline
     // phase).
-    let k = args
-        .k
-        .unwrap_or(if learner_cfg.model.objective.has_potential() {
-            5
-        } else {
-            1
-        });
+    let k = args.k;
     let settings = RolloutSettings {
         k,
         execute_steps: args.execute_steps,
