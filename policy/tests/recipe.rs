@@ -388,15 +388,19 @@ fn the_stage_entry_baseline_reads_the_entry_observation() {
     );
 }
 
+/// The event of `stage` completed during `step`.
+fn completed(stage: u32, step: u32) -> StageEvent {
+    StageEvent {
+        step,
+        stage,
+        kind: StageEventKind::Completed,
+    }
+}
+
 /// `targets = episode` gives every chunk its episode's outcome, `stage` (the paper) the stage
 /// label: a failed episode's completed first stage keeps y = 1 only under `stage`.
 #[test]
 fn episode_targets_replace_the_stage_credit_with_the_outcome() {
-    let completed = |stage, step| StageEvent {
-        step,
-        stage,
-        kind: StageEventKind::Completed,
-    };
     let mut failed = episode(6);
     failed.num_stages = 2;
     failed.stage_events = vec![completed(0, 2)];
@@ -425,11 +429,6 @@ fn episode_targets_replace_the_stage_credit_with_the_outcome() {
 /// successful episode's; `sample_trained_chunks = false` and the other objectives hold them all.
 #[test]
 fn filtered_bc_batches_hold_only_the_chunks_that_train() {
-    let completed = |stage, step| StageEvent {
-        step,
-        stage,
-        kind: StageEventKind::Completed,
-    };
     let mut succeeded = episode(6);
     succeeded.stage_events = vec![completed(0, 5)];
     let mut failed = episode(8);
