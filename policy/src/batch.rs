@@ -238,7 +238,7 @@ pub struct ChunkDataset {
 /// `PolicyConfig::sample_trained_chunks`) only those whose chunks carry a loss, the successful
 /// episodes of a source whose action weight is above 0, so that every row of a batch trains
 /// ("filter, then BC") instead of a failure's row taking a slot at weight 0. Measured on v12:
-/// with the masked rows a 2,500-step fine-tune trained on about 70 of its 128 rows, 32 with the
+/// with the masked rows a 2,500-step fine-tune trained on about 68 of its 128 rows, 32 with the
 /// demonstrations alone (docs/results.md, "Batches of the chunks that train").
 #[derive(Debug, Clone, Copy)]
 struct TrainedChunks {
@@ -258,11 +258,11 @@ impl TrainedChunks {
     }
 
     fn holds(&self, ep: &PreparedEpisode) -> bool {
-        let weight = if ep.demonstration {
-            self.demonstration_weight
-        } else {
-            self.rollout_weight
-        };
+        let weight = crate::loss::source_weight(
+            ep.demonstration,
+            self.demonstration_weight,
+            self.rollout_weight,
+        );
         !self.filter || (ep.success && weight > 0.0)
     }
 }

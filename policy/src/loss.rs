@@ -70,14 +70,18 @@ pub fn source_weights(
     );
     Ok(demonstration
         .iter()
-        .map(|&d| {
-            if d >= 0.5 {
-                demonstration_weight as f32
-            } else {
-                rollout_weight as f32
-            }
-        })
+        .map(|&d| source_weight(d >= 0.5, demonstration_weight, rollout_weight) as f32)
         .collect())
+}
+
+/// The factor of one chunk by its source: `demonstration_weight` for an expert
+/// demonstration's, `rollout_weight` for a rollout's.
+pub fn source_weight(demonstration: bool, demonstration_weight: f64, rollout_weight: f64) -> f64 {
+    if demonstration {
+        demonstration_weight
+    } else {
+        rollout_weight
+    }
 }
 
 /// Per-sample squared errors of the action and potential velocities: (||v^(a) - u^(a)||^2,

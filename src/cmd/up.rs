@@ -480,9 +480,8 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
 
     // 3. Success rate of the policy the actors start from (the base itself without an offline
     // phase).
-    let k = args.k;
     let settings = RolloutSettings {
-        k,
+        k: args.k,
         execute_steps: args.execute_steps,
     };
     // The environment servers, and which of them serve which tasks, checked before any trial.
@@ -516,7 +515,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
     };
     println!(
         "\n[4/6] evaluating the policy the actors start from ({} trials per task, K = {})",
-        args.eval_trials, k
+        args.eval_trials, args.k
     );
     let before = evaluate(&offline_policy, "before")?;
     std::fs::write(
@@ -630,7 +629,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
             s("--instance"),
             format!("actor-{i}"),
             s("--k"),
-            k.to_string(),
+            args.k.to_string(),
             s("--set"),
             format!("execute_steps={}", args.execute_steps),
             s("--spool-dir"),
@@ -769,7 +768,7 @@ pub fn run(args: UpArgs) -> anyhow::Result<()> {
                 }
             )),
         args.eval_trials,
-        k,
+        args.k,
         args.execute_steps,
         markdown(&before),
         args.minutes,
